@@ -1,0 +1,63 @@
+"""Domain errors and framework errors as HTTP statuses with one JSON error body."""
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app import errors
+
+log = logging.getLogger("waitr.api")
+
+STATUS = {
+    errors.InvalidSourceError: 422,
+    errors.InvalidRequestError: 422,
+    errors.NoDataError: 409,
+    errors.NotFoundError: 404,
+    errors.ReservationConflictError: 409,
+    errors.NoFeasiblePlanError: 409,
+    errors.QueryError: 400,
+    errors.StoreError: 503,
+}
+
+
+def error_response(status: int, code: str, message: str, details=None, headers=None):
+    """The JSON error body of DESIGN.md: {"error": {"code", "message", "details"}}."""
+    body = {"error": {"code": code, "message": message, "details": details}}
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+def _field(loc) -> str:
+    """A validation location as a dotted field path, without the 'body' prefix."""
+    parts = [str(p) for p in loc if p not in ("body", "query", "path")]
+    return ".".join(parts) or "body"
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers that turn every error into the JSON error body."""
+
+    @app.exception_handler(errors.WaitrError)
+    async def _domain(request: Request, exc: errors.WaitrError):
+        return error_response(STATUS.get(type(exc), 400), exc.code, exc.message, exc.details)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        problems = [
+            {"field": _field(e["loc"]), "message": e["msg"], "type": e["type"]}
+            for e in exc.errors()
+        ]
+        summary = "; ".join(f"{p['field']}: {p['message']}" for p in problems)
+        return error_response(422, "validation_error", f"invalid request: {summary}", problems)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        return error_response(exc.status_code, code, str(exc.detail), headers=exc.headers)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        # The traceback goes to the log, never to the client.
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return error_response(500, "internal_error", "internal server error")

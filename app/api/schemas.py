@@ -1,0 +1,131 @@
+"""Request and response bodies of the v1 API (pydantic v2)."""
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+PlannerName = Literal["waitr", "greedy", "greedy-reachable"]
+PredictorName = Literal["forecast", "persistence", "oracle"]
+
+
+class Position(BaseModel):
+    """A point in WGS 84 degrees."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    lat: float = Field(ge=-90, le=90)
+    lon: float = Field(ge=-180, le=180)
+
+
+class AgentIn(BaseModel):
+    """One AUV to plan for."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$")
+    position: Position
+    speed_mps: float = Field(gt=0, le=10)
+    observation_radius_km: float | None = Field(None, gt=0, le=500)
+
+
+class PlanRequest(BaseModel):
+    """POST /v1/plans."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    agents: list[AgentIn] = Field(min_length=1, max_length=50)
+    planner: PlannerName = "waitr"
+    dataset: str | None = Field(None, max_length=64)
+    start: datetime | None = None
+    horizon: int | None = Field(None, ge=1, le=48)
+    gamma: float | None = Field(None, gt=0, le=1)
+    lambda_: float | None = Field(None, ge=0, alias="lambda")
+    alpha: float | None = Field(None, ge=0)
+    beta: float | None = Field(None, ge=0)
+    predictor: PredictorName = "forecast"
+    reserve: bool = True
+    reservation_ttl_s: int | None = Field(None, gt=0, le=30 * 86_400)
+
+    @field_validator("agents")
+    @classmethod
+    def _unique_ids(cls, agents: list[AgentIn]) -> list[AgentIn]:
+        ids = [a.id for a in agents]
+        duplicates = sorted({i for i in ids if ids.count(i) > 1})
+        if duplicates:
+            raise ValueError(f"duplicate agent ids: {', '.join(duplicates)}")
+        return agents
+
+    @model_validator(mode="after")
+    def _aware_start(self) -> "PlanRequest":
+        if self.start is not None and self.start.tzinfo is None:
+            raise ValueError("start must carry a time zone (for example 2024-01-02T00:00:00Z)")
+        return self
+
+
+class StepOut(BaseModel):
+    """Where an agent is in one frame of its plan."""
+
+    frame: int
+    time: datetime
+    waypoint: str
+    kind: str
+    lat: float
+    lon: float
+    expected_events: float
+    hazard_exposure: float
+    distance_km: float
+
+
+class AgentPlanOut(BaseModel):
+    """One agent's part of a plan."""
+
+    agent_id: str
+    speed_mps: float
+    observation_radius_km: float
+    steps: list[StepOut]
+    expected_events: float
+    score: float
+
+
+class ReservationOut(BaseModel):
+    """A hold of one waypoint for one interval by one agent."""
+
+    id: str
+    plan_id: str
+    agent_id: str
+    waypoint: str
+    start: datetime
+    end: datetime
+    status: str
+    expires_at: datetime
+
+
+class PlanOut(BaseModel):
+    """A plan as POST /v1/plans and GET /v1/plans/{id} return it."""
+
+    id: str
+    planner: str
+    predictor: str
+    dataset: str
+    status: str
+    kg_version: str
+    created_at: datetime
+    start: datetime
+    horizon: int
+    agents: list[AgentPlanOut]
+    reservations: list[ReservationOut]
+
+
+class ErrorBody(BaseModel):
+    """The inside of every error response."""
+
+    code: str
+    message: str
+    details: object | None = None
+
+
+class ErrorOut(BaseModel):
+    """Every 4xx and 5xx answer: {"error": {"code", "message", "details"}}."""
+
+    error: ErrorBody

@@ -1,0 +1,195 @@
+"""The `waitr` command: serve, synth, ingest, plan, sparql, db."""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.config import Settings, get_settings
+from app.errors import WaitrError
+
+
+def _store(settings: Settings):
+    """The configured store, with the ontology in its tbox graph."""
+    from app.kg.ontology import ensure_tbox
+    from app.kg.store import open_store
+
+    store = open_store(settings.store_url, base_iri=settings.base_iri)
+    ensure_tbox(store)
+    return store
+
+
+def cmd_synth(args, settings: Settings) -> int:
+    """Write a synthetic HYCOM GOMu0.04 file."""
+    from app.ingest.synth import write_synthetic
+
+    path = write_synthetic(
+        Path(args.out),
+        seed=args.seed,
+        frames=args.frames,
+        hours_per_frame=args.hours_per_frame,
+        region=args.region,
+        **({"start": args.start} if args.start else {}),
+    )
+    print(path)
+    return 0
+
+
+def cmd_ingest(args, settings: Settings) -> int:
+    """Ingest a HYCOM source into the store."""
+    from app.demo import ingest_options
+    from app.ingest.jobs import run_ingest
+
+    store = _store(settings)
+    options = ingest_options(settings, event_variable=args.event_variable, waypoints=args.waypoints)
+    report = run_ingest(store, args.source, dataset=args.dataset, options=options)
+    store.close()
+    if args.json:
+        print(json.dumps(report.as_dict()))
+        return 0
+    c = report.counts
+    print(
+        f"ingested {report.source} as data set {report.dataset} "
+        f"(event variable {report.event_variable}): {c['frames']} frames, {c['events']} events, "
+        f"{c['hazards']} hazards, {c['waypoints']} waypoints, {c['quads']} quads"
+    )
+    print("top-k waypoints cover (% of all events):")
+    for k, pct in report.coverage_topk.items():
+        print(f"  top-{k:>2}: {pct:6.2f}%")
+    return 0
+
+
+def cmd_plan(args, settings: Settings) -> int:
+    """Plan for agents from the command line and print the plan."""
+    from app.api.schemas import PlanRequest
+    from app.db import make_engine, session_factory, upgrade
+    from app.planning import PlanningService
+
+    if args.agents_file:
+        agents = json.loads(Path(args.agents_file).read_text())
+    else:
+        agents = None
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    service = PlanningService(
+        store=_store(settings), sessions=session_factory(engine), settings=settings
+    )
+    if agents is None:
+        agents = service.default_agents(args.agents, dataset=args.dataset)
+    request = PlanRequest.model_validate(
+        {
+            "agents": agents,
+            "planner": args.planner,
+            "dataset": args.dataset,
+            "horizon": args.horizon,
+            "reserve": not args.no_reserve,
+        }
+    )
+    plan = service.create_plan(request)
+    if args.json:
+        print(plan.model_dump_json())
+        return 0
+    start = plan.start.strftime("%Y-%m-%dT%H:%MZ")
+    print(f"plan {plan.id} ({plan.planner}, data set {plan.dataset}, from {start})")
+    for agent in plan.agents:
+        path = " -> ".join(f"({s.lat:.2f},{s.lon:.2f})" for s in agent.steps)
+        print(f"  {agent.agent_id}: expects {agent.expected_events:.1f} events: {path}")
+    return 0
+
+
+def cmd_sparql(args, settings: Settings) -> int:
+    """Run a SPARQL query against the store and print the results."""
+    from app.kg.results import serialize
+
+    store = _store(settings)
+    query = Path(args.query[1:]).read_text() if args.query.startswith("@") else args.query
+    body, _media = serialize(store.query(query), args.format)
+    text = body.decode()
+    sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    return 0
+
+
+def cmd_db(args, settings: Settings) -> int:
+    """Database maintenance: upgrade to the newest schema."""
+    from app.db import upgrade
+
+    upgrade(settings.database_url)
+    print(f"database at head: {settings.database_url}")
+    return 0
+
+
+def cmd_serve(args, settings: Settings) -> int:
+    """Run the HTTP service (optionally with demo data)."""
+    import uvicorn
+
+    from app.main import create_app
+
+    updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    settings = settings.model_copy(update={**updates, "demo": args.demo})
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(prog="waitr", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("serve", help="run the HTTP API")
+    p.add_argument("--demo", action="store_true", help="ingest a synthetic Gulf scenario if empty")
+    p.add_argument("--host")
+    p.add_argument("--port", type=int)
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("synth", help="write a synthetic HYCOM GOMu0.04 netCDF file")
+    p.add_argument("out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=8, help="number of time steps")
+    p.add_argument("--hours-per-frame", type=float, default=24.0)
+    p.add_argument("--region", default="gulf", choices=["gulf"])
+    p.add_argument("--start", help="time of the first step, ISO 8601 (UTC)")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("ingest", help="ingest HYCOM netCDF into the knowledge graph")
+    p.add_argument("source")
+    p.add_argument("--dataset", help="data-set name (default: from the file name)")
+    p.add_argument("--event-variable", help="water_temp, salinity, surf_el or current_speed")
+    p.add_argument("--waypoints", type=int, help="number of PR/WPR waypoints (default 20)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_ingest)
+
+    p = sub.add_parser("plan", help="plan routes for agents over the ingested data")
+    p.add_argument("--agents", type=int, default=3, help="agents placed on the top waypoints")
+    p.add_argument("--agents-file", help="JSON list of agents as POST /v1/plans takes them")
+    p.add_argument("--planner", default="waitr", choices=["waitr", "greedy", "greedy-reachable"])
+    p.add_argument("--dataset")
+    p.add_argument("--horizon", type=int)
+    p.add_argument("--no-reserve", action="store_true", help="plan without holding reservations")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("sparql", help="run a SPARQL query (text, or @file)")
+    p.add_argument("query")
+    p.add_argument("--format", default="json", choices=["json", "csv", "tsv", "xml", "turtle"])
+    p.set_defaults(func=cmd_sparql)
+
+    p = sub.add_parser("db", help="database maintenance")
+    p.add_argument("action", choices=["upgrade"])
+    p.set_defaults(func=cmd_db)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: one clear line on stderr and exit status 2 for bad input."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args, get_settings())
+    except WaitrError as exc:
+        print(f"waitr {args.command}: {exc.message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""Service configuration from WAITR_* environment variables (and a .env file)."""
+
+from functools import lru_cache
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every setting of the service; each can be set as WAITR_<NAME>."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="WAITR_", env_file=".env", extra="ignore", populate_by_name=True
+    )
+
+    store_url: str = Field("oxigraph:./var/kg", description="oxigraph:PATH, memory:, or http(s)://")
+    store_query_url: str | None = None
+    store_update_url: str | None = None
+    store_gsp_url: str | None = None
+    database_url: str = "sqlite:///./var/waitr.db"
+    base_iri: str = "https://w3id.org/waitr/"
+    api_keys: str = ""
+    sparql_timeout_s: float = 30.0
+    sparql_max_rows: int = 100_000
+    cors_origins: str = ""
+    log_level: str = "INFO"
+    demo: bool = Field(False, description="ingest the demo scenario at start if the store is empty")
+    demo_dir: str = "./var/demo"
+    host: str = "127.0.0.1"
+    port: int = 8000
+
+    # Planner defaults (ALGORITHMS.md).
+    horizon: int = Field(6, ge=1)
+    gamma: float = Field(0.9, gt=0, le=1)
+    lambda_: float = Field(0.01, ge=0, alias="WAITR_LAMBDA", description="per km travelled")
+    alpha: float = 1.0
+    beta: float = 1.0
+    mu: float = Field(10.0, ge=0, description="km of weight per unit of hazard exposure")
+    confidence_decay: float = Field(0.9, gt=0, le=1, description="c0 of the predictors")
+    observation_radius_km: float = Field(55.6, gt=0)
+    reservation_ttl_s: int = Field(86_400, gt=0)
+
+    # Ingest defaults (ALGORITHMS.md).
+    waypoints: int = Field(20, ge=1)
+    event_percentile: float = Field(95.0, gt=0, lt=100)
+    hazard_speed_mps: float = Field(0.5, gt=0)
+    bridge_spacing_deg: float = Field(0.25, gt=0)
+    nominal_speed_mps: float = Field(1.0, gt=0, description="AUV speed for stored travel times")
+    max_load_bytes: int = Field(8 * 1024**3, gt=0)
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings, read once from the environment."""
+    return Settings()

@@ -1,0 +1,49 @@
+"""The demo scenario of `waitr serve --demo`: a synthetic Gulf, ingested once."""
+
+import logging
+from datetime import UTC, datetime
+from pathlib import Path
+
+from app.config import Settings
+from app.ingest.jobs import IngestReport, run_ingest
+from app.ingest.products import IngestOptions
+from app.ingest.synth import write_synthetic
+from app.kg.pathlets import list_datasets
+from app.kg.store import EmbeddedStore
+
+log = logging.getLogger("waitr.demo")
+
+DEMO_DATASET = "gulf-demo"
+DEMO_SEED = 7
+DEMO_STEPS = 8
+
+
+def ensure_demo_data(store: EmbeddedStore, settings: Settings) -> IngestReport | None:
+    """On an empty store, synthesise a week of Gulf data from today and ingest it."""
+    if list_datasets(store):
+        return None
+    today = datetime.now(UTC).strftime("%Y-%m-%dT00:00:00")
+    path = Path(settings.demo_dir) / f"{DEMO_DATASET}.nc"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    log.info("empty store: writing the demo scenario to %s", path)
+    write_synthetic(path, seed=DEMO_SEED, frames=DEMO_STEPS, hours_per_frame=24.0, start=today)
+    report = run_ingest(store, str(path), dataset=DEMO_DATASET, options=ingest_options(settings))
+    log.info("demo data set ingested: %s", report.counts)
+    return report
+
+
+def ingest_options(settings: Settings, **overrides) -> IngestOptions:
+    """IngestOptions from the settings, with explicit overrides."""
+    values = {
+        "event_percentile": settings.event_percentile,
+        "hazard_speed_mps": settings.hazard_speed_mps,
+        "radius_km": settings.observation_radius_km,
+        "waypoints": settings.waypoints,
+        "bridge_spacing_deg": settings.bridge_spacing_deg,
+        "nominal_speed_mps": settings.nominal_speed_mps,
+        "alpha": settings.alpha,
+        "beta": settings.beta,
+        "mu": settings.mu,
+    }
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return IngestOptions(**values)

@@ -1,0 +1,60 @@
+"""Domain exceptions: raised by domain code, mapped to HTTP statuses in app.api.errors."""
+
+
+class WaitrError(Exception):
+    """Base class of every error the service reports to its users."""
+
+    code = "error"
+
+    def __init__(self, message: str, *, details: object = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.details = details
+
+
+class InvalidSourceError(WaitrError):
+    """An ingest source is missing, unreadable or not HYCOM-like data."""
+
+    code = "invalid_source"
+
+
+class InvalidRequestError(WaitrError):
+    """A request is well-formed but cannot be satisfied as asked (bad value, unknown name)."""
+
+    code = "invalid_request"
+
+
+class NoDataError(WaitrError):
+    """Planning was asked for but no data set (or no frame) is in the graph."""
+
+    code = "no_data"
+
+
+class NotFoundError(WaitrError):
+    """A plan, reservation, job or data set that does not exist."""
+
+    code = "not_found"
+
+
+class ReservationConflictError(WaitrError):
+    """Another plan holds a (waypoint, interval) that this plan needs."""
+
+    code = "reservation_conflict"
+
+
+class NoFeasiblePlanError(WaitrError):
+    """No plan exists under the current reservations and movement limits."""
+
+    code = "no_feasible_plan"
+
+
+class StoreError(WaitrError):
+    """The knowledge-graph store failed or rejected an operation."""
+
+    code = "store_error"
+
+
+class QueryError(WaitrError):
+    """A SPARQL query or update is malformed."""
+
+    code = "query_error"

@@ -1,0 +1,138 @@
+"""From HYCOM arrays to everything the graph holds: events, hazards, waypoints, network."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.ingest.clustering import Clustering, select_waypoints
+from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
+from app.ingest.geo import EARTH_RADIUS_KM
+from app.ingest.hycom import HycomData, event_field
+from app.ingest.network import (
+    NetworkNodes,
+    Segments,
+    build_nodes,
+    build_segments,
+    node_densities,
+    significant_changes,
+)
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """The choices of ALGORITHMS.md that an ingest makes (defaults from Settings)."""
+
+    event_variable: str | None = None  # None: water_temp if present, else current_speed
+    event_percentile: float = 95.0
+    event_threshold: float | None = None
+    hazard_speed_mps: float = 0.5
+    radius_km: float = 55.6
+    waypoints: int = 20
+    bridge_spacing_deg: float = 0.25
+    nominal_speed_mps: float = 1.0
+    alpha: float = 1.0
+    beta: float = 1.0
+    mu: float = 10.0
+
+
+@dataclass
+class IngestProducts:
+    """Arrays and features of one data set, ready to be turned into quads."""
+
+    dataset: str
+    data: HycomData
+    options: IngestOptions
+    event_variable: str
+    durations_s: np.ndarray  # (S,): time from each step to the next (the last repeats)
+    events: EventSet
+    hazards: list[list[Hazard]]  # per step
+    clustering: Clustering
+    nodes: NetworkNodes
+    node_density: np.ndarray  # (S, n_nodes)
+    node_hazard: np.ndarray  # (S, n_nodes)
+    segments: Segments
+    density_change: np.ndarray  # (S-1, n_waypoints)
+    significant: np.ndarray  # (S-1, n_waypoints) bool
+    ted_delta: float
+
+    @property
+    def n_steps(self) -> int:
+        """Number of time steps (frames of the graph)."""
+        return int(self.data.times.size)
+
+
+def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> IngestProducts:
+    """Compute events, hazards, PR/WPR waypoints and the movement network of a data set."""
+    variable = options.event_variable or (
+        "water_temp" if "water_temp" in data.fields else "current_speed"
+    )
+    values = event_field(data, variable)
+    events = compute_events(
+        values, data.ocean, percentile=options.event_percentile, theta=options.event_threshold
+    )
+    u, v = data.fields["water_u"], data.fields["water_v"]
+    speed = np.hypot(u, v)
+    severity = np.stack([hazard_severity(s, options.hazard_speed_mps) for s in speed])
+    severity[:, ~data.ocean] = 0.0
+    hazards = [
+        find_hazards(s, data.ocean, data.lat, data.lon, options.hazard_speed_mps) for s in speed
+    ]
+    clustering = select_waypoints(
+        events,
+        data.ocean,
+        data.lat,
+        data.lon,
+        k=options.waypoints,
+        radius_km=options.radius_km,
+        mean_severity=severity.mean(axis=0),
+        alpha=options.alpha,
+        beta=options.beta,
+    )
+    nodes = build_nodes(
+        clustering.waypoints,
+        data.ocean,
+        data.lat,
+        data.lon,
+        spacing_deg=options.bridge_spacing_deg,
+    )
+    # 1.5 lattice spacings: the 8 lattice neighbours, never the next ring.
+    spacing_km = options.bridge_spacing_deg * np.pi * EARTH_RADIUS_KM / 180.0
+    segments = build_segments(
+        nodes,
+        data.ocean,
+        data.lat,
+        data.lon,
+        np.nan_to_num(u),
+        np.nan_to_num(v),
+        severity,
+        max_km=1.5 * spacing_km,
+    )
+    density = node_densities(nodes, events, data.lat, data.lon, options.radius_km)
+    node_hazard = severity[:, nodes.rows, nodes.cols]
+    n_waypoints = len(clustering.waypoints)
+    change, significant, delta = significant_changes(density[:, :n_waypoints])
+    return IngestProducts(
+        dataset=dataset,
+        data=data,
+        options=options,
+        event_variable=variable,
+        durations_s=step_durations(data.times),
+        events=events,
+        hazards=hazards,
+        clustering=clustering,
+        nodes=nodes,
+        node_density=density,
+        node_hazard=node_hazard,
+        segments=segments,
+        density_change=change,
+        significant=significant,
+        ted_delta=delta,
+    )
+
+
+def step_durations(times: np.ndarray) -> np.ndarray:
+    """Seconds from each step to the next; the last step keeps the previous gap (0 if alone)."""
+    if times.size < 2:
+        return np.zeros(times.size)
+    gaps = np.diff(times).astype("timedelta64[s]").astype(float)
+    return np.append(gaps, gaps[-1])

@@ -1,0 +1,363 @@
+"""Ingest products and plans as N-Triples, one text per named graph (DESIGN.md IRIs)."""
+
+import hashlib
+from dataclasses import dataclass
+from datetime import datetime
+from urllib.parse import quote
+
+import numpy as np
+
+from app.ingest.products import IngestProducts
+from app.kg.namespace import BASE_IRI, GEO, PROV, SOSA, WAITR, graph_iri, iri
+from app.kg.terms import (
+    RDF_TYPE,
+    boolean,
+    date_time,
+    double,
+    integer,
+    safe_iri,
+    string,
+    u,
+    wkt,
+)
+from app.kg.terms import stamp as frame_stamp
+
+RDFS_LABEL = "<http://www.w3.org/2000/01/rdf-schema#label>"
+DCAT_DATASET = "<http://www.w3.org/ns/dcat#Dataset>"
+TIME_INTERVAL = "<http://www.w3.org/2006/time#ProperInterval>"
+SENSOR = iri("sensor", "hycom")
+SOFTWARE = iri("software", "waitr-kg")
+
+
+def _p(term) -> str:
+    """A vocabulary term in N-Triples form."""
+    return f"<{term}>"
+
+
+A = RDF_TYPE
+W = {name: _p(getattr(WAITR, name)) for name in WAITR.__annotations__}
+
+
+@dataclass
+class IngestRunInfo:
+    """What the provenance record of one ingest run says."""
+
+    run_id: str
+    source: str
+    started: datetime
+    ended: datetime
+
+
+def node_local(kind: str, row: int, col: int) -> str:
+    """The local part of a node IRI: waypoint/r12c34 or bridge/r12c34."""
+    return f"{kind}/r{row}c{col}"
+
+
+def node_iri(dataset: str, kind: str, row: int, col: int, base: str = BASE_IRI) -> str:
+    """The IRI of a waypoint or bridge node of a data set."""
+    return iri(kind, dataset, f"r{row}c{col}", base=base)
+
+
+def frame_iri(dataset: str, stamp: str, base: str = BASE_IRI) -> str:
+    """The IRI of a time frame."""
+    return iri("frame", dataset, stamp, base=base)
+
+
+def dataset_graph_names(dataset: str, stamps: list[str], base: str = BASE_IRI) -> list[str]:
+    """Every graph an ingest of this data set writes (besides the shared prov graph)."""
+    names = [graph_iri("static", dataset, base=base), graph_iri("temporal", dataset, base=base)]
+    return names + [graph_iri("frame", dataset, s, base=base) for s in stamps]
+
+
+def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[str, list[str]]:
+    """Every data-set graph of DESIGN.md as N-Triples lines, keyed by graph IRI."""
+    ds = products.dataset
+    stamps = [frame_stamp(t) for t in products.data.times]
+    node_iris = [
+        node_iri(ds, kind, r, c, base)
+        for kind, r, c in zip(
+            products.nodes.kind, products.nodes.rows, products.nodes.cols, strict=True
+        )
+    ]
+    graphs = {graph_iri("static", ds, base=base): _static_lines(products, node_iris, base)}
+    for s, stamp in enumerate(stamps):
+        graphs[graph_iri("frame", ds, stamp, base=base)] = _frame_lines(
+            products, s, stamp, node_iris, base
+        )
+    graphs[graph_iri("temporal", ds, base=base)] = _temporal_lines(products, stamps, base)
+    return graphs
+
+
+def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> list[str]:
+    """The data set, its waypoints and bridge nodes."""
+    ds = products.dataset
+    opts = products.options
+    d = u(iri("dataset", ds, base=base))
+    lines = [
+        f"{d} {A} {W['Dataset']} .",
+        f"{d} {A} {DCAT_DATASET} .",
+        f"{d} {RDFS_LABEL} {string(ds)} .",
+        f"{d} {W['eventVariable']} {string(products.event_variable)} .",
+        f"{d} {W['hazardSpeedThreshold']} {double(opts.hazard_speed_mps)} .",
+        f"{d} {W['observationRadiusKm']} {double(opts.radius_km)} .",
+        f"{d} {W['sourceFile']} {string(products.data.source)} .",
+        f"{u(SENSOR)} {A} {W['HycomModel']} .",
+        f"{u(SENSOR)} {RDFS_LABEL} {string('HYCOM ocean model output')} .",
+    ]
+    if products.events.theta is not None:
+        lines.append(f"{d} {W['eventThreshold']} {double(products.events.theta)} .")
+    nodes = products.nodes
+    for i, node in enumerate(node_iris):
+        n = u(node)
+        kind = nodes.kind[i]
+        lines += [
+            f"{n} {A} {W['Waypoint' if kind == 'waypoint' else 'BridgeNode']} .",
+            f"{n} {W['dataset']} {d} .",
+            f"{n} {W['lat']} {double(round(float(nodes.lat[i]), 6))} .",
+            f"{n} {W['lon']} {double(round(float(nodes.lon[i]), 6))} .",
+            f"{n} {W['gridRow']} {integer(nodes.rows[i])} .",
+            f"{n} {W['gridCol']} {integer(nodes.cols[i])} .",
+            f"{n} {_p(GEO.hasGeometry)} <{node}/geom> .",
+            f"<{node}/geom> {A} {_p(GEO.Geometry)} .",
+            f"<{node}/geom> {_p(GEO.asWKT)} "
+            f"{wkt(f'POINT({nodes.lon[i]:.6f} {nodes.lat[i]:.6f})')} .",
+        ]
+    for pick, node in zip(nodes.picks, node_iris, strict=False):
+        n = u(node)
+        lines += [
+            f"{n} {RDFS_LABEL} {string(f'Waypoint {pick.rank} of {ds}')} .",
+            f"{n} {W['rank']} {integer(pick.rank)} .",
+            f"{n} {W['prScore']} {double(pick.pr_score)} .",
+            f"{n} {W['wprScore']} {double(pick.wpr_score)} .",
+            f"{n} {W['coveredEvents']} {integer(pick.covered_events)} .",
+        ]
+    return lines
+
+
+def _frame_lines(
+    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str
+) -> list[str]:
+    """One time step: the frame, node states, POIs, hazards and traversal edges."""
+    ds = products.dataset
+    data = products.data
+    f = u(frame_iri(ds, stamp, base))
+    start = data.times[s]
+    end = start + np.timedelta64(int(products.durations_s[s]), "s")
+    lines = [
+        f"{f} {A} {W['TimeFrame']} .",
+        f"{f} {A} {TIME_INTERVAL} .",
+        f"{f} {W['dataset']} {u(iri('dataset', ds, base=base))} .",
+        f"{f} {W['frameIndex']} {integer(s)} .",
+        f"{f} {W['startTime']} {date_time(start)} .",
+        f"{f} {W['endTime']} {date_time(end)} .",
+        f"{f} {W['durationS']} {double(products.durations_s[s])} .",
+        f"{f} {W['frameGraph']} <{graph_iri('frame', ds, stamp, base=base)}> .",
+    ]
+    nodes = products.nodes
+    density = products.node_density[s]
+    hazard = products.node_hazard[s]
+    state_prefix = iri("state", ds, stamp, base=base)
+    sensor = u(SENSOR)
+    for i, node in enumerate(node_iris):
+        # Bridge nodes get a state only when it says something (a hazard over them).
+        if nodes.kind[i] == "bridge" and hazard[i] <= 0:
+            continue
+        st = f"<{state_prefix}/{node_local(nodes.kind[i], nodes.rows[i], nodes.cols[i])}>"
+        lines += [
+            f"{st} {A} {W['NodeState']} .",
+            f"{st} {W['stateOf']} {u(node)} .",
+            f"{st} {W['inFrame']} {f} .",
+            f"{st} {W['eventDensity']} {integer(density[i])} .",
+            f"{st} {W['hazardSeverity']} {double(hazard[i])} .",
+            f"{st} {W['active']} {boolean(density[i] > 0)} .",
+            f"{st} {_p(SOSA.madeBySensor)} {sensor} .",
+        ]
+    events = products.events.steps[s]
+    poi_prefix = iri("poi", ds, stamp, base=base)
+    for r, c, value in zip(events.rows, events.cols, events.values, strict=True):
+        p = f"<{poi_prefix}/r{r}c{c}>"
+        lines += [
+            f"{p} {A} {W['PointOfInterest']} .",
+            f"{p} {W['inFrame']} {f} .",
+            f"{p} {W['lat']} {double(round(float(data.lat[r]), 6))} .",
+            f"{p} {W['lon']} {double(round(float(data.lon[c]), 6))} .",
+            f"{p} {W['eventValue']} {double(value)} .",
+        ]
+    hazard_prefix = iri("hazard", ds, stamp, base=base)
+    for n, hz in enumerate(products.hazards[s]):
+        h = f"{hazard_prefix}/{n}"
+        lines += [
+            f"<{h}> {A} {W['StrongCurrentHazard']} .",
+            f"<{h}> {W['inFrame']} {f} .",
+            f"<{h}> {W['lat']} {double(round(hz.lat, 6))} .",
+            f"<{h}> {W['lon']} {double(round(hz.lon, 6))} .",
+            f"<{h}> {W['severity']} {double(hz.severity)} .",
+            f"<{h}> {W['maxSpeedMps']} {double(hz.max_speed_mps)} .",
+            f"<{h}> {W['cellCount']} {integer(hz.cell_count)} .",
+            f"<{h}> {_p(GEO.hasGeometry)} <{h}/geom> .",
+            f"<{h}/geom> {A} {_p(GEO.Geometry)} .",
+            f"<{h}/geom> {_p(GEO.asWKT)} {wkt(hz.wkt)} .",
+        ]
+    lines += _edge_lines(products, s, stamp, node_iris, base)
+    return lines
+
+
+def _edge_lines(
+    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str
+) -> list[str]:
+    """Traversal edges of one step, each with its truthy adjacentTo triple."""
+    seg = products.segments
+    nodes = products.nodes
+    opts = products.options
+    edge_prefix = iri("edge", products.dataset, stamp, base=base)
+    locals_ = [
+        node_local(k, r, c) for k, r, c in zip(nodes.kind, nodes.rows, nodes.cols, strict=True)
+    ]
+    lines = []
+    for e in range(seg.a.size):
+        a, b = int(seg.a[e]), int(seg.b[e])
+        dist = float(seg.distance_km[e])
+        along = float(seg.current_along_mps[s, e])
+        exposure = float(seg.hazard_exposure[s, e])
+        edge = f"<{edge_prefix}/{locals_[a].replace('/', '-')}--{locals_[b].replace('/', '-')}>"
+        lines += [
+            f"{edge} {A} {W['TraversalEdge']} .",
+            f"{edge} {W['source']} {u(node_iris[a])} .",
+            f"{edge} {W['target']} {u(node_iris[b])} .",
+            f"{edge} {W['distanceKm']} {double(round(dist, 4))} .",
+            f"{edge} {W['hazardExposure']} {double(round(exposure, 6))} .",
+            f"{edge} {W['currentAlongMps']} {double(round(along, 4))} .",
+            f"{edge} {W['weight']} {double(round(dist + opts.mu * exposure, 4))} .",
+            f"{u(node_iris[a])} {W['adjacentTo']} {u(node_iris[b])} .",
+        ]
+        ground = opts.nominal_speed_mps + along
+        if ground > 0:
+            lines.append(f"{edge} {W['travelTimeS']} {double(round(dist * 1000 / ground, 1))} .")
+    return lines
+
+
+def _temporal_lines(products: IngestProducts, stamps: list[str], base: str) -> list[str]:
+    """TED temporal edges between consecutive states of each waypoint."""
+    ds = products.dataset
+    nodes = products.nodes
+    lines = []
+    for s in range(len(stamps) - 1):
+        for i in range(len(nodes.picks)):
+            local = node_local("waypoint", nodes.rows[i], nodes.cols[i])
+            t = u(iri("temporal", ds, stamps[s], local, base=base))
+            lines += [
+                f"{t} {A} {W['TemporalEdge']} .",
+                f"{t} {W['source']} {u(iri('state', ds, stamps[s], local, base=base))} .",
+                f"{t} {W['target']} {u(iri('state', ds, stamps[s + 1], local, base=base))} .",
+                f"{t} {W['densityChange']} {integer(products.density_change[s, i])} .",
+                f"{t} {W['dynamicallySignificant']} {boolean(products.significant[s, i])} .",
+            ]
+    return lines
+
+
+def ingest_run_lines(
+    products: IngestProducts,
+    run: IngestRunInfo,
+    graph_names: list[str],
+    counts: dict[str, int],
+    base: str = BASE_IRI,
+) -> list[str]:
+    """The PROV-O record of one ingest run (for the shared prov graph)."""
+    r = u(iri("ingest", run.run_id, base=base))
+    source_hash = hashlib.sha256(run.source.encode()).hexdigest()[:16]
+    src = u(iri("source", source_hash, base=base))
+    software = u(SOFTWARE)
+    lines = [
+        f"{r} {A} {W['IngestRun']} .",
+        f"{r} {A} {_p(PROV.Activity)} .",
+        f"{r} {_p(PROV.startedAtTime)} {date_time(run.started)} .",
+        f"{r} {_p(PROV.endedAtTime)} {date_time(run.ended)} .",
+        f"{r} {_p(PROV.used)} {src} .",
+        f"{r} {_p(PROV.wasAssociatedWith)} {software} .",
+        f"{r} {W['dataset']} {u(iri('dataset', products.dataset, base=base))} .",
+        f"{src} {A} {_p(PROV.Entity)} .",
+        f"{src} {W['sourceFile']} {string(run.source)} .",
+        f"{software} {A} {_p(PROV.SoftwareAgent)} .",
+        f"{software} {RDFS_LABEL} {string('WAITR-KG')} .",
+    ]
+    for name, key in (
+        ("frameCount", "frames"),
+        ("eventCount", "events"),
+        ("hazardCount", "hazards"),
+        ("waypointCount", "waypoints"),
+        ("quadCount", "quads"),
+    ):
+        lines.append(f"{r} {W[name]} {integer(counts[key])} .")
+    for g in graph_names:
+        lines += [f"{r} {_p(PROV.generated)} <{g}> .", f"<{g}> {A} {_p(PROV.Entity)} ."]
+    return lines
+
+
+def agent_iri(agent_id: str, base: str = BASE_IRI) -> str:
+    """The IRI of an AUV; its id is percent-encoded, so any id gives a valid IRI."""
+    return iri("agent", quote(agent_id, safe=""), base=base)
+
+
+def plan_lines(plan: dict, base: str = BASE_IRI) -> list[str]:
+    """A plan (as the API returns it), its steps and reservations, for its plan graph."""
+    p = u(iri("plan", plan["id"], base=base))
+    dataset = plan["dataset"]
+    lines = [
+        f"{p} {A} {W['Plan']} .",
+        f"{p} {A} {_p(PROV.Entity)} .",
+        f"{p} {W['planner']} {string(plan['planner'])} .",
+        f"{p} {W['kgVersion']} {string(plan['kg_version'])} .",
+        f"{p} {_p(PROV.generatedAtTime)} {date_time(_parse(plan['created_at']))} .",
+        f"{p} {W['dataset']} {u(iri('dataset', dataset, base=base))} .",
+        f"{p} {W['score']} {double(sum(a['score'] for a in plan['agents']))} .",
+    ]
+    for agent in plan["agents"]:
+        agent_node = safe_iri(agent_iri(agent["agent_id"], base))
+        lines += agent_lines(
+            agent["agent_id"], agent["speed_mps"], agent["observation_radius_km"], base
+        )
+        for k, step in enumerate(agent["steps"]):
+            st = u(
+                f"{iri('plan', plan['id'], base=base)}/step/{quote(agent['agent_id'], safe='')}/{k}"
+            )
+            frame = frame_iri(dataset, frame_stamp(_parse(step["time"])), base)
+            lines += [
+                f"{p} {W['hasStep']} {st} .",
+                f"{st} {A} {W['PlanStep']} .",
+                f"{st} {W['forAgent']} {agent_node} .",
+                f"{st} {W['stepIndex']} {integer(k)} .",
+                f"{st} {W['inFrame']} {u(frame)} .",
+                f"{st} {W['atNode']} {safe_iri(step['waypoint'])} .",
+                f"{st} {W['expectedEvents']} {double(step['expected_events'])} .",
+                f"{st} {W['hazardExposure']} {double(step['hazard_exposure'])} .",
+            ]
+    for r in plan["reservations"]:
+        res = u(iri("reservation", r["id"], base=base))
+        lines += [
+            f"{res} {A} {W['Reservation']} .",
+            f"{res} {W['forPlan']} {p} .",
+            f"{res} {W['reservedBy']} {safe_iri(agent_iri(r['agent_id'], base))} .",
+            f"{res} {W['holdsNode']} {safe_iri(r['waypoint'])} .",
+            f"{res} {W['intervalStart']} {date_time(_parse(r['start']))} .",
+            f"{res} {W['intervalEnd']} {date_time(_parse(r['end']))} .",
+            f"{res} {W['status']} {string(r['status'])} .",
+        ]
+    return lines
+
+
+def agent_lines(agent_id: str, speed_mps: float, radius_km: float, base: str = BASE_IRI):
+    """An AUV for the static graph."""
+    a = safe_iri(agent_iri(agent_id, base))
+    return [
+        f"{a} {A} {W['AUV']} .",
+        f"{a} {RDFS_LABEL} {string(agent_id)} .",
+        f"{a} {W['speedMps']} {double(speed_mps)} .",
+        f"{a} {W['observationRadiusKm']} {double(radius_km)} .",
+    ]
+
+
+def _parse(value: str | datetime) -> datetime:
+    """An ISO 8601 time (Z allowed) as an aware datetime."""
+    if isinstance(value, datetime):
+        return value
+    return datetime.fromisoformat(value.replace("Z", "+00:00"))

@@ -1,0 +1,191 @@
+"""Pathlets: one SPARQL query per agent's region, into networkx graphs and planner data."""
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from datetime import datetime
+
+import networkx as nx
+import numpy as np
+
+from app.errors import NoDataError, NotFoundError
+from app.kg import queries
+from app.kg.namespace import graph_iri, iri
+from app.kg.store import EmbeddedStore
+from app.kg.terms import check_name
+from app.planner.models import Frame, Node
+
+KM_PER_DEG_LAT = 111.2
+
+
+@dataclass(frozen=True)
+class FrameInfo:
+    """A time frame of a data set as the graph describes it."""
+
+    index: int
+    iri: str
+    graph: str
+    start: datetime
+    end: datetime
+    duration_s: float
+
+
+@dataclass
+class Pathlet:
+    """A bounded subgraph of the knowledge graph over a run of frames."""
+
+    nodes: dict[str, tuple[float, float, str]]  # IRI -> (lat, lon, kind)
+    edges: dict[str, list[tuple[str, str, float, float, float]]]  # frame graph -> edges
+    hazards: dict[str, dict[str, float]]  # frame graph -> node IRI -> severity
+    events: dict[str, list[tuple[float, float]]]  # frame graph -> (lat, lon) of events
+
+
+@dataclass
+class PathletCache:
+    """Planner inputs and shortest-travel-time tables, valid while the graph version holds."""
+
+    size: int = 32
+    _items: OrderedDict = field(default_factory=OrderedDict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def get(self, key):
+        """The cached value for key, or None."""
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+            return None
+
+    def put(self, key, value) -> None:
+        """Remember value for key, forgetting the least recently used beyond size."""
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+
+def list_datasets(store: EmbeddedStore) -> list[dict]:
+    """Every data set in the graph with its frame count and time span."""
+    return store.select(queries.DATASETS)
+
+
+def resolve_dataset(store: EmbeddedStore, name: str | None) -> str:
+    """The named data set, or the most recently started one when no name is given."""
+    datasets = list_datasets(store)
+    if not datasets:
+        raise NoDataError("no data set has been ingested yet: run `waitr ingest SOURCE` first")
+    if name is None:
+        return max(datasets, key=lambda d: (d.get("last", ""), d["label"]))["label"]
+    check_name(name)
+    if name not in {d["label"] for d in datasets}:
+        known = ", ".join(sorted(d["label"] for d in datasets))
+        raise NotFoundError(f"no data set named {name!r}; known: {known}")
+    return name
+
+
+def list_frames(store: EmbeddedStore, dataset: str) -> list[FrameInfo]:
+    """The frames of a data set, in time order."""
+    rows = store.select(queries.frames(iri("dataset", dataset, base=store.base_iri)))
+    return [
+        FrameInfo(
+            index=r["index"],
+            iri=r["frame"],
+            graph=r["graph"],
+            start=datetime.fromisoformat(r["start"].replace("Z", "+00:00")),
+            end=datetime.fromisoformat(r["end"].replace("Z", "+00:00")),
+            duration_s=r["duration"],
+        )
+        for r in rows
+    ]
+
+
+def region_box(lat: float, lon: float, radius_km: float) -> tuple[float, float, float, float]:
+    """(south, west, north, east) of a box reaching radius_km from a point."""
+    dlat = radius_km / KM_PER_DEG_LAT
+    dlon = radius_km / (KM_PER_DEG_LAT * max(math.cos(math.radians(lat)), 0.05))
+    return (
+        max(-90.0, lat - dlat),
+        max(-180.0, lon - dlon),
+        min(90.0, lat + dlat),
+        min(180.0, lon + dlon),
+    )
+
+
+def fetch_pathlet(
+    store: EmbeddedStore,
+    dataset: str,
+    frames: list[FrameInfo],
+    box: tuple[float, float, float, float],
+    margin_km: float,
+) -> Pathlet:
+    """Cut one pathlet out of the graph with a single SPARQL query."""
+    south, west, north, east = box
+    mid = (south + north) / 2
+    dlat = margin_km / KM_PER_DEG_LAT
+    dlon = margin_km / (KM_PER_DEG_LAT * max(math.cos(math.radians(mid)), 0.05))
+    event_box = (south - dlat, west - dlon, north + dlat, east + dlon)
+    static = graph_iri("static", dataset, base=store.base_iri)
+    sparql = queries.pathlet(static, [f.graph for f in frames], box, event_box)
+    pathlet = Pathlet({}, {f.graph: [] for f in frames}, {f.graph: {} for f in frames}, {})
+    for graph in pathlet.edges:
+        pathlet.events[graph] = []
+    for kind, g, a, b, x, y, z in store.select_tuples(sparql):
+        if kind == "edge":
+            pathlet.edges[g].append((a, b, x, y, z))
+        elif kind == "event":
+            pathlet.events[g].append((y, z))
+        elif kind == "hazard":
+            pathlet.hazards[g][a] = x
+        else:
+            pathlet.nodes[a] = (y, z, "waypoint" if b.endswith("#Waypoint") else "bridge")
+    return pathlet
+
+
+def merge_pathlets(pathlets: list[Pathlet]) -> Pathlet:
+    """The union of several pathlets (agents' regions overlap)."""
+    merged = Pathlet({}, {}, {}, {})
+    for p in pathlets:
+        merged.nodes.update(p.nodes)
+        for g, edges in p.edges.items():
+            merged.edges.setdefault(g, set()).update(edges)
+        for g, hz in p.hazards.items():
+            merged.hazards.setdefault(g, {}).update(hz)
+        for g, ev in p.events.items():
+            merged.events.setdefault(g, set()).update(ev)
+    merged.edges = {g: sorted(e) for g, e in merged.edges.items()}
+    merged.events = {g: sorted(e) for g, e in merged.events.items()}
+    return merged
+
+
+def to_planner_input(pathlet: Pathlet, frames: list[FrameInfo]) -> tuple[list[Node], list[Frame]]:
+    """Planner nodes (waypoints first, then by IRI) and one directed graph per frame."""
+    order = sorted(pathlet.nodes, key=lambda n: (pathlet.nodes[n][2] != "waypoint", n))
+    index = {n: i for i, n in enumerate(order)}
+    nodes = [Node(n, *pathlet.nodes[n][:2], kind=pathlet.nodes[n][2]) for n in order]
+    planner_frames = []
+    for f in frames:
+        graph = nx.DiGraph()
+        graph.add_nodes_from(range(len(nodes)))
+        for a, b, dist, exposure, along in pathlet.edges.get(f.graph, []):
+            if a in index and b in index:
+                attrs = {"distance_km": dist, "hazard_exposure": exposure}
+                graph.add_edge(index[a], index[b], current_along_mps=along, **attrs)
+                graph.add_edge(index[b], index[a], current_along_mps=-along, **attrs)
+        hazard = np.zeros(len(nodes))
+        for n, severity in pathlet.hazards.get(f.graph, {}).items():
+            if n in index:
+                hazard[index[n]] = severity
+        events = np.array(pathlet.events.get(f.graph, []), dtype=float).reshape(-1, 2)
+        planner_frames.append(
+            Frame(
+                index=f.index,
+                time=f.start.strftime("%Y-%m-%dT%H:%M:%SZ"),
+                duration_s=f.duration_s,
+                graph=graph,
+                node_hazard=hazard,
+                events=events,
+            )
+        )
+    return nodes, planner_frames

@@ -1,0 +1,87 @@
+"""SPARQL text of the service's own queries; only validated terms and numbers go in."""
+
+from app.kg.namespace import WAITR
+
+PREFIXES = f"""PREFIX waitr: <{WAITR._NS}>
+PREFIX xsd: <http://www.w3.org/2001/XMLSchema#>
+PREFIX geo: <http://www.opengis.net/ont/geosparql#>
+PREFIX prov: <http://www.w3.org/ns/prov#>
+PREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>
+"""
+
+DATASETS = (
+    PREFIXES
+    + """SELECT ?dataset ?label ?variable ?threshold ?radius ?source
+       (COUNT(DISTINCT ?frame) AS ?frames) (MIN(?start) AS ?first) (MAX(?start) AS ?last)
+WHERE {
+  ?dataset a waitr:Dataset ; rdfs:label ?label ; waitr:eventVariable ?variable ;
+           waitr:observationRadiusKm ?radius ; waitr:sourceFile ?source .
+  OPTIONAL { ?dataset waitr:eventThreshold ?threshold }
+  OPTIONAL { ?frame a waitr:TimeFrame ; waitr:dataset ?dataset ; waitr:startTime ?start }
+}
+GROUP BY ?dataset ?label ?variable ?threshold ?radius ?source
+ORDER BY ?label"""
+)
+
+
+def frames(dataset_iri: str) -> str:
+    """The frames of one data set in time order."""
+    return (
+        PREFIXES
+        + f"""SELECT ?frame ?index ?start ?end ?duration ?graph WHERE {{
+  ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex ?index ;
+         waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
+         waitr:frameGraph ?graph .
+}} ORDER BY ?index"""
+    )
+
+
+def _box(lat: str, lon: str, box: tuple[float, float, float, float]) -> str:
+    """A FILTER clause keeping (lat, lon) inside (south, west, north, east)."""
+    south, west, north, east = (float(x) for x in box)
+    return (
+        f"FILTER({lat} >= {south!r} && {lat} <= {north!r} && "
+        f"{lon} >= {west!r} && {lon} <= {east!r})"
+    )
+
+
+def pathlet(
+    static_graph: str,
+    frame_graphs: list[str],
+    box: tuple[float, float, float, float],
+    event_box: tuple[float, float, float, float],
+) -> str:
+    """One query for a pathlet: its nodes, and per frame its edges, hazards and events.
+
+    Rows are tagged by ?kind; ?g is the frame graph (the static graph for nodes).
+    """
+    graphs = " ".join(f"<{g}>" for g in frame_graphs)
+    return (
+        PREFIXES
+        + f"""SELECT ?kind ?g ?a ?b ?x ?y ?z WHERE {{
+  {{
+    BIND("node" AS ?kind) BIND(<{static_graph}> AS ?g)
+    GRAPH <{static_graph}> {{ ?a a ?b ; waitr:lat ?y ; waitr:lon ?z . }}
+    FILTER(?b IN (waitr:Waypoint, waitr:BridgeNode))
+    {_box("?y", "?z", box)}
+  }} UNION {{
+    BIND("edge" AS ?kind)
+    GRAPH <{static_graph}> {{ ?a waitr:lat ?alat ; waitr:lon ?alon . }}
+    {_box("?alat", "?alon", box)}
+    VALUES ?g {{ {graphs} }}
+    GRAPH ?g {{ ?e waitr:source ?a ; waitr:target ?b ; waitr:distanceKm ?x ;
+               waitr:hazardExposure ?y ; waitr:currentAlongMps ?z . }}
+    GRAPH <{static_graph}> {{ ?b waitr:lat ?blat ; waitr:lon ?blon . }}
+    {_box("?blat", "?blon", box)}
+  }} UNION {{
+    BIND("hazard" AS ?kind)
+    VALUES ?g {{ {graphs} }}
+    GRAPH ?g {{ ?s waitr:stateOf ?a ; waitr:hazardSeverity ?x . FILTER(?x > 0) }}
+  }} UNION {{
+    BIND("event" AS ?kind)
+    VALUES ?g {{ {graphs} }}
+    GRAPH ?g {{ ?a a waitr:PointOfInterest ; waitr:lat ?y ; waitr:lon ?z . }}
+    {_box("?y", "?z", event_box)}
+  }}
+}}"""
+    )

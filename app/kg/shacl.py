@@ -1,0 +1,93 @@
+"""SHACL validation of WAITR graphs against ontology/shapes.ttl, with the ontology mixed in."""
+
+from functools import lru_cache
+from pathlib import Path
+
+import pyoxigraph as ox
+import pyshacl
+from rdflib import Dataset, Graph
+from rdflib.graph import ConjunctiveGraph
+
+import app
+
+ONTOLOGY_DIR = Path(app.__file__).parent.parent / "ontology"
+ONTOLOGY_PATH = ONTOLOGY_DIR / "waitr.ttl"
+SHAPES_PATH = ONTOLOGY_DIR / "shapes.ttl"
+
+
+@lru_cache(maxsize=1)
+def load_ontology() -> Graph:
+    """The WAITR ontology (TBox) as parsed from ontology/waitr.ttl; callers must not modify it."""
+    return Graph().parse(ONTOLOGY_PATH, format="turtle")
+
+
+@lru_cache(maxsize=1)
+def load_shapes() -> Graph:
+    """The SHACL shapes as parsed from ontology/shapes.ttl; callers must not modify it."""
+    return Graph().parse(SHAPES_PATH, format="turtle")
+
+
+@lru_cache(maxsize=1)
+def _ontology_ntriples() -> bytes:
+    """The ontology as N-Triples, ready to load into a scratch store."""
+    return load_ontology().serialize(format="nt", encoding="utf-8")
+
+
+def validate_report(graph: Graph) -> tuple[bool, Graph, str]:
+    """Validate one graph: (conforms, results graph, report text).
+
+    The data and the ontology are copied into one in-memory Oxigraph store (so that
+    sh:targetClass sees subclasses, as pyshacl's ont_graph would do) and no inference runs.
+    pyshacl then evaluates the SPARQL-based constraints on Oxigraph, which is what makes
+    validating a whole ingest affordable: rdflib's engine is 20-30 times slower here.
+    A Dataset is validated as the union of its graphs; validate_each_graph checks its graphs
+    one by one.
+    """
+    if isinstance(graph, ConjunctiveGraph):  # a Dataset is one too
+        graph = union_graph(graph)
+    store = ox.Store()
+    store.bulk_load(graph.serialize(format="nt", encoding="utf-8"), format=ox.RdfFormat.N_TRIPLES)
+    store.bulk_load(_ontology_ntriples(), format=ox.RdfFormat.N_TRIPLES)
+    conforms, results, text = pyshacl.validate(
+        store,
+        shacl_graph=load_shapes(),
+        inference="none",
+        inplace=True,  # the store is our own scratch copy
+        abort_on_first=False,
+        allow_warnings=False,
+        meta_shacl=False,
+        advanced=False,
+    )
+    return bool(conforms), results, str(text)
+
+
+def validate(graph: Graph) -> tuple[bool, str]:
+    """Validate one graph against the WAITR shapes: (conforms, human-readable report)."""
+    conforms, _, text = validate_report(graph)
+    return conforms, text
+
+
+def validate_each_graph(dataset: Dataset) -> dict[str, tuple[bool, str]]:
+    """Validate every non-empty graph of a dataset on its own, keyed by graph IRI."""
+    reports = {}
+    for context in dataset.graphs():
+        if len(context) == 0:
+            continue
+        reports[str(context.identifier)] = validate(copy_graph(context))
+    return reports
+
+
+def union_graph(dataset: ConjunctiveGraph) -> Graph:
+    """All triples of all graphs of a dataset in one plain Graph."""
+    union = Graph()
+    for s, p, o, _ in dataset.quads((None, None, None, None)):
+        union.add((s, p, o))
+    return union
+
+
+def copy_graph(graph: Graph) -> Graph:
+    """The triples of a graph (for instance one graph of a Dataset) as a standalone Graph."""
+    copy = Graph()
+    for triple in graph:
+        copy.add(triple)
+    return copy

@@ -1,0 +1,29 @@
+"""Planners over plain data (app.planner.models): WAITR and the greedy baselines, by name."""
+
+import inspect
+from collections.abc import Callable
+
+from app.errors import InvalidRequestError
+from app.planner.greedy import plan_greedy, plan_greedy_reachable
+from app.planner.models import PlanResult, Problem
+from app.planner.waitr import plan_waitr
+
+PLANNERS: dict[str, Callable[..., PlanResult]] = {
+    "waitr": plan_waitr,
+    "greedy": plan_greedy,
+    "greedy-reachable": plan_greedy_reachable,
+    # "oracle" (the MILP optimum, app/planner/oracle.py) is registered here once it exists.
+}
+
+
+def run_planner(problem: Problem, name: str, **options: object) -> PlanResult:
+    """Run the planner registered under name with its keyword options."""
+    planner = PLANNERS.get(name) if isinstance(name, str) else None
+    if planner is None:
+        known = ", ".join(sorted(PLANNERS))
+        raise InvalidRequestError(f"unknown planner {name!r}; known: {known}")
+    try:
+        inspect.signature(planner).bind(problem, **options)
+    except TypeError as exc:
+        raise InvalidRequestError(f"planner {name!r}: {exc}") from None
+    return planner(problem, **options)

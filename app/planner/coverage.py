@@ -1,0 +1,93 @@
+"""Which events each node covers in each frame, and what each event is still worth."""
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from app.planner.geo import chord, coverage_matrix, unit_vectors
+from app.planner.models import Problem
+from app.planner.predictors import predict
+
+
+class Coverage:
+    """Events of frames k = 0..T with a value each; claiming an event sets its value to 0.
+
+    fork() copies the values but shares the (immutable) coverage matrices, so planners can try
+    claims per agent without recomputing the geometry.
+    """
+
+    def __init__(self, node_xyz: np.ndarray, events: list[np.ndarray], values: list[np.ndarray]):
+        self.node_xyz = node_xyz
+        self.event_xyz = [unit_vectors(e) for e in events]
+        self.value = [np.asarray(v, dtype=float).copy() for v in values]
+        self._matrices: dict[tuple[int, float], sp.csr_matrix] = {}
+        self._trees: dict[int, cKDTree] = {}
+
+    def fork(self) -> "Coverage":
+        """A copy with its own values and the same shared geometry."""
+        other = Coverage.__new__(Coverage)
+        other.node_xyz = self.node_xyz
+        other.event_xyz = self.event_xyz
+        other.value = [v.copy() for v in self.value]
+        other._matrices = self._matrices
+        other._trees = self._trees
+        return other
+
+    def matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
+        """(n_nodes, n_events) 0/1 matrix of the events of frame k within radius_km of each node."""
+        key = (k, float(radius_km))
+        if key not in self._matrices:
+            self._matrices[key] = coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
+        return self._matrices[key]
+
+    def covered(self, k: int, node: int, radius_km: float) -> np.ndarray:
+        """Indices of the events of frame k within radius_km of node."""
+        m = self.matrix(k, radius_km)
+        return m.indices[m.indptr[node] : m.indptr[node + 1]]
+
+    def node_values(self, k: int, radius_km: float) -> np.ndarray:
+        """Per node, the summed value of the events of frame k within radius_km."""
+        return self.matrix(k, radius_km) @ self.value[k]
+
+    def value_at(self, k: int, node: int, radius_km: float) -> float:
+        """Summed value of the events of frame k within radius_km of node."""
+        return float(self.value[k][self.covered(k, node, radius_km)].sum())
+
+    def claim_node(self, k: int, node: int, radius_km: float) -> None:
+        """Make the events of frame k within radius_km of node worth nothing."""
+        self.value[k][self.covered(k, node, radius_km)] = 0.0
+
+    def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:
+        """Make the events of frame k within radius_km of a (lat, lon) point worth nothing."""
+        if not len(self.event_xyz[k]):
+            return
+        if k not in self._trees:
+            self._trees[k] = cKDTree(self.event_xyz[k])
+        hits = self._trees[k].query_ball_point(unit_vectors(np.array(latlon))[0], chord(radius_km))
+        self.value[k][np.asarray(hits, dtype=np.int64)] = 0.0
+
+
+def node_xyz(problem: Problem) -> np.ndarray:
+    """Unit vectors of the problem's nodes, in index order."""
+    return unit_vectors(np.array([(n.lat, n.lon) for n in problem.nodes], dtype=float))
+
+
+def belief_coverage(problem: Problem) -> Coverage:
+    """The predictor's believed events, worth their confidence unless another plan claims them."""
+    beliefs = predict(problem)
+    cov = Coverage(node_xyz(problem), [b.events for b in beliefs], [b.confidence for b in beliefs])
+    horizon = len(problem.frames)
+    for k, lat, lon, radius_km in problem.claims:
+        if 0 <= k < horizon:
+            cov.claim_point(k, (lat, lon), radius_km)
+    for k, indices in problem.claimed.items():
+        # Indices name frame k's true events, so they only apply to a belief that is exactly those.
+        if 0 <= k < horizon and beliefs[k].is_truth and indices:
+            cov.value[k][np.fromiter(indices, dtype=np.int64)] = 0.0
+    return cov
+
+
+def truth_coverage(problem: Problem) -> Coverage:
+    """The true events of every frame, each worth 1, ignoring other plans' claims."""
+    events = [np.asarray(f.events, dtype=float).reshape(-1, 2) for f in problem.frames]
+    return Coverage(node_xyz(problem), events, [np.ones(len(e)) for e in events])

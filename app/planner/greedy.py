@@ -1,0 +1,87 @@
+"""The greedy baselines: the paper's (waypoints in range) and greedy-reachable (nodes in reach)."""
+
+from collections.abc import Callable
+
+import numpy as np
+
+from app.errors import NoFeasiblePlanError
+from app.planner.checks import blocked_masks, validate_problem
+from app.planner.coverage import belief_coverage, truth_coverage
+from app.planner.geo import great_circle_km
+from app.planner.models import PlanResult, Problem
+from app.planner.movement import ReachTable, farthest_toward, horizon_tables
+from app.planner.objective import sequential_plans
+
+# A rule gets (table, current node, reward rho per node, km from the current node per node,
+# the agent's radius, the waypoint mask) and returns the positions for k+1, best first.
+Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, float, np.ndarray], list[int]]
+
+
+def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
+    # Highest reward first, ties to the nearest, then to the lowest index.
+    return nodes[np.lexsort((nodes, km[nodes], -rho[nodes]))]
+
+
+def waypoint_rule(
+    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
+) -> list[int]:
+    """Toward the rewarding waypoints within observation range, best first (the paper's rule)."""
+    targets = _ranked(np.flatnonzero(wp & (km <= radius) & (rho > 0)), rho, km)
+    steps = (farthest_toward(table, i, int(t)) for t in targets)
+    # A waypoint with no path at all cannot be moved toward: the next one is tried.
+    return [s for s in steps if s is not None]
+
+
+def reachable_rule(
+    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
+) -> list[int]:
+    """The rewarding nodes of any kind reachable within this frame, best first."""
+    reach = table.reachable(i)
+    return [int(j) for j in _ranked(reach[rho[reach] > 0], rho, km)]
+
+
+def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
+    validate_problem(problem)
+    truth = truth_coverage(problem)
+    belief = belief_coverage(problem)  # only to score the paths, like WAITR's (fails fast too)
+    waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
+    blocked = blocked_masks(problem)
+    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in problem.agents}
+    paths = [[int(a.start)] for a in problem.agents]
+    for k in range(len(problem.frames) - 1):
+        taken = blocked[k + 1].copy()
+        for a, agent in enumerate(problem.agents):
+            table = tables[agent.speed_mps][k]
+            i = paths[a][-1]
+            radius = agent.observation_radius_km
+            rho = truth.node_values(k, radius)
+            km = great_circle_km(truth.node_xyz, truth.node_xyz[i])
+            reach = table.reachable(i)
+            # Fallbacks when a position is taken: the next candidate, staying, then the free
+            # reachable node nearest to the current one.
+            options = rule(table, i, rho, km, radius, waypoint) + [i]
+            options += [int(j) for j in reach[np.lexsort((reach, km[reach]))]]
+            pick = next((j for j in options if not taken[j]), None)
+            if pick is None:
+                raise NoFeasiblePlanError(
+                    f"agent {agent.id}: every node reachable at frame {k + 1} is taken"
+                )
+            taken[pick] = True
+            paths[a].append(pick)
+    order = list(range(len(problem.agents)))
+    plans = sequential_plans(problem, order, dict(enumerate(paths)), belief, tables)
+    # What greedy "expects" is the plain true reward where it stands, not the belief.
+    for plan, agent in zip(plans, problem.agents, strict=True):
+        r = agent.observation_radius_km
+        plan.expected_events = [truth.value_at(k, n, r) for k, n in enumerate(plan.nodes)]
+    return PlanResult(name, plans)
+
+
+def plan_greedy(problem: Problem) -> PlanResult:
+    """The paper's greedy baseline: toward the best rewarding waypoint in range, else stay."""
+    return _plan(problem, "greedy", waypoint_rule)
+
+
+def plan_greedy_reachable(problem: Problem) -> PlanResult:
+    """The stronger greedy: to the best rewarding node reachable in this frame, else stay."""
+    return _plan(problem, "greedy-reachable", reachable_rule)

@@ -1,0 +1,92 @@
+"""Plain data the planners take and return: no I/O, no store, no HTTP."""
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Node:
+    """A vertex of the movement graph: a waypoint or a bridge node, fixed for the data set."""
+
+    id: str
+    lat: float
+    lon: float
+    kind: str = "waypoint"  # "waypoint" or "bridge"
+
+
+@dataclass
+class Frame:
+    """One time frame of the horizon: its movement graph, hazards and true events.
+
+    graph is directed, keyed by node index; each edge a -> b carries distance_km,
+    hazard_exposure (severity x km) and current_along_mps (mean current along a -> b; the
+    edge b -> a carries its negative). Travel time for speed v is distance / (v + current),
+    and an edge with v + current <= 0 cannot be traversed.
+    """
+
+    index: int
+    time: str  # ISO 8601 UTC of the frame's stamp
+    duration_s: float  # time until the next frame: how long an agent has to move on
+    graph: nx.DiGraph
+    node_hazard: np.ndarray  # hazard severity in [0, 1] at each node, shape (n_nodes,)
+    events: np.ndarray  # true events of the frame as (lat, lon) rows, shape (n_events, 2)
+
+
+@dataclass(frozen=True)
+class Agent:
+    """An AUV to plan for, already placed on a start node."""
+
+    id: str
+    start: int  # node index
+    speed_mps: float
+    observation_radius_km: float = 55.6
+
+
+@dataclass
+class Problem:
+    """A planning problem over frames k = 0..T (T = len(frames) - 1).
+
+    blocked holds (k, node) pairs that other plans reserve; claimed[k] holds indices of frame
+    k's events that other plans already cover, so they are worth nothing here. claims holds
+    (k, lat, lon, radius_km) positions other plans hold: the events of frame k within radius_km
+    of one are claimed too (this works for any predictor's believed events, not only frame k's).
+    """
+
+    nodes: list[Node]
+    frames: list[Frame]
+    agents: list[Agent]
+    blocked: set[tuple[int, int]] = field(default_factory=set)
+    claimed: dict[int, set[int]] = field(default_factory=dict)
+    gamma: float = 0.9
+    lam: float = 0.01  # per km travelled
+    alpha: float = 1.0
+    beta: float = 1.0
+    mu: float = 10.0  # km of weight per unit of hazard exposure
+    predictor: str = "forecast"
+    confidence_decay: float = 0.9
+    # Shortest-travel-time tables by (frame index, speed), filled by the planner; the caller
+    # may keep this dict across requests while the graph version and node set are unchanged.
+    reach_cache: dict = field(default_factory=dict)
+    claims: list[tuple[int, float, float, float]] = field(default_factory=list)
+
+
+@dataclass
+class AgentPlan:
+    """One agent's path: a node index per frame k = 0..T, with what it expects and risks."""
+
+    agent_id: str
+    nodes: list[int]
+    expected_events: list[float]  # the planner's belief per step (confidence-weighted)
+    hazard_exposure: list[float]  # exposure of the move into each step (0.0 at k = 0)
+    distance_km: list[float]  # length of the move into each step (0.0 at k = 0)
+    score: float  # the objective S(p) of ALGORITHMS.md for this path
+
+
+@dataclass
+class PlanResult:
+    """The planner's answer for all agents, in the order they were given."""
+
+    planner: str
+    agents: list[AgentPlan]

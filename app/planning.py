@@ -1,0 +1,329 @@
+"""Plan requests end to end: pathlets from the graph, the planner, reservations, plan records."""
+
+import math
+from datetime import UTC, datetime
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from app import reservations as rsv
+from app.api.schemas import AgentPlanOut, PlanOut, PlanRequest, ReservationOut, StepOut
+from app.config import Settings
+from app.errors import InvalidRequestError, NoDataError
+from app.ingest.geo import haversine_km
+from app.kg.graph import plan_lines
+from app.kg.namespace import graph_iri
+from app.kg.pathlets import (
+    FrameInfo,
+    PathletCache,
+    fetch_pathlet,
+    list_frames,
+    merge_pathlets,
+    region_box,
+    resolve_dataset,
+    to_planner_input,
+)
+from app.kg.store import EmbeddedStore
+from app.planner import run_planner
+from app.planner.models import Agent, Problem
+
+# A pathlet reaches 20% beyond what the agent can travel in the horizon (ALGORITHMS.md).
+PATHLET_SLACK = 1.2
+
+
+class PlanningService:
+    """What POST/GET/DELETE /v1/plans and `waitr plan` do, over one store and one database."""
+
+    def __init__(
+        self, *, store: EmbeddedStore, sessions: sessionmaker[Session], settings: Settings
+    ) -> None:
+        self.store = store
+        self.sessions = sessions
+        self.settings = settings
+        self.cache = PathletCache()
+
+    def create_plan(self, request: PlanRequest, *, now: datetime | None = None) -> PlanOut:
+        """Plan for the request's agents around others' holds, then hold the plan's steps."""
+        now = now or datetime.now(UTC)
+        s = self.settings
+        dataset = resolve_dataset(self.store, request.dataset)
+        frames = list_frames(self.store, dataset)
+        if not frames:
+            raise NoDataError(f"data set {dataset} has no frames")
+        window = _window(frames, request.start, request.horizon or s.horizon, now)
+        version = self.store.version()
+        radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
+        nodes, planner_frames, reach_cache = self._planner_input(dataset, window, request, version)
+        if not nodes:
+            raise InvalidRequestError("no ocean node of the data set lies near the agents")
+        with self.sessions() as session:
+            holds = rsv.active_holds(session=session, start=window[0].start, end=window[-1].end)
+            others = rsv.get_agents(session=session, agent_ids={h.agent_id for h in holds})
+        other_radius = {i: a.observation_radius_km for i, a in others.items()}
+        blocked, claims = _others(holds, other_radius, nodes, window, s.observation_radius_km)
+        agents = _place_agents(request, nodes, blocked, radius, s.bridge_spacing_deg)
+        problem = Problem(
+            nodes=nodes,
+            frames=planner_frames,
+            agents=agents,
+            blocked=blocked,
+            claims=claims,
+            gamma=request.gamma if request.gamma is not None else s.gamma,
+            lam=request.lambda_ if request.lambda_ is not None else s.lambda_,
+            alpha=request.alpha if request.alpha is not None else s.alpha,
+            beta=request.beta if request.beta is not None else s.beta,
+            mu=s.mu,
+            predictor=request.predictor,
+            confidence_decay=s.confidence_decay,
+            reach_cache=reach_cache,
+        )
+        result = run_planner(problem, request.planner)
+        return self._commit(request, dataset, window, version, problem, result, now)
+
+    def _planner_input(self, dataset, window, request, version):
+        """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
+        travel_s = sum(f.duration_s for f in window[:-1])
+        # Room to snap a start position onto a node, and to see events around the edge.
+        margin_km = 2 * self.settings.bridge_spacing_deg * 111.2
+        boxes = []
+        for a in request.agents:
+            reach_km = a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km
+            box = region_box(a.position.lat, a.position.lon, reach_km)
+            boxes.append(tuple(round(x, 2) for x in box))
+        key = (version, dataset, tuple(f.index for f in window), tuple(sorted(set(boxes))))
+        cached = self.cache.get(key)
+        if cached is None:
+            radius = max(
+                a.observation_radius_km or self.settings.observation_radius_km
+                for a in request.agents
+            )
+            pathlets = [
+                fetch_pathlet(self.store, dataset, window, box, radius)
+                for box in sorted(set(boxes))
+            ]
+            nodes, frames = to_planner_input(merge_pathlets(pathlets), window)
+            cached = (nodes, frames, {})
+            self.cache.put(key, cached)
+        return cached
+
+    def _commit(self, request, dataset, window, version, problem, result, now) -> PlanOut:
+        """Record the plan and hold its steps in one transaction; copy it to the graph."""
+        plan_id = rsv.new_id()
+        agents_out, steps, holds = [], [], []
+        by_id = {a.id: a for a in request.agents}
+        for agent_plan in result.agents:
+            steps_out = []
+            for k, node_index in enumerate(agent_plan.nodes):
+                node = problem.nodes[node_index]
+                frame = window[k]
+                step = StepOut(
+                    frame=frame.index,
+                    time=frame.start,
+                    waypoint=node.id,
+                    kind=node.kind,
+                    lat=node.lat,
+                    lon=node.lon,
+                    expected_events=round(agent_plan.expected_events[k], 4),
+                    hazard_exposure=round(agent_plan.hazard_exposure[k], 4),
+                    distance_km=round(agent_plan.distance_km[k], 3),
+                )
+                steps_out.append(step)
+                steps.append(
+                    rsv.StepSpec(
+                        agent_id=agent_plan.agent_id,
+                        step_index=k,
+                        frame_index=frame.index,
+                        frame_time=frame.start,
+                        waypoint=node.id,
+                        lat=node.lat,
+                        lon=node.lon,
+                        expected_events=step.expected_events,
+                        hazard_exposure=step.hazard_exposure,
+                    )
+                )
+                if request.reserve:
+                    holds.append(
+                        rsv.HoldRequest(
+                            agent_id=agent_plan.agent_id,
+                            waypoint=node.id,
+                            start=frame.start,
+                            end=frame.end,
+                        )
+                    )
+            agents_out.append(
+                AgentPlanOut(
+                    agent_id=agent_plan.agent_id,
+                    speed_mps=by_id[agent_plan.agent_id].speed_mps,
+                    observation_radius_km=next(
+                        a.observation_radius_km
+                        for a in problem.agents
+                        if a.id == agent_plan.agent_id
+                    ),
+                    steps=steps_out,
+                    expected_events=round(sum(agent_plan.expected_events), 4),
+                    score=round(agent_plan.score, 6),
+                )
+            )
+        plan = PlanOut(
+            id=plan_id,
+            planner=result.planner,
+            predictor=request.predictor,
+            dataset=dataset,
+            status="active",
+            kg_version=str(version),
+            created_at=now,
+            start=window[0].start,
+            horizon=len(window) - 1,
+            agents=agents_out,
+            reservations=[],
+        )
+        agent_specs = [
+            rsv.AgentSpec(
+                id=a.id,
+                speed_mps=a.speed_mps,
+                observation_radius_km=a.observation_radius_km
+                or self.settings.observation_radius_km,
+            )
+            for a in by_id.values()
+        ]
+        ttl = request.reservation_ttl_s or self.settings.reservation_ttl_s
+        with self.sessions() as session:
+            rsv.hold_plan(
+                session=session,
+                plan=rsv.PlanSpec(
+                    id=plan_id,
+                    planner=result.planner,
+                    dataset=dataset,
+                    kg_version=str(version),
+                    request=request.model_dump(mode="json", by_alias=True),
+                    response=plan.model_dump(mode="json"),
+                ),
+                agents=agent_specs,
+                steps=steps,
+                holds=holds,
+                ttl_s=ttl,
+                now=now,
+            )
+        stored = self.get_plan(plan_id, now=now)
+        self._write_plan_graph(stored)
+        return stored
+
+    def get_plan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
+        """A stored plan with its reservations as they stand now."""
+        now = now or datetime.now(UTC)
+        with self.sessions() as session:
+            row = rsv.get_plan(session=session, plan_id=plan_id)
+            body = dict(row.response)
+            body["status"] = row.status
+            body["reservations"] = [
+                _reservation_out(r, now)
+                for r in rsv.list_reservations(session=session, plan_id=plan_id)
+            ]
+        return PlanOut.model_validate(body)
+
+    def delete_plan(self, plan_id: str) -> None:
+        """Release a plan and its reservations."""
+        with self.sessions() as session:
+            rsv.release_plan(session=session, plan_id=plan_id)
+        self._write_plan_graph(self.get_plan(plan_id))
+
+    def list_reservations(self, *, agent_id=None, waypoint=None, active=None):
+        """Reservations filtered by agent, waypoint and whether they still hold."""
+        now = datetime.now(UTC)
+        with self.sessions() as session:
+            rows = rsv.list_reservations(
+                session=session, agent_id=agent_id, waypoint=waypoint, active=active, now=now
+            )
+            return [_reservation_out(r, now) for r in rows]
+
+    def default_agents(self, count: int, *, dataset: str | None = None) -> list[dict]:
+        """count agents at 1 m/s on the top-ranked waypoints (the paper's set-up)."""
+        name = resolve_dataset(self.store, dataset)
+        rows = self.store.select(
+            "PREFIX waitr: <https://w3id.org/waitr/ont#> "
+            "SELECT ?lat ?lon ?rank WHERE { GRAPH <"
+            + graph_iri("static", name, base=self.store.base_iri)
+            + "> { ?w a waitr:Waypoint ; waitr:rank ?rank ; waitr:lat ?lat ; waitr:lon ?lon } }"
+            " ORDER BY ?rank LIMIT " + str(int(count))
+        )
+        return [
+            {"id": f"auv-{i + 1}", "position": {"lat": r["lat"], "lon": r["lon"]}, "speed_mps": 1.0}
+            for i, r in enumerate(rows)
+        ]
+
+    def _write_plan_graph(self, plan: PlanOut) -> None:
+        """Copy the plan and its reservations to its graph for analysts."""
+        graph = graph_iri("plan", plan.id, base=self.store.base_iri)
+        self.store.replace_graphs(
+            {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
+            bump_version=False,
+        )
+
+
+def _window(
+    frames: list[FrameInfo], start: datetime | None, horizon: int, now: datetime
+) -> list[FrameInfo]:
+    """Frames k = 0..horizon from the start frame (fewer when the data set ends sooner)."""
+    if start is not None:
+        first = next((i for i, f in enumerate(frames) if f.end > start), None)
+        if first is None:
+            last = frames[-1].start.isoformat()
+            raise InvalidRequestError(f"start {start.isoformat()} is after the last frame ({last})")
+    else:
+        # The earliest frame not yet over; an archive wholly in the past plans from its start.
+        first = next((i for i, f in enumerate(frames) if f.end > now), 0)
+    return frames[first : first + horizon + 1]
+
+
+def _others(holds, other_radius, nodes, window, default_radius):
+    """Others' holds as blocked (k, node) pairs and claims (k, lat, lon, radius)."""
+    index = {n.id: i for i, n in enumerate(nodes)}
+    blocked, claims = set(), []
+    for hold in holds:
+        for k, frame in enumerate(window):
+            if hold.start < frame.end and hold.end > frame.start:
+                if hold.waypoint in index:
+                    node = nodes[index[hold.waypoint]]
+                    blocked.add((k, index[hold.waypoint]))
+                    radius = other_radius.get(hold.agent_id) or default_radius
+                    claims.append((k, node.lat, node.lon, radius))
+    return blocked, claims
+
+
+def _place_agents(request, nodes, blocked, radius, spacing_deg) -> list[Agent]:
+    """Each agent on the nearest free node, refusing positions far from every node."""
+    lat = np.array([n.lat for n in nodes])
+    lon = np.array([n.lon for n in nodes])
+    max_km = max(2.0 * spacing_deg * 111.2, 30.0)
+    taken = {node for k, node in blocked if k == 0}
+    agents = []
+    for i, a in enumerate(request.agents):
+        dist = haversine_km(a.position.lat, a.position.lon, lat, lon)
+        free = [int(n) for n in np.argsort(dist, kind="stable") if int(n) not in taken]
+        if not free or dist[free[0]] > max_km:
+            nearest = float(dist.min()) if dist.size else math.inf
+            raise InvalidRequestError(
+                f"agents[{i}].position ({a.position.lat}, {a.position.lon}) is {nearest:.0f} km "
+                f"from the nearest free ocean node (at most {max_km:.0f} km): on land, outside "
+                "the data set, or every node near it is reserved"
+            )
+        taken.add(free[0])
+        agents.append(Agent(a.id, free[0], a.speed_mps, radius[a.id]))
+    return agents
+
+
+def _reservation_out(row, now: datetime) -> ReservationOut:
+    """A reservation row as the API shows it (held past expiry shows as expired)."""
+    status = row.status
+    if status == "held" and row.expires_at <= now:
+        status = "expired"
+    return ReservationOut(
+        id=row.id,
+        plan_id=row.plan_id,
+        agent_id=row.agent_id,
+        waypoint=row.waypoint,
+        start=row.start,
+        end=row.end,
+        status=status,
+        expires_at=row.expires_at,
+    )

@@ -1,0 +1,678 @@
+"""Reservations service: hold a plan's waypoints, release, expire, detect conflicts; ingest jobs.
+
+The rule: no two *held, unexpired* reservations of one waypoint have overlapping intervals
+(half-open, [start, end), so [a, b) and [b, c) do not overlap). Every write here runs in one
+transaction that starts by taking the write lock on SQLite (BEGIN IMMEDIATE), which makes the
+check-then-insert of hold_plan atomic across threads and processes. On PostgreSQL, where
+transactions run concurrently, the exclusion constraint of migration 0001 is the guarantee
+and a violation of it is reported as the same ReservationConflictError.
+
+Write functions commit. A write needs a transaction of its own (on SQLite it must start with
+BEGIN IMMEDIATE), so one that finds the session inside a transaction, normally the read of
+active_holds, commits that transaction first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import ColumnElement, and_, select, update
+from sqlalchemy.exc import DBAPIError, IntegrityError
+from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
+
+from app.db import (
+    JOB_STATUSES,
+    SQLITE_BEGIN_IMMEDIATE,
+    Agent,
+    IngestJob,
+    Plan,
+    PlanStep,
+    Reservation,
+    new_id,
+    utcnow,
+)
+from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
+
+# PostgreSQL SQLSTATEs: exclusion_violation (our constraint) and deadlock_detected (two plans
+# inserting overlapping holds in opposite orders; the loser is retried and then sees a conflict).
+_EXCLUSION_VIOLATION = "23P01"
+_DEADLOCK_DETECTED = "40P01"
+_HOLD_ATTEMPTS = 3
+
+# Keeps IN lists well under every driver's bound-parameter limit.
+_IN_CHUNK = 500
+
+_INTERRUPTED = "interrupted: the process running this job stopped before it finished"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanSpec:
+    """The plan row to store: who planned it, on what, and the API request and response."""
+
+    planner: str
+    dataset: str | None = None
+    kg_version: str | None = None
+    request: dict[str, Any] | None = None
+    response: dict[str, Any] | None = None
+    id: str = field(default_factory=new_id)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentSpec:
+    """An agent as the plan request describes it (upserted into the agent table)."""
+
+    id: str
+    speed_mps: float
+    observation_radius_km: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepSpec:
+    """One planned step of one agent."""
+
+    agent_id: str
+    step_index: int
+    frame_index: int
+    frame_time: datetime
+    waypoint: str
+    lat: float
+    lon: float
+    expected_events: float = 0.0
+    hazard_exposure: float = 0.0
+
+
+@dataclass(frozen=True)
+class HoldRequest:
+    """A reservation to take: agent_id holds waypoint for [start, end).
+
+    id is chosen here rather than by the database so the caller can put the reservation ids
+    into the response body it stores with the plan.
+    """
+
+    agent_id: str
+    waypoint: str
+    start: datetime
+    end: datetime
+    id: str = field(default_factory=new_id)
+
+
+def reservation_to_dict(reservation: Reservation) -> dict[str, Any]:
+    """A reservation as plain JSON-ready data (the shape of ReservationConflictError details)."""
+    return {
+        "reservation_id": reservation.id,
+        "plan_id": reservation.plan_id,
+        "agent_id": reservation.agent_id,
+        "waypoint": reservation.waypoint,
+        "start": _iso(reservation.start),
+        "end": _iso(reservation.end),
+        "status": reservation.status,
+        "expires_at": _iso(reservation.expires_at),
+    }
+
+
+def active_holds(
+    *,
+    session: Session,
+    start: datetime,
+    end: datetime,
+    now: datetime | None = None,
+    waypoints: Iterable[str] | None = None,
+    exclude_plan_id: str | None = None,
+) -> list[Reservation]:
+    """Held, unexpired reservations overlapping [start, end), optionally of some waypoints."""
+    now = _aware(now or utcnow(), "now")
+    query = select(Reservation).where(
+        Reservation.status == "held",
+        Reservation.expires_at > now,
+        Reservation.start < _aware(end, "end"),
+        Reservation.end > _aware(start, "start"),
+    )
+    if exclude_plan_id is not None:
+        query = query.where(Reservation.plan_id != exclude_plan_id)
+    query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
+    if waypoints is None:
+        return list(session.scalars(query))
+    found: list[Reservation] = []
+    for chunk in _chunks(sorted(set(waypoints))):
+        found.extend(session.scalars(query.where(Reservation.waypoint.in_(chunk))))
+    return sorted(found, key=lambda r: (r.start, r.waypoint, r.id))
+
+
+def hold_plan(
+    *,
+    session: Session,
+    plan: PlanSpec,
+    agents: Sequence[AgentSpec],
+    steps: Sequence[StepSpec] = (),
+    holds: Sequence[HoldRequest] = (),
+    ttl_s: int,
+    replaces_plan_id: str | None = None,
+    now: datetime | None = None,
+) -> Plan:
+    """Store a plan with its steps and take its holds in one transaction, or refuse them all."""
+    now = _aware(now or utcnow(), "now")
+    if ttl_s <= 0:
+        raise InvalidRequestError(f"reservation ttl must be positive, got {ttl_s} s")
+    _check_agents(agents, steps, holds)
+    for hold in holds:
+        _aware(hold.start, "hold start")
+        _aware(hold.end, "hold end")
+        if not hold.start < hold.end:
+            raise InvalidRequestError(
+                f"empty hold interval on {hold.waypoint}: start {_iso(hold.start)} "
+                f"is not before end {_iso(hold.end)}"
+            )
+    clashes = _clashes_within(holds)
+    if clashes:
+        a, b = clashes[0]
+        raise ReservationConflictError(
+            f"two holds of this plan overlap on waypoint {a.waypoint}",
+            details=[_hold_to_dict(h, plan.id) for h in _unique_holds(clashes)],
+        )
+    # A fixed order of inserts keeps two concurrent plans from locking the same
+    # waypoints in opposite orders on PostgreSQL.
+    ordered = sorted(holds, key=lambda h: (h.waypoint, h.start, h.end, h.id))
+    for attempt in range(1, _HOLD_ATTEMPTS + 1):
+        try:
+            return _hold_once(
+                session=session,
+                plan=plan,
+                agents=agents,
+                steps=steps,
+                holds=ordered,
+                ttl_s=ttl_s,
+                replaces_plan_id=replaces_plan_id,
+                now=now,
+            )
+        except IntegrityError as exc:
+            session.rollback()
+            if _sqlstate(exc) != _EXCLUSION_VIOLATION:
+                raise
+            # A concurrent plan committed an overlapping hold after our check: the
+            # constraint caught it. Report what holds the waypoints now.
+            conflicts = _conflicting(session=session, holds=ordered, now=now)
+            session.rollback()
+            raise _conflict_error(conflicts) from exc
+        except DBAPIError as exc:
+            session.rollback()
+            if _sqlstate(exc) != _DEADLOCK_DETECTED or attempt == _HOLD_ATTEMPTS:
+                raise
+        except BaseException:
+            session.rollback()
+            raise
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def release_plan(*, session: Session, plan_id: str, now: datetime | None = None) -> Plan:
+    """Mark a plan released and free its held reservations (idempotent)."""
+    _begin_write(session)
+    try:
+        row = session.get(Plan, plan_id)
+        if row is None:
+            raise NotFoundError(f"no plan {plan_id}")
+        _release(row)
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return row
+
+
+def get_plan(*, session: Session, plan_id: str) -> Plan:
+    """The plan with its steps and reservations."""
+    row = session.get(Plan, plan_id)
+    if row is None:
+        raise NotFoundError(f"no plan {plan_id}")
+    return row
+
+
+def get_agents(*, session: Session, agent_ids: Iterable[str]) -> dict[str, Agent]:
+    """The stored agents among agent_ids, by id (unknown ids are left out)."""
+    found: dict[str, Agent] = {}
+    for chunk in _chunks(sorted(set(agent_ids))):
+        found.update((a.id, a) for a in session.scalars(select(Agent).where(Agent.id.in_(chunk))))
+    return found
+
+
+def list_reservations(
+    *,
+    session: Session,
+    agent_id: str | None = None,
+    waypoint: str | None = None,
+    plan_id: str | None = None,
+    active: bool | None = None,
+    now: datetime | None = None,
+    limit: int | None = None,
+) -> list[Reservation]:
+    """Reservations by agent, waypoint, plan; active=True held and unexpired, False the rest."""
+    query = select(Reservation)
+    if agent_id is not None:
+        query = query.where(Reservation.agent_id == agent_id)
+    if waypoint is not None:
+        query = query.where(Reservation.waypoint == waypoint)
+    if plan_id is not None:
+        query = query.where(Reservation.plan_id == plan_id)
+    if active is not None:
+        live = _live(_aware(now or utcnow(), "now"))
+        query = query.where(live if active else ~live)
+    query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
+    if limit is not None:
+        query = query.limit(limit)
+    return list(session.scalars(query))
+
+
+def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
+    """Release one reservation (idempotent: released or expired ones are left as they are)."""
+    _begin_write(session)
+    try:
+        row = session.get(Reservation, reservation_id)
+        if row is None:
+            raise NotFoundError(f"no reservation {reservation_id}")
+        if row.status == "held":
+            row.status = "released"
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return row
+
+
+def expire_reservations(*, session: Session, now: datetime | None = None) -> int:
+    """Mark held reservations past their expiry as expired; return how many."""
+    now = _aware(now or utcnow(), "now")
+    _begin_write(session)
+    try:
+        result = session.execute(
+            update(Reservation)
+            .where(Reservation.status == "held", Reservation.expires_at <= now)
+            .values(status="expired"),
+            execution_options={"synchronize_session": "fetch"},
+        )
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return result.rowcount
+
+
+def create_job(
+    *, session: Session, source: str, dataset: str | None = None, now: datetime | None = None
+) -> IngestJob:
+    """Record a new queued ingest job."""
+    now = _aware(now or utcnow(), "now")
+    _begin_write(session)
+    try:
+        job = IngestJob(
+            id=new_id(),
+            status="queued",
+            progress=0.0,
+            source=source,
+            dataset=dataset,
+            created_at=now,
+            updated_at=now,
+        )
+        session.add(job)
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return job
+
+
+def update_job(
+    *,
+    session: Session,
+    job_id: str,
+    status: str | None = None,
+    progress: float | None = None,
+    dataset: str | None = None,
+    counts: dict[str, Any] | None = None,
+    error: str | None = None,
+    now: datetime | None = None,
+) -> IngestJob:
+    """Update a job's status, progress, counts or error; finished_at is set when it ends."""
+    now = _aware(now or utcnow(), "now")
+    if status is not None and status not in JOB_STATUSES:
+        raise ValueError(f"unknown job status {status!r}; expected one of {JOB_STATUSES}")
+    if progress is not None and not 0.0 <= progress <= 1.0:
+        raise ValueError(f"progress must be within [0, 1], got {progress}")
+    _begin_write(session)
+    try:
+        job = session.get(IngestJob, job_id)
+        if job is None:
+            raise NotFoundError(f"no ingest job {job_id}")
+        if status is not None:
+            job.status = status
+            if status in ("succeeded", "failed"):
+                job.finished_at = now
+            if status == "succeeded" and progress is None:
+                job.progress = 1.0
+        if progress is not None:
+            job.progress = progress
+        if dataset is not None:
+            job.dataset = dataset
+        if counts is not None:
+            job.counts = dict(counts)
+        if error is not None:
+            job.error = error
+        job.updated_at = now
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return job
+
+
+def get_job(*, session: Session, job_id: str) -> IngestJob:
+    """One ingest job."""
+    job = session.get(IngestJob, job_id)
+    if job is None:
+        raise NotFoundError(f"no ingest job {job_id}")
+    return job
+
+
+def mark_interrupted_jobs_failed(
+    *, session: Session, stale_after_s: float | None = None, now: datetime | None = None
+) -> int:
+    """Fail queued or running jobs whose process died; return how many.
+
+    With stale_after_s, only jobs not updated for that long: with several replicas sharing a
+    database, one replica starting must not fail the jobs another is still running.
+    """
+    now = _aware(now or utcnow(), "now")
+    query = update(IngestJob).where(IngestJob.status.in_(("queued", "running")))
+    if stale_after_s is not None:
+        query = query.where(IngestJob.updated_at <= now - timedelta(seconds=stale_after_s))
+    _begin_write(session)
+    try:
+        result = session.execute(
+            query.values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
+            execution_options={"synchronize_session": "fetch"},
+        )
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return result.rowcount
+
+
+def _hold_once(
+    *,
+    session: Session,
+    plan: PlanSpec,
+    agents: Sequence[AgentSpec],
+    steps: Sequence[StepSpec],
+    holds: Sequence[HoldRequest],
+    ttl_s: int,
+    replaces_plan_id: str | None,
+    now: datetime,
+) -> Plan:
+    """One attempt of hold_plan; the caller rolls back on any error."""
+    _begin_write(session)
+    if replaces_plan_id is not None:
+        old = session.get(Plan, replaces_plan_id)
+        if old is None:
+            raise NotFoundError(f"no plan {replaces_plan_id}")
+        # Released before the check, so a re-plan may keep what its old plan held; if
+        # the new plan is refused the rollback restores the old holds.
+        _release(old)
+        session.flush()
+    # Held rows past expiry would still trip the PostgreSQL constraint (it cannot see
+    # time passing); they count as free, so expire them before inserting.
+    stale = [r for r in _candidates(session, holds) if r.expires_at <= now]
+    for row in stale:
+        row.status = "expired"
+    session.flush()
+    conflicts = _conflicting(session=session, holds=holds, now=now)
+    if conflicts:
+        session.rollback()
+        raise _conflict_error(conflicts)
+    _upsert_agents(session, agents, now)
+    row = Plan(
+        id=plan.id,
+        planner=plan.planner,
+        dataset=plan.dataset,
+        kg_version=plan.kg_version,
+        status="active",
+        created_at=now,
+        request=plan.request,
+        response=plan.response,
+    )
+    session.add(row)
+    expires_at = now + timedelta(seconds=ttl_s)
+    row.steps = [
+        PlanStep(
+            agent_id=s.agent_id,
+            step_index=s.step_index,
+            frame_index=s.frame_index,
+            frame_time=_aware(s.frame_time, "frame_time"),
+            waypoint=s.waypoint,
+            lat=s.lat,
+            lon=s.lon,
+            expected_events=s.expected_events,
+            hazard_exposure=s.hazard_exposure,
+        )
+        for s in sorted(steps, key=lambda s: (s.agent_id, s.step_index))
+    ]
+    row.reservations = [
+        Reservation(
+            id=h.id,
+            agent_id=h.agent_id,
+            waypoint=h.waypoint,
+            start=h.start,
+            end=h.end,
+            status="held",
+            expires_at=expires_at,
+            created_at=now,
+        )
+        for h in holds
+    ]
+    session.flush()
+    session.commit()
+    # Present the reservations as a reloaded plan would order them (inserts went by waypoint).
+    set_committed_value(
+        row, "reservations", sorted(row.reservations, key=lambda r: (r.agent_id, r.start))
+    )
+    return row
+
+
+def _begin_write(session: Session) -> None:
+    """Start a write transaction on session (BEGIN IMMEDIATE on SQLite)."""
+    if session.in_transaction():
+        # A transaction already open (normally a read) cannot become an immediate one.
+        session.commit()
+    session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
+
+
+def _release(plan: Plan) -> None:
+    plan.status = "released"
+    for reservation in plan.reservations:
+        if reservation.status == "held":
+            reservation.status = "released"
+
+
+def _upsert_agents(session: Session, agents: Sequence[AgentSpec], now: datetime) -> None:
+    if not agents:
+        return
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    elif dialect == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert
+    else:  # pragma: no cover - only the two supported databases
+        raise RuntimeError(f"unsupported database dialect {dialect}")
+    latest = {a.id: a for a in agents}
+    # Sorted ids: concurrent plans lock agent rows in the same order.
+    stmt = insert(Agent).values(
+        [
+            {
+                "id": a.id,
+                "speed_mps": a.speed_mps,
+                "observation_radius_km": a.observation_radius_km,
+                "created_at": now,
+            }
+            for _, a in sorted(latest.items())
+        ]
+    )
+    stmt = stmt.on_conflict_do_update(
+        index_elements=[Agent.id],
+        set_={
+            "speed_mps": stmt.excluded.speed_mps,
+            "observation_radius_km": stmt.excluded.observation_radius_km,
+        },
+    )
+    session.execute(stmt)
+
+
+def _candidates(session: Session, holds: Sequence[HoldRequest]) -> list[Reservation]:
+    """Held rows (expired or not) that overlap any of holds."""
+    if not holds:
+        return []
+    lo = min(h.start for h in holds)
+    hi = max(h.end for h in holds)
+    by_waypoint: dict[str, list[HoldRequest]] = {}
+    for hold in holds:
+        by_waypoint.setdefault(hold.waypoint, []).append(hold)
+    # One coarse indexed query per chunk of waypoints, then the exact test here: an OR of
+    # one term per hold would exceed SQLite's expression depth on big plans.
+    found: list[Reservation] = []
+    for chunk in _chunks(sorted(by_waypoint)):
+        rows = session.scalars(
+            select(Reservation)
+            .where(
+                Reservation.status == "held",
+                Reservation.waypoint.in_(chunk),
+                Reservation.start < hi,
+                Reservation.end > lo,
+            )
+            .order_by(Reservation.waypoint, Reservation.start, Reservation.id)
+        )
+        found.extend(
+            r
+            for r in rows
+            if any(h.start < r.end and r.start < h.end for h in by_waypoint[r.waypoint])
+        )
+    return found
+
+
+def _conflicting(
+    *, session: Session, holds: Sequence[HoldRequest], now: datetime
+) -> list[Reservation]:
+    return [r for r in _candidates(session, holds) if r.expires_at > now]
+
+
+def _conflict_error(conflicts: Sequence[Reservation]) -> ReservationConflictError:
+    if not conflicts:
+        return ReservationConflictError(
+            "a concurrent plan took an overlapping hold; plan again", details=[]
+        )
+    first = conflicts[0]
+    more = f" (and {len(conflicts) - 1} more)" if len(conflicts) > 1 else ""
+    return ReservationConflictError(
+        f"waypoint {first.waypoint} is held by agent {first.agent_id} of plan {first.plan_id} "
+        f"for [{_iso(first.start)}, {_iso(first.end)}){more}",
+        details=[_conflict_to_dict(r) for r in conflicts],
+    )
+
+
+def _conflict_to_dict(reservation: Reservation) -> dict[str, Any]:
+    return {
+        key: value
+        for key, value in reservation_to_dict(reservation).items()
+        if key in ("reservation_id", "plan_id", "agent_id", "waypoint", "start", "end")
+    }
+
+
+def _hold_to_dict(hold: HoldRequest, plan_id: str) -> dict[str, Any]:
+    return {
+        "reservation_id": hold.id,
+        "plan_id": plan_id,
+        "agent_id": hold.agent_id,
+        "waypoint": hold.waypoint,
+        "start": _iso(hold.start),
+        "end": _iso(hold.end),
+    }
+
+
+def _clashes_within(holds: Sequence[HoldRequest]) -> list[tuple[HoldRequest, HoldRequest]]:
+    """Pairs of holds of one request that overlap on one waypoint."""
+    clashes = []
+    by_waypoint: dict[str, list[HoldRequest]] = {}
+    for hold in holds:
+        by_waypoint.setdefault(hold.waypoint, []).append(hold)
+    for group in by_waypoint.values():
+        group.sort(key=lambda h: (h.start, h.end))
+        # Sweep in start order: each hold is compared with the open ones before it.
+        open_: list[HoldRequest] = []
+        for hold in group:
+            open_ = [o for o in open_ if o.end > hold.start]
+            clashes.extend((o, hold) for o in open_)
+            open_.append(hold)
+    return clashes
+
+
+def _unique_holds(pairs: Sequence[tuple[HoldRequest, HoldRequest]]) -> list[HoldRequest]:
+    seen: dict[str, HoldRequest] = {}
+    for a, b in pairs:
+        seen.setdefault(a.id, a)
+        seen.setdefault(b.id, b)
+    return list(seen.values())
+
+
+def _check_agents(
+    agents: Sequence[AgentSpec], steps: Sequence[StepSpec], holds: Sequence[HoldRequest]
+) -> None:
+    known = {a.id for a in agents}
+    unknown = sorted({x.agent_id for x in (*steps, *holds)} - known)
+    if unknown:
+        raise InvalidRequestError(
+            f"steps or holds name agents not given in agents: {', '.join(unknown)}"
+        )
+
+
+def _live(now: datetime) -> ColumnElement[bool]:
+    return and_(Reservation.status == "held", Reservation.expires_at > now)
+
+
+def _aware(value: datetime, name: str) -> datetime:
+    if value.tzinfo is None or value.utcoffset() is None:
+        raise InvalidRequestError(f"{name} must be a timezone-aware (UTC) datetime: {value!r}")
+    return value
+
+
+def _iso(value: datetime) -> str:
+    return value.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
+
+def _sqlstate(exc: DBAPIError) -> str | None:
+    return getattr(exc.orig, "sqlstate", None)
+
+
+def _chunks(items: Sequence[str]) -> Iterable[Sequence[str]]:
+    for i in range(0, len(items), _IN_CHUNK):
+        yield items[i : i + _IN_CHUNK]
+
+
+__all__ = [
+    "AgentSpec",
+    "HoldRequest",
+    "PlanSpec",
+    "StepSpec",
+    "active_holds",
+    "create_job",
+    "delete_reservation",
+    "expire_reservations",
+    "get_agents",
+    "get_job",
+    "get_plan",
+    "hold_plan",
+    "list_reservations",
+    "mark_interrupted_jobs_failed",
+    "release_plan",
+    "reservation_to_dict",
+    "update_job",
+]

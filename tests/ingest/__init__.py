@@ -1,0 +1,1 @@
+"""Tests of the HYCOM ingest: reader, synthetic data, events, products."""

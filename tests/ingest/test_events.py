@@ -1,0 +1,105 @@
+"""Events, hazards, disc sums and PR/WPR clustering on grids worked out by hand."""
+
+import numpy as np
+import pytest
+
+from app.ingest.clustering import select_waypoints
+from app.ingest.events import EventSet, StepEvents, compute_events, find_hazards, hazard_severity
+from app.ingest.geo import disc_sum, haversine_km
+
+LAT = 20.0 + 0.04 * np.arange(60)
+LON = -90.0 + 0.04 * np.arange(80)
+
+
+def test_disc_sum_matches_brute_force():
+    rng = np.random.default_rng(1)
+    grid = (rng.random((LAT.size, LON.size)) < 0.1).astype(float)
+    sums = disc_sum(grid, LAT, LON, 30.0)
+    lat2, lon2 = np.meshgrid(LAT, LON, indexing="ij")
+    for i, j in [(0, 0), (30, 40), (59, 79), (5, 70), (45, 3)]:
+        inside = haversine_km(LAT[i], LON[j], lat2, lon2) <= 30.0
+        assert sums[i, j] == grid[inside].sum()
+
+
+def test_events_are_changes_above_the_percentile():
+    values = np.zeros((3, 2, 2))
+    values[1] = [[0.0, 1.0], [0.0, 0.0]]  # one cell jumps by 1 between steps 0 and 1
+    values[2] = [[0.0, 1.0], [3.0, 0.0]]  # another jumps by 3 between steps 1 and 2
+    ocean = np.ones((2, 2), bool)
+    events = compute_events(values, ocean, theta=0.5)
+    assert events.steps[0].rows.size == 0  # step 0 has no earlier step
+    assert list(zip(events.steps[1].rows, events.steps[1].cols)) == [(0, 1)]
+    assert list(zip(events.steps[2].rows, events.steps[2].cols)) == [(1, 0)]
+    assert events.steps[2].values.tolist() == [3.0]
+    # The default threshold: 95th percentile of the 8 differences (six 0, one 1, one 3).
+    assert compute_events(values, ocean).theta == pytest.approx(np.percentile([0] * 6 + [1, 3], 95))
+
+
+def test_land_cells_never_hold_events():
+    values = np.zeros((2, 2, 2))
+    values[1, 0, 0] = 5.0
+    ocean = np.array([[False, True], [True, True]])
+    assert compute_events(values, ocean, theta=0.1).total == 0
+
+
+def test_single_step_has_no_events_and_no_threshold():
+    events = compute_events(np.zeros((1, 3, 3)), np.ones((3, 3), bool))
+    assert events.theta is None and events.total == 0 and len(events.steps) == 1
+
+
+def test_hazard_severity_and_regions():
+    assert hazard_severity(np.array([0.4, 0.5, 0.75, 1.0, 2.0]), 0.5).tolist() == [
+        0.0,
+        0.0,
+        0.5,
+        1.0,
+        1.0,
+    ]
+    speed = np.zeros((5, 6))
+    speed[0:2, 0:2] = 0.8  # one region of four cells
+    speed[4, 5] = 1.2  # a lone cell
+    hazards = find_hazards(speed, np.ones((5, 6), bool), LAT[:5], LON[:6], 0.5)
+    assert sorted(h.cell_count for h in hazards) == [1, 4]
+    big = max(hazards, key=lambda h: h.cell_count)
+    assert big.severity == pytest.approx(0.6) and big.max_speed_mps == pytest.approx(0.8)
+    assert big.wkt.startswith("POLYGON((") and big.lat == pytest.approx(LAT[0:2].mean())
+
+
+def _events_at(cells_per_step, shape):
+    steps = [StepEvents(np.zeros(0, int), np.zeros(0, int), np.zeros(0))]
+    for cells in cells_per_step:
+        rows = np.array([r for r, _ in cells], dtype=int)
+        cols = np.array([c for _, c in cells], dtype=int)
+        steps.append(StepEvents(rows, cols, np.ones(len(cells))))
+    return EventSet(theta=1.0, steps=steps)
+
+
+def test_pr_greedy_coverage_takes_the_densest_cluster_first_and_removes_it():
+    # Cluster A: 6 events around (10, 10); cluster B: 4 events around (10, 60), 200 km away.
+    a = [(10, 10), (10, 11), (11, 10)]
+    b = [(10, 60), (11, 60)]
+    events = _events_at([a + b, a], (LAT.size, LON.size))
+    ocean = np.ones((LAT.size, LON.size), bool)
+    result = select_waypoints(events, ocean, LAT, LON, k=5, radius_km=20.0, beta=0.0)
+    assert [w.covered_events for w in result.waypoints] == [6, 2]  # then nothing is left
+    first, second = result.waypoints
+    assert haversine_km(first.lat, first.lon, LAT[10], LON[10]) <= 20.0
+    assert haversine_km(second.lat, second.lon, LAT[10], LON[60]) <= 20.0
+    assert first.pr_score == 6 and second.pr_score == 2
+    assert result.total_events == 8
+    assert result.coverage_topk == {"1": 75.0, "5": 100.0, "10": 100.0, "20": 100.0}
+
+
+def test_wpr_weighs_hazard_risk_against_events():
+    a = [(10, 10), (10, 11), (11, 10)]
+    b = [(10, 60), (11, 60)]
+    events = _events_at([a + b], (LAT.size, LON.size))
+    ocean = np.ones((LAT.size, LON.size), bool)
+    severity = np.zeros((LAT.size, LON.size))
+    severity[:, :35] = 1.0  # cluster A sits in strong currents
+    pr = select_waypoints(events, ocean, LAT, LON, k=1, radius_km=20.0, beta=0.0)
+    wpr = select_waypoints(
+        events, ocean, LAT, LON, k=1, radius_km=20.0, mean_severity=severity, beta=2.0
+    )
+    assert pr.waypoints[0].col < 35 and wpr.waypoints[0].col >= 35
+    assert wpr.waypoints[0].wpr_score == pytest.approx(2.0)  # 2 events, no risk there

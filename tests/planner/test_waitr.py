@@ -1,0 +1,348 @@
+"""WAITR on hand-checked lines (nodes 10 km apart, one hop per frame) and against brute force."""
+
+import itertools
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from app.errors import NoFeasiblePlanError
+from app.planner.greedy import plan_greedy
+from app.planner.metrics import evaluate
+from app.planner.models import Agent, Frame, Node, Problem
+from app.planner.waitr import plan_waitr
+from tests.planner.helpers import add_edge, at_km, lattice_problem, line_problem
+
+
+def test_looks_ahead_where_greedy_stays():
+    # Line 0..4 (0..40 km), agent at 0, radius 4 km (a node sees only its own events), T = 4.
+    # Frame 3: 1 event at node 3; frame 4: 3 events at node 4. Greedy sees nothing rewarding in
+    # range at any frame and stays. WAITR walks 0,1,2,3,4 (the only way to be at 4 by k = 4):
+    # reward g^3 c^3 * 1 + g^4 c^4 * 3 = 0.9^6 + 3 * 0.9^8 = 1.82284263 (g = c0 = 0.9);
+    # cost lam * 10 km * (1 + g + g^2 + g^3) = 0.1 * 3.439 = 0.3439; S = 1.47894263.
+    # Stopping at 3 would give 0.9^6 - 0.1 * 2.71 = 0.260441; staying 0.
+    problem = line_problem(5, [0], [[], [], [], [30.0], [40.0] * 3])
+    waitr = plan_waitr(problem)
+    greedy = plan_greedy(problem)
+    plan = waitr.agents[0]
+    assert plan.nodes == [0, 1, 2, 3, 4]
+    assert plan.score == pytest.approx(1.47894263)
+    assert plan.expected_events == pytest.approx([0, 0, 0, 0.9**3, 3 * 0.9**4])
+    assert plan.distance_km == pytest.approx([0, 10, 10, 10, 10])
+    assert greedy.agents[0].nodes == [0, 0, 0, 0, 0]
+    assert greedy.agents[0].score == pytest.approx(0.0)
+    assert evaluate(problem, waitr).covered == 4
+    assert evaluate(problem, greedy).covered == 0
+
+
+@pytest.mark.parametrize(("gamma", "expected"), [(0.9, [2, 3, 4]), (0.4, [2, 1, 1])])
+def test_discount_changes_the_choice(gamma, expected):
+    # Agent at node 2, c0 = 1, lam = 0.001. Frame 1: 1 event at node 1; frame 2: 2 events at node
+    # 4 (two hops away, so only reachable at k = 2 via 3). Near: g * 1 - 0.01 (then stay);
+    # far: 2 g^2 - 0.01 (1 + g). gamma 0.9: 0.89 vs 1.601 -> far. gamma 0.4: 0.39 vs 0.306 -> near.
+    problem = line_problem(
+        5, [2], [[], [10.0], [40.0, 40.0]], gamma=gamma, lam=0.001, confidence_decay=1.0
+    )
+    plan = plan_waitr(problem).agents[0]
+    assert plan.nodes == expected
+    near, far = gamma - 0.01, 2 * gamma**2 - 0.01 * (1 + gamma)
+    assert plan.score == pytest.approx(max(near, far))
+
+
+def test_two_agents_do_not_double_count_blocked_node():
+    # A at 1, B at 3, radius 4, c0 = 1, T = 1. Frame 1: 3 events at node 2, 1 at node 4.
+    # Alone both would go to 2 (0.9 * 3 - 0.1 = 2.6): a tie, so the given order, A first.
+    # A takes 2; for B node 2 is reserved and its events claimed, so B goes to 4 (0.9 - 0.1).
+    problem = line_problem(5, [1, 3], [[], [20.0] * 3 + [40.0]], confidence_decay=1.0)
+    result = plan_waitr(problem)
+    a, b = result.agents
+    assert (a.nodes, b.nodes) == ([1, 2], [3, 4])
+    assert (a.score, b.score) == pytest.approx((2.6, 0.8))
+    assert evaluate(problem, result).covered == 4
+
+
+def test_two_agents_do_not_double_count_shared_events():
+    # Radius 6: the 3 events at 25 km are seen from node 2 and node 3 alike; 1 event at node 0.
+    # B at 3 sees them by staying (0.9 * 3 = 2.7) and beats A's 2.6 (move to 2), so B plans
+    # first. For A those events are then claimed: A goes to node 0 instead (0.9 - 0.1 = 0.8).
+    problem = line_problem(5, [1, 3], [[], [25.0] * 3 + [0.0]], radius_km=6.0, confidence_decay=1.0)
+    a, b = plan_waitr(problem).agents
+    assert (a.nodes, b.nodes) == ([1, 0], [3, 3])
+    assert (a.score, b.score) == pytest.approx((0.8, 2.7))
+
+
+def test_claims_and_claimed_events_are_worth_nothing():
+    # Agent at 2; frame 1: 2 events at node 1, 1 at node 3. Free choice: node 1.
+    events = [[], [10.0, 10.0, 30.0]]
+    assert plan_waitr(line_problem(5, [2], events)).agents[0].nodes == [2, 1]
+    claimed_pos = line_problem(5, [2], events, claims=[(1, *at_km(10.0), 1.0)])
+    assert plan_waitr(claimed_pos).agents[0].nodes == [2, 3]
+    claimed_idx = line_problem(5, [2], events, claimed={1: {0, 1}})
+    assert plan_waitr(claimed_idx).agents[0].nodes == [2, 3]
+    # A claim at another frame, or outside the horizon, changes nothing.
+    other = line_problem(5, [2], events, claims=[(0, *at_km(10.0), 1.0), (9, 0.0, 0.0, 1e4)])
+    assert plan_waitr(other).agents[0].nodes == [2, 1]
+
+
+def test_blocked_nodes_are_avoided():
+    events = [[], [10.0, 10.0, 30.0]]
+    problem = line_problem(5, [2], events, blocked={(1, 1), (0, 2)})  # k = 0 start is exempt
+    assert plan_waitr(problem).agents[0].nodes == [2, 3]
+
+
+def test_no_feasible_plan_when_every_reachable_node_is_blocked():
+    problem = line_problem(3, [0], [[], []], blocked={(1, 0), (1, 1)})
+    with pytest.raises(NoFeasiblePlanError):
+        plan_waitr(problem)
+
+
+def test_slow_agent_and_one_way_current():
+    # At 0.5 m/s a 10 km hop takes 20,000 s > 10,000 s: the agent cannot reach the events.
+    slow = line_problem(2, [0], [[], [10.0] * 5], speed=0.5)
+    assert plan_waitr(slow).agents[0].nodes == [0, 0]
+    # A -1 m/s current on 0 -> 1 stops a 1 m/s agent there; 1 -> 0 runs with the current.
+    g = nx.DiGraph()
+    add_edge(g, 0, 1, 10.0, current=-1.0)
+    nodes = [Node("a", *at_km(0.0)), Node("b", *at_km(10.0))]
+    for start, target, expected in [(0, 10.0, [0, 0]), (1, 0.0, [1, 0])]:
+        frames = [
+            Frame(k, "t", 10_000.0, g, np.zeros(2), np.array([at_km(target)] * k).reshape(-1, 2))
+            for k in range(2)
+        ]
+        problem = Problem(nodes, frames, [Agent("a", start, 1.0, 4.0)])
+        assert plan_waitr(problem).agents[0].nodes == expected
+
+
+def test_staying_is_allowed_on_an_isolated_node_with_zero_duration():
+    problem = line_problem(3, [1], [[0.0], [0.0], [0.0]], duration_s=0.0)
+    plan = plan_waitr(problem).agents[0]
+    assert plan.nodes == [1, 1, 1]
+    assert plan.distance_km == [0.0, 0.0, 0.0]
+
+
+def test_hazards_are_avoided():
+    # Agent at 2; frame 1: one event at node 1, one at node 3. Node 1 has hazard 0.5 in frame 1:
+    # 0.9 * (0.9 - 0.5) - 0.1 < 0.9 * 0.9 - 0.1, so node 3.
+    events = [[], [10.0, 30.0]]
+    problem = line_problem(5, [2], events, hazards={1: {1: 0.5}})
+    plan = plan_waitr(problem).agents[0]
+    assert plan.nodes == [2, 3]
+    assert plan.score == pytest.approx(0.81 - 0.1)
+
+
+def test_persistence_believes_frame_zero_events_stay():
+    # Agent at 2, T = 2. Frame 0: 2 events at node 4; frame 2 (truth): 1 event at node 0.
+    # forecast/oracle head for node 0 by k = 2; persistence believes node 4 keeps its events.
+    events = [[40.0, 40.0], [], [0.0]]
+    for predictor, expected in [
+        ("forecast", [2, 1, 0]),
+        ("oracle", [2, 1, 0]),
+        ("persistence", [2, 3, 4]),
+    ]:
+        plan = plan_waitr(line_problem(5, [2], events, predictor=predictor)).agents[0]
+        assert plan.nodes == expected, predictor
+    oracle = plan_waitr(line_problem(5, [2], events, predictor="oracle")).agents[0]
+    assert oracle.expected_events == [0.0, 0.0, 1.0]
+
+
+def test_iterations_let_an_earlier_agent_make_room():
+    # Nodes 0 (Y), 1 (A's start), 2 (X), 3 (B's start, no edges: B can only stay); radius 6,
+    # c0 = 1. Frame 1: 2 events at 25 km (seen from X and from B), 1 at X, 2 at Y.
+    # Alone: A -> X 0.9 * 3 - 0.1 = 2.6 beats A -> Y 1.7 and B's 1.8, so A first takes X and
+    # B is left with nothing (0). Re-planned against B, X is worth 0.8 to A and Y 1.7: A moves
+    # to Y, B keeps its 2 events: 4 events covered instead of 3.
+    g = nx.DiGraph()
+    g.add_nodes_from(range(4))
+    add_edge(g, 0, 1, 10.0)
+    add_edge(g, 1, 2, 10.0)
+    nodes = [Node(f"n{i}", *at_km(10.0 * i)) for i in range(4)]
+    events = np.array([at_km(x) for x in (25.0, 25.0, 20.0, 0.0, 0.0)])
+    frames = [
+        Frame(0, "t0", 10_000.0, g, np.zeros(4), np.zeros((0, 2))),
+        Frame(1, "t1", 10_000.0, g, np.zeros(4), events),
+    ]
+    agents = [Agent("A", 1, 1.0, 6.0), Agent("B", 3, 1.0, 6.0)]
+    problem = Problem(nodes, frames, agents, confidence_decay=1.0)
+    once = plan_waitr(problem)
+    assert [p.nodes for p in once.agents] == [[1, 2], [3, 3]]
+    assert [p.score for p in once.agents] == pytest.approx([2.6, 0.0])
+    twice = plan_waitr(problem, iterations=3)
+    assert [p.nodes for p in twice.agents] == [[1, 0], [3, 3]]
+    assert [p.score for p in twice.agents] == pytest.approx([1.7, 1.8])
+    assert evaluate(problem, once).covered == 3
+    assert evaluate(problem, twice).covered == 4
+
+
+# --- brute force on random small graphs --------------------------------------------------------
+
+R_KM = 6371.0088
+
+
+def _haversine(a, b):
+    la1, lo1, la2, lo2 = map(math.radians, (*a, *b))
+    h = (
+        math.sin((la2 - la1) / 2) ** 2
+        + math.cos(la1) * math.cos(la2) * math.sin((lo2 - lo1) / 2) ** 2
+    )
+    return 2 * R_KM * math.asin(math.sqrt(h))
+
+
+def _random_problem(seed: int, n_agents: int = 1) -> Problem:
+    rng = np.random.default_rng(seed)
+    n, horizon = 8, 3
+    pos = rng.uniform(0, 0.4, size=(n, 2))  # about 45 km square
+    nodes = [Node(f"n{i}", float(p[0]), float(p[1]), "waypoint") for i, p in enumerate(pos)]
+    frames = []
+    for k in range(horizon + 1):
+        g = nx.DiGraph()
+        g.add_nodes_from(range(n))
+        for a, b in itertools.combinations(range(n), 2):
+            if rng.random() < 0.4:
+                km = _haversine(pos[a], pos[b]) * rng.uniform(1.0, 1.3)
+                add_edge(
+                    g,
+                    a,
+                    b,
+                    km,
+                    current=rng.uniform(-0.8, 0.8),
+                    exposure=rng.uniform(0, 1) * (rng.random() < 0.3),
+                )
+        events = rng.uniform(0, 0.4, size=(int(rng.integers(3, 12)), 2))
+        frames.append(
+            Frame(
+                k,
+                f"t{k}",
+                float(rng.uniform(8_000, 40_000)),
+                g,
+                rng.uniform(0, 1, n) * (rng.random(n) < 0.3),
+                events,
+            )
+        )
+    starts = rng.choice(n, size=n_agents, replace=False)
+    agents = [
+        Agent(f"a{i}", int(s), float(rng.uniform(0.6, 1.5)), float(rng.uniform(8, 20)))
+        for i, s in enumerate(starts)
+    ]
+    blocked = {(int(rng.integers(1, horizon + 1)), int(rng.integers(n))) for _ in range(3)}
+    return Problem(
+        nodes,
+        frames,
+        agents,
+        blocked=blocked,
+        lam=float(rng.uniform(0, 0.05)),
+        beta=float(rng.uniform(0, 1)),
+        mu=float(rng.uniform(0, 5)),
+        gamma=float(rng.uniform(0.5, 1.0)),
+    )
+
+
+def _moves(problem: Problem, agent: Agent, k: int) -> dict[int, dict[int, tuple[float, float]]]:
+    """networkx's independent answer: i -> {j: (distance, exposure)} of shortest-time moves."""
+    frame = problem.frames[k]
+    g = frame.graph
+
+    def weight(u, v, d):
+        ground = agent.speed_mps + d["current_along_mps"]
+        return d["distance_km"] * 1000.0 / ground if ground > 0 else None
+
+    out = {}
+    for i in g.nodes:
+        times, paths = nx.single_source_dijkstra(g, i, weight=weight)
+        out[i] = {}
+        for j, t in times.items():
+            if t <= frame.duration_s:
+                legs = list(zip(paths[j], paths[j][1:], strict=False))
+                out[i][j] = (
+                    sum(g.edges[e]["distance_km"] for e in legs),
+                    sum(g.edges[e]["hazard_exposure"] for e in legs),
+                )
+    return out
+
+
+def _brute_best(problem: Problem, agent: Agent, taken: list[tuple[Agent, list[int]]]) -> float:
+    """Best S(p) over every feasible path, given the agents already planned (taken)."""
+    horizon = len(problem.frames) - 1
+    moves = [_moves(problem, agent, k) for k in range(horizon)]
+    blocked = set(problem.blocked) | {(k, p[k]) for _, p in taken for k in range(1, horizon + 1)}
+    claimed = [set() for _ in problem.frames]
+    for other, p in taken:
+        for k, node in enumerate(p):
+            node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
+            for e, ev in enumerate(problem.frames[k].events):
+                if _haversine(node_pos, ev) <= other.observation_radius_km:
+                    claimed[k].add(e)
+    c0, g = problem.confidence_decay, problem.gamma
+
+    def reward(k, node):
+        node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
+        w = sum(
+            c0**k
+            for e, ev in enumerate(problem.frames[k].events)
+            if e not in claimed[k] and _haversine(node_pos, ev) <= agent.observation_radius_km
+        )
+        return problem.alpha * w - problem.beta * problem.frames[k].node_hazard[node]
+
+    best = -math.inf
+    for tail in itertools.product(range(len(problem.nodes)), repeat=horizon):
+        path = [agent.start, *tail]
+        if any((k, path[k]) in blocked for k in range(1, horizon + 1)):
+            continue
+        if any(path[k + 1] not in moves[k][path[k]] for k in range(horizon)):
+            continue
+        s = sum(g**k * reward(k, path[k]) for k in range(horizon + 1))
+        for k in range(horizon):
+            d, x = moves[k][path[k]][path[k + 1]]
+            s -= problem.lam * g**k * (d + problem.mu * x)
+        best = max(best, s)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_dp_is_optimal_against_brute_force(seed):
+    problem = _random_problem(seed)
+    try:
+        plan = plan_waitr(problem).agents[0]
+    except NoFeasiblePlanError:
+        assert _brute_best(problem, problem.agents[0], []) == -math.inf
+        return
+    assert plan.score == pytest.approx(_brute_best(problem, problem.agents[0], []), abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(100, 110))
+def test_each_agent_in_turn_is_optimal_given_the_earlier_ones(seed):
+    problem = _random_problem(seed, n_agents=2)
+    # The planning order: highest best score alone first.
+    alone = {a.id: _brute_best(problem, a, []) for a in problem.agents}
+    first, second = sorted(problem.agents, key=lambda a: -alone[a.id])
+    try:
+        plans = {p.agent_id: p for p in plan_waitr(problem).agents}
+    except NoFeasiblePlanError:
+        if alone[first.id] == -math.inf:
+            return
+        solo = Problem(
+            problem.nodes,
+            problem.frames,
+            [first],
+            blocked=problem.blocked,
+            lam=problem.lam,
+            beta=problem.beta,
+            mu=problem.mu,
+            gamma=problem.gamma,
+        )
+        first_path = plan_waitr(solo).agents[0].nodes
+        assert _brute_best(problem, second, [(first, first_path)]) == -math.inf
+        return
+    assert plans[first.id].score == pytest.approx(alone[first.id], abs=1e-9)
+    best_second = _brute_best(problem, second, [(first, plans[first.id].nodes)])
+    assert plans[second.id].score == pytest.approx(best_second, abs=1e-9)
+
+
+def test_deterministic_and_cache_independent():
+    # A uniform lattice with events on nodes is full of exact ties: results must still repeat.
+    problem = lattice_problem(3)
+    first = plan_waitr(problem, iterations=3)
+    again = plan_waitr(problem, iterations=3)
+    fresh = plan_waitr(lattice_problem(3), iterations=3)
+    assert first == again == fresh
+    assert plan_greedy(problem) == plan_greedy(lattice_problem(3))

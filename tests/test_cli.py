@@ -1,0 +1,134 @@
+"""The `waitr` command as a user runs it: ingest of real and synthetic data, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pyoxigraph as ox
+import pytest
+
+from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, REPO
+
+
+def waitr(*args, store, db=None):
+    """Run `waitr ARGS` in a subprocess against the given store folder."""
+    env = {**os.environ, "WAITR_STORE_URL": f"oxigraph:{store}"}
+    if db:
+        env["WAITR_DATABASE_URL"] = f"sqlite:///{db}"
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *map(str, args)],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+
+
+def snapshot(store_dir) -> set[str]:
+    """Every quad of a closed store folder."""
+    store = ox.Store(str(store_dir))
+    quads = {str(q) for q in store}
+    del store
+    return quads
+
+
+@pytest.mark.parametrize("path", REAL_FILES, ids=lambda p: p.name)
+def test_ingest_each_real_extract(tmp_path, hycom_dir, path):
+    result = waitr("ingest", path, "--json", store=tmp_path / "kg")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    counts = report["counts"]
+    assert report["event_variable"] == "current_speed"  # the extracts hold currents only
+    assert counts["quads"] > 0 and counts["hazards"] > 0
+    assert set(report["coverage_topk"]) == {"1", "5", "10", "20"}
+    if path == REAL_SERIES:
+        assert counts["frames"] == 44 and counts["events"] > 0
+        # A 2 x 2 degree box: fewer than 20 discs of 55.6 km cover every event.
+        assert 1 <= counts["waypoints"] < 20 and report["coverage_topk"]["20"] == 100.0
+        assert 0 < report["coverage_topk"]["1"] <= report["coverage_topk"]["5"]
+    else:
+        # One time step: its currents and hazards, but no change yet, so no events.
+        assert counts["frames"] == 1 and counts["events"] == 0 and counts["waypoints"] == 0
+
+
+def test_ingest_prints_counts_and_the_topk_table(tmp_path, small_synth):
+    result = waitr("ingest", small_synth, "--dataset", "demo-small", store=tmp_path / "kg")
+    assert result.returncode == 0, result.stderr
+    assert "as data set demo-small (event variable water_temp): 6 frames" in result.stdout
+    for k in (1, 5, 10, 20):
+        assert f"top-{k:>2}:" in result.stdout
+
+
+def test_reingest_replaces_the_data_set_without_duplicates(tmp_path, hycom_dir):
+    store = tmp_path / "kg"
+    assert waitr("ingest", REAL_SERIES, "--dataset", "s", store=store).returncode == 0
+    first = {q for q in snapshot(store) if "/graph/prov" not in q and "/graph/meta" not in q}
+    assert waitr("ingest", REAL_SERIES, "--dataset", "s", store=store).returncode == 0
+    second = {q for q in snapshot(store) if "/graph/prov" not in q and "/graph/meta" not in q}
+    assert first == second
+
+
+def _bad_files(tmp_path):
+    empty = tmp_path / "empty.nc"
+    empty.write_bytes(b"")
+    truncated = tmp_path / "truncated.nc"
+    truncated.write_bytes(REAL_SMALL.read_bytes()[:5000])
+    text = tmp_path / "notes.nc"
+    text.write_text("these are not ocean currents\n")
+    lfs = tmp_path / "pointer.nc"
+    lfs.write_text("version https://git-lfs.github.com/spec/v1\noid sha256:abc\nsize 12\n")
+    no_vars = tmp_path / "novars.nc"
+    import xarray as xr
+
+    with xr.open_dataset(REAL_SMALL) as ds:
+        ds[["water_v"]].to_netcdf(no_vars)
+    return {
+        "missing": (tmp_path / "nothing-here.nc", "not found"),
+        "empty": (empty, "empty"),
+        "truncated": (truncated, "truncated"),
+        "not netcdf": (text, "not"),
+        "lfs pointer": (lfs, "LFS"),
+        "no water_u": (no_vars, "water_u"),
+    }
+
+
+def test_bad_input_is_one_line_on_stderr_exit_2_and_the_store_unchanged(tmp_path, hycom_dir):
+    store = tmp_path / "kg"
+    assert waitr("ingest", REAL_SMALL, "--dataset", "before", store=store).returncode == 0
+    before = snapshot(store)
+    for name, (path, words) in _bad_files(tmp_path).items():
+        result = waitr("ingest", path, "--dataset", "bad", store=store)
+        assert result.returncode == 2, (name, result.stderr)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1, (name, result.stderr)
+        assert lines[0].startswith("waitr ingest: ") and words.lower() in lines[0].lower(), name
+        assert result.stdout == ""
+        assert snapshot(store) == before, name
+
+
+def test_bad_arguments(tmp_path, small_synth):
+    store = tmp_path / "kg"
+    wrong_variable = waitr("ingest", small_synth, "--event-variable", "chlorophyll", store=store)
+    assert wrong_variable.returncode == 2 and "chlorophyll" in wrong_variable.stderr
+    bad_name = waitr("ingest", small_synth, "--dataset", "a b/c", store=store)
+    assert bad_name.returncode == 2 and "dataset name" in bad_name.stderr
+    assert waitr("sparql", "SELECT WHERE {", store=store).returncode == 2
+
+
+def test_synth_plan_and_sparql_commands(tmp_path):
+    store, db = tmp_path / "kg", tmp_path / "w.db"
+    out = tmp_path / "s.nc"
+    synth = waitr(
+        "synth", out, "--seed", "5", "--frames", "3", "--hours-per-frame", "12", store=store
+    )
+    assert synth.returncode == 0 and out.exists()
+    assert waitr("ingest", out, "--dataset", "s", store=store).returncode == 0
+    plan = waitr("plan", "--agents", "2", "--json", store=store, db=db)
+    assert plan.returncode == 0, plan.stderr
+    body = json.loads(plan.stdout)
+    assert [a["agent_id"] for a in body["agents"]] == ["auv-1", "auv-2"]
+    assert body["horizon"] == 2 and len(body["reservations"]) == 6
+    query = "SELECT (COUNT(*) AS ?n) WHERE { ?s a <https://w3id.org/waitr/ont#Reservation> }"
+    counted = waitr("sparql", query, "--format", "csv", store=store)
+    assert counted.returncode == 0 and counted.stdout.splitlines() == ["n", "6"]
