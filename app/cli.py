@@ -120,9 +120,15 @@ def cmd_db(args, settings: Settings) -> int:
 
 def cmd_serve(args, settings: Settings) -> int:
     """Run the HTTP service (optionally with demo data)."""
+    import logging
+
     import uvicorn
 
     from app.main import create_app
+
+    logging.basicConfig(
+        level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s %(message)s"
+    )
 
     updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = settings.model_copy(update={**updates, "demo": args.demo})

@@ -18,6 +18,7 @@ from app.kg.pathlets import (
     PathletCache,
     fetch_pathlet,
     list_frames,
+    merge_boxes,
     merge_pathlets,
     region_box,
     resolve_dataset,
@@ -85,12 +86,17 @@ class PlanningService:
         travel_s = sum(f.duration_s for f in window[:-1])
         # Room to snap a start position onto a node, and to see events around the edge.
         margin_km = 2 * self.settings.bridge_spacing_deg * 111.2
-        boxes = []
-        for a in request.agents:
-            reach_km = a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km
-            box = region_box(a.position.lat, a.position.lon, reach_km)
-            boxes.append(tuple(round(x, 2) for x in box))
-        key = (version, dataset, tuple(f.index for f in window), tuple(sorted(set(boxes))))
+        boxes = merge_boxes(
+            [
+                region_box(
+                    a.position.lat,
+                    a.position.lon,
+                    a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km,
+                )
+                for a in request.agents
+            ]
+        )
+        key = (version, dataset, tuple(f.index for f in window), tuple(boxes))
         cached = self.cache.get(key)
         if cached is None:
             radius = max(

@@ -12,6 +12,9 @@ import uvicorn
 
 from app.config import Settings
 
+# The database fixtures (SQLite, and PostgreSQL when WAITR_TEST_DATABASE_URL is set).
+pytest_plugins = ["tests.db_helpers"]
+
 REPO = Path(__file__).resolve().parent.parent
 HYCOM_DIR = REPO.parent / "shared" / "data" / "hycom"
 REAL_SMALL = HYCOM_DIR / "gulf_of_mexico_2020-11-17_fixed_cur_small.nc"
@@ -105,4 +108,6 @@ def live(tmp_path):
 def pytest_report_header(config):
     """Say which database the PostgreSQL tests use, or why they skip."""
     url = os.environ.get("WAITR_TEST_DATABASE_URL")
-    return f"postgres tests: {url}" if url else "postgres tests: skipped (no WAITR_TEST_DATABASE_URL)"
+    if url:
+        return f"postgres tests: {url}"
+    return "postgres tests: skipped (no WAITR_TEST_DATABASE_URL)"

@@ -7,6 +7,7 @@ salinity and elevation stay consistent with each other.
 """
 
 import math
+import numbers
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -94,10 +95,11 @@ def write_synthetic(
     lon_range: tuple[float, float] | None = None,
 ) -> Path:
     """Write a synthetic HYCOM GOMu0.04 file with `frames` time steps and return its path."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if not _is_int(seed) or seed < 0:
         raise InvalidRequestError(f"seed must be an integer >= 0, got {seed!r}")
-    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+    if not _is_int(frames) or frames < 1:
         raise InvalidRequestError(f"frames (time steps) must be an integer >= 1, got {frames!r}")
+    seed, frames = int(seed), int(frames)
     if not (math.isfinite(hours_per_frame) and hours_per_frame > 0):
         raise InvalidRequestError(f"hours_per_frame must be > 0, got {hours_per_frame!r}")
     t0 = _parse_start(start)
@@ -108,6 +110,8 @@ def write_synthetic(
     scene = _Scene(seed, t0, float(days[-1]), lat_idx, lon_idx)
 
     out = Path(path)
+    if not out.parent.is_dir():
+        raise InvalidRequestError(f"cannot write {out}: its directory does not exist")
     # Write beside the target and rename, so a crash never leaves a half-written data set.
     tmp = out.with_name(out.name + ".part")
     try:
@@ -124,6 +128,11 @@ def write_synthetic(
     finally:
         tmp.unlink(missing_ok=True)
     return out
+
+
+def _is_int(value: object) -> bool:
+    """True for integers (numpy's too), not for bools."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def _parse_start(start: str) -> np.datetime64:
@@ -234,13 +243,14 @@ class _Modes:
         )
 
     def field(self, x_km: np.ndarray, y_km: np.ndarray, day: float) -> np.ndarray:
-        """Value on the (y, x) grid at a time; separable, so it costs two small matmuls."""
+        """Value on the (y, x) grid at a time; separable: cos(a + b) = cos a cos b - sin a sin b."""
         weight = self.amp * (0.8 + 0.2 * np.cos(self.mod_freq * day + self.mod_phase))
         along_x = np.outer(x_km, self.kx)
         along_y = np.outer(y_km, self.ky) + self.phase - self.omega * day
-        return (np.cos(along_y) * weight) @ np.cos(along_x).T - (np.sin(along_y) * weight) @ np.sin(
-            along_x
-        ).T
+        y_part = np.concatenate([np.cos(along_y) * weight, np.sin(along_y) * weight], axis=1)
+        x_part = np.concatenate([np.cos(along_x), -np.sin(along_x)], axis=1)
+        # einsum, not BLAS: threaded BLAS is slower on a busy machine for so small a product.
+        return np.einsum("yk,xk->yx", y_part, x_part)
 
 
 @dataclass(frozen=True)
@@ -318,7 +328,11 @@ class _Scene:
         self.cos_lat = np.cos(np.radians(self.lat2))
         self.coriolis = 2 * OMEGA * np.sin(np.radians(self.lat2))
         self.shelf = np.exp(-self.coast_km / 60.0)
+        self.fresh_coast = 0.8 * self.shelf * _sigmoid((self.lat2 - 27.5) * 2.0)
         self.static_warm = self._static_warm()
+        self.plumes = 6.0 * self._blob(-89.6, 28.9, 90.0, 35.0) + 3.5 * self._blob(
+            -91.8, 29.3, 60.0, 30.0
+        )
 
     def _static_warm(self) -> np.ndarray:
         """Warm-water fraction of the Caribbean, the Florida Straits and the Gulf Stream side."""
@@ -409,7 +423,7 @@ class _Scene:
         for front_day, strength, lon_c in self.cold_fronts:
             since = day - front_day
             if since <= 0:
-                break
+                break  # the fronts are in time order
             if since > 40.0 or strength == 0.0:
                 continue
             footprint = strength * north * np.exp(-(((self.lon2 - lon_c) / 5.0) ** 2))
@@ -445,11 +459,8 @@ class _Scene:
         temp = gulf_temp + (warm_temp - gulf_temp) * warm + 8.0 * ssh_noise + temp_noise - cooling
 
         # Loop water is salty; the Mississippi and Atchafalaya plumes spread west along the coast.
-        plume = 0.8 + 0.2 * math.sin(2 * np.pi * day / 30.0 + self.plume_phase)
-        coastal = self.shelf * _sigmoid((lat - 27.5) * 2.0)
-        salt = 36.0 + 0.35 * warm + 0.05 * temp_noise - 0.8 * coastal
-        salt -= plume * 6.0 * self._blob(-89.6, 28.9, 90.0, 35.0)
-        salt -= plume * 3.5 * self._blob(-91.8, 29.3, 60.0, 30.0)
+        discharge = 0.8 + 0.2 * math.sin(2 * np.pi * day / 30.0 + self.plume_phase)
+        salt = 36.0 + 0.35 * warm + 0.05 * temp_noise - self.fresh_coast - discharge * self.plumes
 
         inner = (slice(1, -1), slice(1, -1))
         return {
@@ -461,7 +472,7 @@ class _Scene:
         }
 
     def _blob(self, lon_c: float, lat_c: float, x_km: float, y_km: float) -> np.ndarray:
-        """Gaussian bump of height 1 around a point, with e-folding radii along x and y."""
+        """Gaussian bump of height 1 around a point, with standard deviations (km) in x and y."""
         dx = (self.lon2 - lon_c) * KM_PER_DEG * self.cos_lat / x_km
         dy = (self.lat2 - lat_c) * KM_PER_DEG / y_km
         return np.exp(-(dx**2 + dy**2) / 2)

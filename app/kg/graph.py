@@ -89,7 +89,7 @@ def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[s
 
 
 def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> list[str]:
-    """The data set, its waypoints and bridge nodes."""
+    """The data set, its waypoints, bridge nodes and the traversal edges between them."""
     ds = products.dataset
     opts = products.options
     d = u(iri("dataset", ds, base=base))
@@ -122,6 +122,7 @@ def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> 
             f"<{node}/geom> {_p(GEO.asWKT)} "
             f"{wkt(f'POINT({nodes.lon[i]:.6f} {nodes.lat[i]:.6f})')} .",
         ]
+    lines += _edge_topology_lines(products, node_iris, base)
     for pick, node in zip(nodes.picks, node_iris, strict=False):
         n = u(node)
         lines += [
@@ -198,41 +199,51 @@ def _frame_lines(
             f"<{h}/geom> {A} {_p(GEO.Geometry)} .",
             f"<{h}/geom> {_p(GEO.asWKT)} {wkt(hz.wkt)} .",
         ]
-    lines += _edge_lines(products, s, stamp, node_iris, base)
+    lines += _edge_condition_lines(products, s, base)
     return lines
 
 
-def _edge_lines(
-    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str
-) -> list[str]:
-    """Traversal edges of one step, each with its truthy adjacentTo triple."""
-    seg = products.segments
+def _edge_id(products: IngestProducts, e: int, base: str) -> str:
+    """The IRI of segment e: the same edge in every frame, whose graph holds its conditions."""
     nodes = products.nodes
-    opts = products.options
-    edge_prefix = iri("edge", products.dataset, stamp, base=base)
-    locals_ = [
-        node_local(k, r, c) for k, r, c in zip(nodes.kind, nodes.rows, nodes.cols, strict=True)
-    ]
+    a, b = int(products.segments.a[e]), int(products.segments.b[e])
+    ends = [f"{nodes.kind[i]}-r{nodes.rows[i]}c{nodes.cols[i]}" for i in (a, b)]
+    return iri("edge", products.dataset, f"{ends[0]}--{ends[1]}", base=base)
+
+
+def _edge_topology_lines(products: IngestProducts, node_iris: list[str], base: str) -> list[str]:
+    """Traversal edges for the static graph: endpoints, length and the truthy adjacentTo."""
+    seg = products.segments
     lines = []
     for e in range(seg.a.size):
-        a, b = int(seg.a[e]), int(seg.b[e])
-        dist = float(seg.distance_km[e])
-        along = float(seg.current_along_mps[s, e])
-        exposure = float(seg.hazard_exposure[s, e])
-        edge = f"<{edge_prefix}/{locals_[a].replace('/', '-')}--{locals_[b].replace('/', '-')}>"
+        edge = u(_edge_id(products, e, base))
+        a, b = u(node_iris[int(seg.a[e])]), u(node_iris[int(seg.b[e])])
         lines += [
             f"{edge} {A} {W['TraversalEdge']} .",
-            f"{edge} {W['source']} {u(node_iris[a])} .",
-            f"{edge} {W['target']} {u(node_iris[b])} .",
-            f"{edge} {W['distanceKm']} {double(round(dist, 4))} .",
-            f"{edge} {W['hazardExposure']} {double(round(exposure, 6))} .",
-            f"{edge} {W['currentAlongMps']} {double(round(along, 4))} .",
-            f"{edge} {W['weight']} {double(round(dist + opts.mu * exposure, 4))} .",
-            f"{u(node_iris[a])} {W['adjacentTo']} {u(node_iris[b])} .",
+            f"{edge} {W['source']} {a} .",
+            f"{edge} {W['target']} {b} .",
+            f"{edge} {W['distanceKm']} {double(round(float(seg.distance_km[e]), 4))} .",
+            f"{a} {W['adjacentTo']} {b} .",
         ]
-        ground = opts.nominal_speed_mps + along
-        if ground > 0:
-            lines.append(f"{edge} {W['travelTimeS']} {double(round(dist * 1000 / ground, 1))} .")
+    return lines
+
+
+def _edge_condition_lines(products: IngestProducts, s: int, base: str) -> list[str]:
+    """What one time step's currents make of each edge (in that frame's graph)."""
+    seg = products.segments
+    nominal = products.options.nominal_speed_mps
+    lines = []
+    for e in range(seg.a.size):
+        edge = u(_edge_id(products, e, base))
+        along = float(seg.current_along_mps[s, e])
+        lines += [
+            f"{edge} {W['hazardExposure']} {double(round(float(seg.hazard_exposure[s, e]), 6))} .",
+            f"{edge} {W['currentAlongMps']} {double(round(along, 4))} .",
+        ]
+        # The nominal AUV's time source -> target; absent where it makes no headway.
+        if nominal + along > 0:
+            travel = float(seg.distance_km[e]) * 1000 / (nominal + along)
+            lines.append(f"{edge} {W['travelTimeS']} {double(round(travel, 1))} .")
     return lines
 
 

@@ -101,16 +101,45 @@ def list_frames(store: EmbeddedStore, dataset: str) -> list[FrameInfo]:
     ]
 
 
-def region_box(lat: float, lon: float, radius_km: float) -> tuple[float, float, float, float]:
-    """(south, west, north, east) of a box reaching radius_km from a point."""
+def region_box(
+    lat: float, lon: float, radius_km: float, snap_deg: float = 0.5
+) -> tuple[float, float, float, float]:
+    """(south, west, north, east) of a box reaching radius_km from a point.
+
+    The box grows outward to whole multiples of snap_deg, so that agents near each other
+    share pathlets and their cached lookup tables.
+    """
     dlat = radius_km / KM_PER_DEG_LAT
     dlon = radius_km / (KM_PER_DEG_LAT * max(math.cos(math.radians(lat)), 0.05))
     return (
-        max(-90.0, lat - dlat),
-        max(-180.0, lon - dlon),
-        min(90.0, lat + dlat),
-        min(180.0, lon + dlon),
+        max(-90.0, math.floor((lat - dlat) / snap_deg) * snap_deg),
+        max(-180.0, math.floor((lon - dlon) / snap_deg) * snap_deg),
+        min(90.0, math.ceil((lat + dlat) / snap_deg) * snap_deg),
+        min(180.0, math.ceil((lon + dlon) / snap_deg) * snap_deg),
     )
+
+
+def merge_boxes(boxes: list[tuple[float, float, float, float]]) -> list[tuple]:
+    """Overlapping boxes joined into their bounding boxes: one query serves agents close by."""
+    merged: list[tuple[float, float, float, float]] = []
+    for box in sorted(set(boxes)):
+        for i, other in enumerate(merged):
+            if (
+                box[0] <= other[2]
+                and other[0] <= box[2]
+                and box[1] <= other[3]
+                and other[1] <= box[3]
+            ):
+                merged[i] = (
+                    min(box[0], other[0]),
+                    min(box[1], other[1]),
+                    max(box[2], other[2]),
+                    max(box[3], other[3]),
+                )
+                break
+        else:
+            merged.append(box)
+    return merged if len(merged) == len(set(boxes)) else merge_boxes(merged)
 
 
 def fetch_pathlet(
@@ -131,15 +160,16 @@ def fetch_pathlet(
     pathlet = Pathlet({}, {f.graph: [] for f in frames}, {f.graph: {} for f in frames}, {})
     for graph in pathlet.edges:
         pathlet.events[graph] = []
-    for kind, g, a, b, x, y, z in store.select_tuples(sparql):
+    for kind, g, a, b, x, y, z in store.select_lexical(sparql):
         if kind == "edge":
-            pathlet.edges[g].append((a, b, x, y, z))
+            pathlet.edges[g].append((a, b, float(x), float(y), float(z)))
         elif kind == "event":
-            pathlet.events[g].append((y, z))
+            pathlet.events[g].append((float(y), float(z)))
         elif kind == "hazard":
-            pathlet.hazards[g][a] = x
+            pathlet.hazards[g][a] = float(x)
         else:
-            pathlet.nodes[a] = (y, z, "waypoint" if b.endswith("#Waypoint") else "bridge")
+            kind = "waypoint" if b.endswith("#Waypoint") else "bridge"
+            pathlet.nodes[a] = (float(y), float(z), kind)
     return pathlet
 
 

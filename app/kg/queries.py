@@ -51,7 +51,7 @@ def pathlet(
     box: tuple[float, float, float, float],
     event_box: tuple[float, float, float, float],
 ) -> str:
-    """One query for a pathlet: its nodes, and per frame its edges, hazards and events.
+    """One query for a pathlet: its nodes, and per frame its edges' conditions, hazards, events.
 
     Rows are tagged by ?kind; ?g is the frame graph (the static graph for nodes).
     """
@@ -66,13 +66,17 @@ def pathlet(
     {_box("?y", "?z", box)}
   }} UNION {{
     BIND("edge" AS ?kind)
-    GRAPH <{static_graph}> {{ ?a waitr:lat ?alat ; waitr:lon ?alon . }}
-    {_box("?alat", "?alon", box)}
+    # The static part first: Oxigraph then looks each edge up in the frame graphs.
+    {{ SELECT ?e ?a ?b ?x WHERE {{
+      GRAPH <{static_graph}> {{
+        ?e waitr:source ?a ; waitr:target ?b ; waitr:distanceKm ?x .
+        ?a waitr:lat ?alat ; waitr:lon ?alon . ?b waitr:lat ?blat ; waitr:lon ?blon .
+      }}
+      {_box("?alat", "?alon", box)}
+      {_box("?blat", "?blon", box)}
+    }} }}
     VALUES ?g {{ {graphs} }}
-    GRAPH ?g {{ ?e waitr:source ?a ; waitr:target ?b ; waitr:distanceKm ?x ;
-               waitr:hazardExposure ?y ; waitr:currentAlongMps ?z . }}
-    GRAPH <{static_graph}> {{ ?b waitr:lat ?blat ; waitr:lon ?blon . }}
-    {_box("?blat", "?blon", box)}
+    GRAPH ?g {{ ?e waitr:currentAlongMps ?z ; waitr:hazardExposure ?y . }}
   }} UNION {{
     BIND("hazard" AS ?kind)
     VALUES ?g {{ {graphs} }}

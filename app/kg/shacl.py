@@ -41,7 +41,9 @@ def validate_report(graph: Graph) -> tuple[bool, Graph, str]:
     pyshacl then evaluates the SPARQL-based constraints on Oxigraph, which is what makes
     validating a whole ingest affordable: rdflib's engine is 20-30 times slower here.
     A Dataset is validated as the union of its graphs; validate_each_graph checks its graphs
-    one by one.
+    one by one. Both are meaningful for traversal edges, whose IRI is the same in every frame:
+    the shapes count an edge's conditions (one per frame graph) only where the data holds at
+    most one frame of its data set, so a union of several frames is not refused for them.
     """
     if isinstance(graph, ConjunctiveGraph):  # a Dataset is one too
         graph = union_graph(graph)

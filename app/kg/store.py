@@ -31,6 +31,17 @@ def to_python(term):
     return term.value
 
 
+def _lexical(cell: str) -> str | None:
+    """The lexical form of one TSV cell: <iri> -> iri, "v"^^<type> -> v, bare numbers as is."""
+    if not cell:
+        return None
+    if cell[0] == "<":
+        return cell[1:-1]
+    if cell[0] == '"':
+        return cell[1 : cell.index('"', 1)]
+    return cell
+
+
 class EmbeddedStore:
     """pyoxigraph's Store on disk (RocksDB) or in memory."""
 
@@ -70,11 +81,15 @@ class EmbeddedStore:
             rows.append(row)
         return rows
 
-    def select_tuples(self, sparql: str, **kwargs) -> Iterator[tuple]:
-        """A SELECT query's rows as tuples of Python values, in projection order (fast path)."""
-        solutions = self.query(sparql, **kwargs)
-        for solution in solutions:
-            yield tuple(to_python(term) for term in solution)
+    def select_lexical(self, sparql: str, **kwargs) -> Iterator[list[str | None]]:
+        """A SELECT's rows as lexical forms, for queries that bind only IRIs and numbers.
+
+        Oxigraph writes the results as TSV in Rust, which is several times faster than making
+        a Python object for every term: this is what pathlet extraction reads.
+        """
+        body = self.query(sparql, **kwargs).serialize(format=ox.QueryResultsFormat.TSV)
+        for line in body.decode("utf-8").splitlines()[1:]:
+            yield [_lexical(cell) for cell in line.split("\t")]
 
     def graphs(self) -> list[str]:
         """IRIs of every named graph."""

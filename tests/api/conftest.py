@@ -33,8 +33,8 @@ def ingested_kg(tmp_path_factory, small_synth):
 
 
 @pytest.fixture
-def served(live, ingested_kg, tmp_path):
-    """A live server over a fresh copy of the ingested store."""
+def served(live, ingested_kg, tmp_path, empty_db_url):
+    """A live server over a fresh copy of the ingested store, on SQLite and on PostgreSQL."""
     copy = tmp_path / "kg-copy"
     shutil.copytree(ingested_kg, copy)
-    return live(store_url=f"oxigraph:{copy}")
+    return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url)

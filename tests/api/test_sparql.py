@@ -65,13 +65,13 @@ def test_plans_are_visible_to_analysts(served):
     position = {"lat": float(tops["lat"]["value"]), "lon": float(tops["lon"]["value"])}
     plan = httpx.post(
         served.url + "/v1/plans",
-        json={"agents": [{"id": "analyst's \"AUV\"", "position": position, "speed_mps": 1.0}]},
+        json={"agents": [{"id": 'analyst\'s "AUV"', "position": position, "speed_mps": 1.0}]},
         timeout=120,
     ).json()
     query = (
         "PREFIX waitr: <https://w3id.org/waitr/ont#> SELECT (COUNT(?r) AS ?n) WHERE { "
         f"GRAPH <https://w3id.org/waitr/graph/plan/{plan['id']}> "
-        "{ ?r a waitr:Reservation ; waitr:status \"held\" } }"
+        '{ ?r a waitr:Reservation ; waitr:status "held" } }'
     )
     assert _count(httpx.get(served.url + "/sparql", params={"query": query})) == len(
         plan["reservations"]

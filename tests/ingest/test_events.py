@@ -28,8 +28,8 @@ def test_events_are_changes_above_the_percentile():
     ocean = np.ones((2, 2), bool)
     events = compute_events(values, ocean, theta=0.5)
     assert events.steps[0].rows.size == 0  # step 0 has no earlier step
-    assert list(zip(events.steps[1].rows, events.steps[1].cols)) == [(0, 1)]
-    assert list(zip(events.steps[2].rows, events.steps[2].cols)) == [(1, 0)]
+    assert list(zip(events.steps[1].rows, events.steps[1].cols, strict=True)) == [(0, 1)]
+    assert list(zip(events.steps[2].rows, events.steps[2].cols, strict=True)) == [(1, 0)]
     assert events.steps[2].values.tolist() == [3.0]
     # The default threshold: 95th percentile of the 8 differences (six 0, one 1, one 3).
     assert compute_events(values, ocean).theta == pytest.approx(np.percentile([0] * 6 + [1, 3], 95))

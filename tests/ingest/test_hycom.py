@@ -73,7 +73,7 @@ def test_depth_level_selection(hycom_dir):
         expected = ds["water_u"].isel(depth=5).values
     assert np.array_equal(np.isfinite(data.fields["water_u"]), np.isfinite(expected))
     assert np.allclose(data.fields["water_u"], expected, equal_nan=True)
-    assert data.ocean.sum() < open_hycom(path).ocean.sum() + 1
+    assert data.ocean.sum() <= open_hycom(path).ocean.sum()  # fewer wet cells at 10 m
     with pytest.raises(InvalidSourceError, match="depth_index 40 is out of range.*40 depth"):
         open_hycom(path, depth_index=40)
     with pytest.raises(InvalidSourceError, match="depth_index -1 is out of range"):
@@ -85,7 +85,9 @@ def test_event_variables_of_real_data(hycom_dir):
     data = open_hycom(path, event_variable="current_speed")
     speed = event_field(data, "current_speed")
     assert speed.shape == (44, 51, 51)
-    assert np.allclose(speed, np.hypot(data.fields["water_u"], data.fields["water_v"]), equal_nan=True)
+    assert np.allclose(
+        speed, np.hypot(data.fields["water_u"], data.fields["water_v"]), equal_nan=True
+    )
     assert 0.5 < np.nanmax(speed) < 2.0  # some hazard cells (>= 0.5 m/s)
     assert event_field(data, "water_u") is data.fields["water_u"]
     with pytest.raises(InvalidSourceError, match=r"'water_temp' is not in the file.*current_speed"):

@@ -20,7 +20,9 @@ def test_bridge_lattice_skips_land_and_waypoint_cells():
     ocean[:, 20:] = False  # the east half is land
     nodes = build_nodes([_pick(3, 3)], ocean, LAT, LON, spacing_deg=0.24)
     assert nodes.kind[0] == "waypoint" and (nodes.rows[0], nodes.cols[0]) == (3, 3)
-    bridges = [(r, c) for k, r, c in zip(nodes.kind, nodes.rows, nodes.cols) if k == "bridge"]
+    bridges = [
+        (r, c) for k, r, c in zip(nodes.kind, nodes.rows, nodes.cols, strict=True) if k == "bridge"
+    ]
     assert (3, 3) not in bridges  # the waypoint took that cell
     assert all(ocean[r, c] for r, c in bridges)
     assert {c for _, c in bridges} == {3, 9, 15}  # strides of 6 cells from 3, west half only
@@ -38,15 +40,13 @@ def test_segments_avoid_land_and_carry_the_current_along_them():
     severity = np.zeros_like(u)
     severity[1] = 0.5
     seg = build_segments(nodes, ocean, LAT, LON, u, v, severity, max_km=1.5 * 26.7)
-    for a, b in zip(seg.a, seg.b):
-        assert not (
-            min(nodes.cols[a], nodes.cols[b]) < 21 < max(nodes.cols[a], nodes.cols[b])
-        ), "a segment crosses the land wall"
-    east = [
-        e
-        for e in range(seg.a.size)
-        if nodes.rows[seg.a[e]] == nodes.rows[seg.b[e]] and nodes.cols[seg.b[e]] > nodes.cols[seg.a[e]]
-    ]
+    for a, b in zip(seg.a, seg.b, strict=True):
+        assert not (min(nodes.cols[a], nodes.cols[b]) < 21 < max(nodes.cols[a], nodes.cols[b])), (
+            "a segment crosses the land wall"
+        )
+    a_rows, b_rows = nodes.rows[seg.a], nodes.rows[seg.b]
+    a_cols, b_cols = nodes.cols[seg.a], nodes.cols[seg.b]
+    east = [e for e in range(seg.a.size) if a_rows[e] == b_rows[e] and b_cols[e] > a_cols[e]]
     assert east, "there are east-west segments"
     e = east[0]
     assert seg.current_along_mps[0, e] == pytest.approx(0.0)

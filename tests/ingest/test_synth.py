@@ -1,5 +1,7 @@
 """The synthetic HYCOM files: the real extracts' schema, land, determinism and live physics."""
 
+import time
+
 import netCDF4
 import numpy as np
 import pytest
@@ -82,7 +84,9 @@ def test_decoded_values_time_and_grid(synth_loop):
         assert np.allclose(np.diff(ds["lat"]), 0.04, atol=1e-4)
         assert np.allclose(np.diff(ds["lon"]), 0.04, atol=1e-4)
         assert (ds["lat"].values[0], ds["lat"].values[-1]) == pytest.approx((21.0, 28.0), abs=1e-4)
-        assert (ds["lon"].values[0], ds["lon"].values[-1]) == pytest.approx((-90.0, -80.0), abs=1e-4)
+        assert (ds["lon"].values[0], ds["lon"].values[-1]) == pytest.approx(
+            (-90.0, -80.0), abs=1e-4
+        )
         speed = np.hypot(ds["water_u"], ds["water_v"])
         assert float(np.abs(ds["water_u"]).max()) <= 3 and float(np.abs(ds["water_v"]).max()) <= 3
         assert 0 <= float(ds["water_temp"].min()) and float(ds["water_temp"].max()) <= 36
@@ -123,6 +127,7 @@ def test_land_is_fill_in_every_step_and_variable(synth_loop):
 def test_same_arguments_same_bytes(tmp_path):
     box = {"lat_range": (24.0, 26.0), "lon_range": (-88.0, -85.0)}
     first = write_synthetic(tmp_path / "a.nc", seed=5, frames=3, **box)
+    time.sleep(1.1)  # HDF5 object timestamps, if any were written, would now differ
     second = write_synthetic(tmp_path / "b.nc", seed=5, frames=3, **box)
     other = write_synthetic(tmp_path / "c.nc", seed=6, frames=3, **box)
     assert first.read_bytes() == second.read_bytes()
@@ -160,7 +165,10 @@ def test_bad_arguments_are_refused(tmp_path):
         {"lat_range": (40.0, 45.0)},
         {"lon_range": (-80.0, -90.0)},
         {"seed": -1},
+        {"frames": 2.5},
     ]:
         with pytest.raises(InvalidRequestError):
             write_synthetic(target, **kwargs)
+    with pytest.raises(InvalidRequestError, match="directory does not exist"):
+        write_synthetic(tmp_path / "missing" / "x.nc")
     assert not target.exists()

@@ -5,9 +5,10 @@ import re
 import owlrl
 import pyoxigraph as ox
 import pytest
+import rdflib.namespace as rns
 from rdflib import BNode, Dataset, Graph, Literal, URIRef
 from rdflib.collection import Collection
-from rdflib.namespace import DCTERMS, OWL, RDF, RDFS, SH, SKOS, XSD
+from rdflib.namespace import DCTERMS, OWL, RDF, RDFS, SH, SKOS
 
 from app.kg.namespace import (
     DCAT,
@@ -25,6 +26,8 @@ from app.kg.shacl import ONTOLOGY_PATH, SHAPES_PATH, load_ontology, load_shapes
 from tests.kg.test_shapes import VALID_PATH
 
 ONT = URIRef(ONTOLOGY_IRI)
+# Not XSD itself at module level: pytest's collection probes it and rdflib warns.
+XSD = str(rns.XSD)
 NS = str(WAITR._NS)
 TERMS = sorted(WAITR.__annotations__)
 CLASSES = [t for t in TERMS if t[0].isupper()]
@@ -80,7 +83,7 @@ def test_ontology_header(ont):
     assert english(ont, ONT, DCTERMS.description)
     assert isinstance(ont.value(ONT, DCTERMS.license), URIRef)
     created = ont.value(ONT, DCTERMS.created)
-    assert isinstance(created, Literal) and created.datatype == XSD.date
+    assert isinstance(created, Literal) and created.datatype == URIRef(XSD + "date")
 
 
 def test_only_one_ontology_header(ont):
@@ -170,7 +173,7 @@ def test_datatype_properties_have_an_xsd_range(ont):
     assert len(datatype_properties) >= 40
     for name in datatype_properties:
         rng = ont.value(term(name), RDFS.range)
-        assert isinstance(rng, URIRef) and str(rng).startswith(str(XSD)), name
+        assert isinstance(rng, URIRef) and str(rng).startswith(XSD), name
 
 
 def test_object_properties_have_a_range_unless_they_name_a_graph(ont):

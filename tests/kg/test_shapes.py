@@ -4,6 +4,7 @@ import re
 from pathlib import Path
 
 import pyoxigraph as ox
+import pyshacl
 import pytest
 from rdflib import Dataset, Graph, URIRef
 from rdflib.namespace import RDF, RDFS, SH
@@ -105,11 +106,82 @@ def test_valid_data_has_an_instance_of_every_targeted_class(valid):
         assert instances, f"no instance of {cls} in {VALID_PATH.name}"
 
 
+def frame_graphs(data: Dataset) -> dict[str, Graph]:
+    """The frame graphs of a dataset, keyed by graph IRI."""
+    return {name: g for name, g in graphs_of(data).items() if "/graph/frame/" in name}
+
+
 def test_valid_data_exercises_the_optional_travel_time(valid):
-    union = union_graph(valid)
-    edges = set(union.subjects(RDF.type, WAITR.TraversalEdge))
-    timed = {e for e in edges if union.value(e, WAITR.travelTimeS) is not None}
-    assert timed and edges - timed
+    conditions = [
+        (name, edge, graph.value(edge, WAITR.travelTimeS))
+        for name, graph in frame_graphs(valid).items()
+        for edge in set(graph.subjects(WAITR.currentAlongMps, None))
+    ]
+    assert any(t is not None for *_, t in conditions)
+    assert any(t is None for *_, t in conditions)
+
+
+def test_valid_data_has_the_edge_layout_of_the_ingest(valid):
+    """Edges once in the static graph, with adjacentTo; per frame only their conditions."""
+    static = graphs_of(valid)[BASE + "graph/static/gulf"]
+    edges = set(static.subjects(RDF.type, WAITR.TraversalEdge))
+    assert len(edges) >= 2
+    for edge in edges:
+        source, target = static.value(edge, WAITR.source), static.value(edge, WAITR.target)
+        assert (source, WAITR.adjacentTo, target) in static
+        assert static.value(edge, WAITR.distanceKm) is not None
+        assert static.value(edge, WAITR.currentAlongMps) is None
+    frames = frame_graphs(valid)
+    assert len(frames) >= 2
+    for name, graph in frames.items():
+        assert set(graph.subjects(WAITR.currentAlongMps, None)) == edges, name
+        assert not set(graph.triples((None, WAITR.adjacentTo, None))), name
+        for edge in edges:
+            stated = set(graph.predicates(edge, None))
+            assert stated <= {
+                WAITR.hazardExposure,
+                WAITR.currentAlongMps,
+                WAITR.travelTimeS,
+                WAITR.weight,
+            }, name
+
+
+def test_edge_conditions_are_counted_per_frame(valid):
+    """The union of two frames holds two conditions per edge; one frame graph may hold one."""
+    first, second = sorted(frame_graphs(valid).items())[:2]
+    both = Graph()
+    both += first[1]
+    both += second[1]
+    conforms, text = validate(both)
+    assert conforms, text
+
+    # Frame 1's edge conditions pasted into frame 0's graph, without frame 1 itself.
+    pasted = copy_graph(first[1])
+    for edge in set(second[1].subjects(WAITR.currentAlongMps, None)):
+        for p, o in second[1].predicate_objects(edge):
+            pasted.add((edge, p, o))
+    conforms, results, text = validate_report(pasted)
+    assert not conforms
+    per_path = {path for _, paths in violations(results) for path in paths}
+    assert per_path == {WAITR.currentAlongMps, WAITR.hazardExposure, WAITR.travelTimeS}, text
+
+
+def test_edge_conditions_about_a_stamped_edge_iri_are_refused(valid):
+    """The earlier layout put the frame stamp in the edge IRI; frame graphs must not."""
+    frame, graph = sorted(frame_graphs(valid).items())[0]
+    stamp = frame.rsplit("/", 1)[1]
+    renamed = Graph()
+    old_style = set()
+    for s, p, o in graph:
+        if p in {WAITR.currentAlongMps, WAITR.hazardExposure, WAITR.travelTimeS, WAITR.weight}:
+            s = URIRef(str(s).replace("/id/edge/gulf/", f"/id/edge/gulf/{stamp}/"))
+            old_style.add(s)
+        renamed.add((s, p, o))
+    conforms, results, text = validate_report(renamed)
+    assert not conforms
+    found = violations(results)
+    assert {focus for focus, _ in found} == old_style, text
+    assert all(paths == set() for _, paths in found), text  # the node's own IRI pattern
 
 
 def test_valid_data_loads_in_oxigraph(valid):
@@ -161,3 +233,22 @@ def test_invalid_data_does_not_conform(path):
     # The file holds one defect, so every violation is about the expected path.
     for focus, paths in found:
         assert expected in paths, f"{path.name}: {focus} broke {paths}, expected {expected}"
+
+
+# ---- the Oxigraph-backed helper and plain pyshacl agree -------------------------------------
+
+
+@pytest.mark.parametrize("path", [VALID_PATH, *INVALID_PATHS], ids=lambda p: p.name)
+def test_helper_agrees_with_pyshacl_on_rdflib_with_ont_graph(path):
+    """validate_report runs on Oxigraph; pyshacl's own rdflib route must give the same results."""
+    union = union_graph(load(path))
+    shapes_before = len(load_shapes())
+    conforms, results, _ = validate_report(union)
+    ref_conforms, ref_results, ref_text = pyshacl.validate(
+        union, shacl_graph=load_shapes(), ont_graph=load_ontology(), inference="none"
+    )
+    assert conforms == ref_conforms, ref_text
+    key = sorted((str(f), sorted(map(str, p))) for f, p in violations(results))
+    ref_key = sorted((str(f), sorted(map(str, p))) for f, p in violations(ref_results))
+    assert key == ref_key
+    assert len(load_shapes()) == shapes_before

@@ -61,15 +61,14 @@ def test_writes_that_cannot_change_planning_keep_the_version(store):
 
 
 def test_select_returns_python_values_and_the_union_is_the_default_graph(store):
-    store.replace_graphs(
-        {
-            G1: [
-                '<http://example.org/a> <http://example.org/n> "3"^^<http://www.w3.org/2001/XMLSchema#integer> .',
-                '<http://example.org/a> <http://example.org/x> "2.5"^^<http://www.w3.org/2001/XMLSchema#double> .',
-                '<http://example.org/a> <http://example.org/b> "true"^^<http://www.w3.org/2001/XMLSchema#boolean> .',
-            ]
-        }
-    )
+    xsd = "http://www.w3.org/2001/XMLSchema#"
+    a = "<http://example.org/a>"
+    lines = [
+        f'{a} <http://example.org/n> "3"^^<{xsd}integer> .',
+        f'{a} <http://example.org/x> "2.5"^^<{xsd}double> .',
+        f'{a} <http://example.org/b> "true"^^<{xsd}boolean> .',
+    ]
+    store.replace_graphs({G1: lines})
     rows = store.select(
         "SELECT ?n ?x ?b WHERE { ?a <http://example.org/n> ?n ; <http://example.org/x> ?x ; "
         "<http://example.org/b> ?b }"

@@ -1,10 +1,11 @@
-"""Performance sanity check (not a timed test): run `python -m tests.planner.perf_sanity`.
+"""Planner speed on a synthetic lattice (JSON lines): `python bench/bench_planner_lattice.py`.
 
 A synthetic lattice like the service's default graph: about 3,500 nodes 0.25 degree apart with
 8-neighbour edges (about 28 km), 24 h frames, 1 m/s agents (86 km per frame), about 5,000 events
 per frame, 3 agents, T = 6. Prints the time of each planner with a cold and a warm reach_cache.
 """
 
+import json
 import time
 
 import networkx as nx
@@ -83,32 +84,54 @@ def _best_of(repeats: int, fn, problem: Problem, *, cold: bool, **kwargs) -> flo
 
 
 def main(repeats: int = 3) -> None:
-    """Build the problem and print the timings (best of a few runs)."""
+    """Build the problem and print one JSON line per measurement (best of a few runs)."""
     problem, built = _timed(build_problem)
-    edges = problem.frames[0].graph.number_of_edges()
-    print(f"problem: {len(problem.nodes)} nodes, {edges} edges/frame, built in {built:.1f} s")
     n = len(problem.nodes)
     tables = [
         min(_timed(build_reach_table, f, n, 1.0)[1] for _ in range(repeats)) for f in problem.frames
     ]
     table = build_reach_table(problem.frames[0], n, 1.0)
     print(
-        f"reach table: {1000 * min(tables):.0f}-{1000 * max(tables):.0f} ms per frame, "
-        f"{len(table.targets) / n:.1f} reachable nodes per source"
+        json.dumps(
+            {
+                "bench": "lattice_reach_table",
+                "nodes": n,
+                "edges_per_frame": problem.frames[0].graph.number_of_edges(),
+                "ms_min": round(1000 * min(tables), 1),
+                "ms_max": round(1000 * max(tables), 1),
+                "reachable_per_source": round(len(table.targets) / n, 1),
+            }
+        )
     )
     runs = (
         ("waitr", plan_waitr, {}),
-        ("waitr x3", plan_waitr, {"iterations": 3}),
+        ("waitr-x3", plan_waitr, {"iterations": 3}),
         ("greedy", plan_greedy, {}),
         ("greedy-reachable", plan_greedy_reachable, {}),
     )
+    results = {}
     for name, planner, kwargs in runs:
         cold = _best_of(repeats, planner, problem, cold=True, **kwargs)
         warm = _best_of(repeats, planner, problem, cold=False, **kwargs)
         m = evaluate(problem, planner(problem, **kwargs))
+        results[name] = (cold, warm, m)
+    greedy_warm = results["greedy"][1]
+    for name, (cold, warm, m) in results.items():
         print(
-            f"{name:17s} cold {1000 * cold:6.0f} ms  warm {1000 * warm:6.0f} ms  "
-            f"covered {m.covered}/{m.total} (ECR {m.ecr:.4f})"
+            json.dumps(
+                {
+                    "bench": "lattice_planner",
+                    "planner": name,
+                    "agents": len(problem.agents),
+                    "horizon": HORIZON,
+                    "cold_ms": round(1000 * cold, 1),
+                    "warm_ms": round(1000 * warm, 1),
+                    "warm_ratio_vs_greedy": round(warm / greedy_warm, 3),
+                    "covered": m.covered,
+                    "total": m.total,
+                    "ecr": round(m.ecr, 4),
+                }
+            )
         )
 
 

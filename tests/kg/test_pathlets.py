@@ -1,0 +1,83 @@
+"""Pathlets cut out of the graph by SPARQL match what the ingest computed."""
+
+import numpy as np
+import pytest
+
+from app.errors import NoDataError, NotFoundError
+from app.ingest.hycom import open_hycom
+from app.ingest.products import IngestOptions, build_products
+from app.kg.graph import products_to_graphs
+from app.kg.pathlets import (
+    fetch_pathlet,
+    list_frames,
+    merge_pathlets,
+    region_box,
+    resolve_dataset,
+    to_planner_input,
+)
+from app.kg.store import EmbeddedStore
+from tests.conftest import REAL_SERIES
+
+WHOLE = (-90.0, -180.0, 90.0, 180.0)
+
+
+@pytest.fixture(scope="module")
+def ingested(hycom_dir):
+    products = build_products(open_hycom(REAL_SERIES), dataset="series", options=IngestOptions())
+    store = EmbeddedStore(None)
+    store.replace_graphs(products_to_graphs(products))
+    return store, products
+
+
+def test_the_whole_region_gives_back_every_node_edge_and_event(ingested):
+    store, products = ingested
+    frames = list_frames(store, "series")
+    assert [f.index for f in frames] == list(range(44))
+    window = frames[3:6]
+    pathlet = fetch_pathlet(store, "series", window, WHOLE, 55.6)
+    assert len(pathlet.nodes) == len(products.nodes)
+    kinds = [kind for _, _, kind in pathlet.nodes.values()]
+    assert kinds.count("waypoint") == len(products.clustering.waypoints)
+    nodes, planner_frames = to_planner_input(pathlet, window)
+    assert [n.kind for n in nodes[: kinds.count("waypoint")]] == ["waypoint"] * kinds.count(
+        "waypoint"
+    )
+    for frame, info in zip(planner_frames, window, strict=True):
+        s = info.index
+        assert frame.graph.number_of_edges() == 2 * products.segments.a.size
+        assert frame.events.shape == (products.events.steps[s].rows.size, 2)
+        assert frame.duration_s == pytest.approx(products.durations_s[s])
+        # Currents keep their sign: the reverse direction sees the negative.
+        a, b, data = next(iter(frame.graph.edges(data=True)))
+        assert frame.graph[b][a]["current_along_mps"] == pytest.approx(-data["current_along_mps"])
+        assert np.count_nonzero(frame.node_hazard) == np.count_nonzero(
+            products.node_hazard[s] > 0
+        )
+
+
+def test_a_box_keeps_only_what_lies_inside(ingested):
+    store, _ = ingested
+    window = list_frames(store, "series")[:2]
+    box = region_box(22.0, -97.0, 40.0)
+    pathlet = fetch_pathlet(store, "series", window, box, 20.0)
+    assert pathlet.nodes
+    south, west, north, east = box
+    for lat, lon, _ in pathlet.nodes.values():
+        assert south <= lat <= north and west <= lon <= east
+    for edges in pathlet.edges.values():
+        for a, b, *_ in edges:
+            assert a in pathlet.nodes and b in pathlet.nodes
+    everything = fetch_pathlet(store, "series", window, WHOLE, 20.0)
+    assert len(pathlet.nodes) < len(everything.nodes)
+    merged = merge_pathlets([pathlet, everything])
+    assert merged.nodes == everything.nodes
+
+
+def test_data_set_resolution(ingested):
+    store, _ = ingested
+    assert resolve_dataset(store, None) == "series"
+    assert resolve_dataset(store, "series") == "series"
+    with pytest.raises(NotFoundError):
+        resolve_dataset(store, "other")
+    with pytest.raises(NoDataError):
+        resolve_dataset(EmbeddedStore(None), None)
