@@ -114,35 +114,19 @@ class PlanningService:
 
     def _commit(self, request, dataset, window, version, problem, result, now) -> PlanOut:
         """Record the plan and hold its steps in one transaction; copy it to the graph."""
-        plan_id = rsv.new_id()
-        agents_out, steps, holds = [], [], []
-        by_id = {a.id: a for a in request.agents}
-        for agent_plan in result.agents:
-            steps_out = []
-            for k, node_index in enumerate(agent_plan.nodes):
-                node = problem.nodes[node_index]
-                frame = window[k]
-                step = StepOut(
-                    frame=frame.index,
-                    time=frame.start,
-                    waypoint=node.id,
-                    kind=node.kind,
-                    lat=node.lat,
-                    lon=node.lon,
-                    expected_events=round(agent_plan.expected_events[k], 4),
-                    hazard_exposure=round(agent_plan.hazard_exposure[k], 4),
-                    distance_km=round(agent_plan.distance_km[k], 3),
-                )
-                steps_out.append(step)
+        plan = _plan_out(request, dataset, window, version, problem, result, now)
+        steps, holds = [], []
+        for agent in plan.agents:
+            for k, step in enumerate(agent.steps):
                 steps.append(
                     rsv.StepSpec(
-                        agent_id=agent_plan.agent_id,
+                        agent_id=agent.agent_id,
                         step_index=k,
-                        frame_index=frame.index,
-                        frame_time=frame.start,
-                        waypoint=node.id,
-                        lat=node.lat,
-                        lon=node.lon,
+                        frame_index=step.frame,
+                        frame_time=step.time,
+                        waypoint=step.waypoint,
+                        lat=step.lat,
+                        lon=step.lon,
                         expected_events=step.expected_events,
                         hazard_exposure=step.hazard_exposure,
                     )
@@ -150,55 +134,25 @@ class PlanningService:
                 if request.reserve:
                     holds.append(
                         rsv.HoldRequest(
-                            agent_id=agent_plan.agent_id,
-                            waypoint=node.id,
-                            start=frame.start,
-                            end=frame.end,
+                            agent_id=agent.agent_id,
+                            waypoint=step.waypoint,
+                            start=window[k].start,
+                            end=window[k].end,
                         )
                     )
-            agents_out.append(
-                AgentPlanOut(
-                    agent_id=agent_plan.agent_id,
-                    speed_mps=by_id[agent_plan.agent_id].speed_mps,
-                    observation_radius_km=next(
-                        a.observation_radius_km
-                        for a in problem.agents
-                        if a.id == agent_plan.agent_id
-                    ),
-                    steps=steps_out,
-                    expected_events=round(sum(agent_plan.expected_events), 4),
-                    score=round(agent_plan.score, 6),
-                )
-            )
-        plan = PlanOut(
-            id=plan_id,
-            planner=result.planner,
-            predictor=request.predictor,
-            dataset=dataset,
-            status="active",
-            kg_version=str(version),
-            created_at=now,
-            start=window[0].start,
-            horizon=len(window) - 1,
-            agents=agents_out,
-            reservations=[],
-        )
         agent_specs = [
             rsv.AgentSpec(
-                id=a.id,
-                speed_mps=a.speed_mps,
-                observation_radius_km=a.observation_radius_km
-                or self.settings.observation_radius_km,
+                id=a.agent_id, speed_mps=a.speed_mps, observation_radius_km=a.observation_radius_km
             )
-            for a in by_id.values()
+            for a in plan.agents
         ]
         ttl = request.reservation_ttl_s or self.settings.reservation_ttl_s
         with self.sessions() as session:
             rsv.hold_plan(
                 session=session,
                 plan=rsv.PlanSpec(
-                    id=plan_id,
-                    planner=result.planner,
+                    id=plan.id,
+                    planner=plan.planner,
                     dataset=dataset,
                     kg_version=str(version),
                     request=request.model_dump(mode="json", by_alias=True),
@@ -210,7 +164,7 @@ class PlanningService:
                 ttl_s=ttl,
                 now=now,
             )
-        stored = self.get_plan(plan_id, now=now)
+        stored = self.get_plan(plan.id, now=now)
         self._write_plan_graph(stored)
         return stored
 
@@ -264,6 +218,53 @@ class PlanningService:
             {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
             bump_version=False,
         )
+
+
+def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOut:
+    """The API's view of a planner result (reservations are added once they are held)."""
+    speed = {a.id: a.speed_mps for a in request.agents}
+    radius = {a.id: a.observation_radius_km for a in problem.agents}
+    agents = []
+    for agent_plan in result.agents:
+        steps = []
+        for k, node_index in enumerate(agent_plan.nodes):
+            node = problem.nodes[node_index]
+            steps.append(
+                StepOut(
+                    frame=window[k].index,
+                    time=window[k].start,
+                    waypoint=node.id,
+                    kind=node.kind,
+                    lat=node.lat,
+                    lon=node.lon,
+                    expected_events=round(agent_plan.expected_events[k], 4),
+                    hazard_exposure=round(agent_plan.hazard_exposure[k], 4),
+                    distance_km=round(agent_plan.distance_km[k], 3),
+                )
+            )
+        agents.append(
+            AgentPlanOut(
+                agent_id=agent_plan.agent_id,
+                speed_mps=speed[agent_plan.agent_id],
+                observation_radius_km=radius[agent_plan.agent_id],
+                steps=steps,
+                expected_events=round(sum(agent_plan.expected_events), 4),
+                score=round(agent_plan.score, 6),
+            )
+        )
+    return PlanOut(
+        id=rsv.new_id(),
+        planner=result.planner,
+        predictor=request.predictor,
+        dataset=dataset,
+        status="active",
+        kg_version=str(version),
+        created_at=now,
+        start=window[0].start,
+        horizon=len(window) - 1,
+        agents=agents,
+        reservations=[],
+    )
 
 
 def _window(

@@ -82,7 +82,7 @@ def run_ingest(
         "hazards": sum(len(h) for h in products.hazards),
         "waypoints": len(products.clustering.waypoints),
         "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
-        "edges": int(products.segments.a.size) * products.n_steps,
+        "edges": int(products.segments.a.size),
         "quads": sum(len(lines) for lines in graphs.values()),
     }
     run = IngestRunInfo(str(uuid.uuid4()), str(source), started, datetime.now(UTC))
