@@ -22,7 +22,14 @@ from app.db import make_engine, session_factory, upgrade
 from app.demo import ingest_options
 from app.ingest.jobs import run_ingest
 from app.ingest.synth import write_synthetic
-from app.kg.pathlets import fetch_pathlet, list_frames, merge_pathlets, region_box, to_planner_input
+from app.kg.pathlets import (
+    fetch_pathlet,
+    list_frames,
+    merge_boxes,
+    merge_pathlets,
+    region_box,
+    to_planner_input,
+)
 from app.kg.store import EmbeddedStore
 from app.planner import run_planner
 from app.planner.metrics import evaluate
@@ -99,16 +106,15 @@ def bench_planner(store: EmbeddedStore, horizon: int = 6, n_agents: int = 3) -> 
     )
     window = list_frames(store, "gulf")[: horizon + 1]
     travel_s = sum(f.duration_s for f in window[:-1])
+    boxes = merge_boxes(
+        [
+            region_box(t["lat"], t["lon"], travel_s * PATHLET_SLACK / 1000 + 2 * 0.25 * 111.2)
+            for t in tops
+        ]
+    )
     start = time.perf_counter()
     pathlets = [
-        fetch_pathlet(
-            store,
-            "gulf",
-            window,
-            region_box(t["lat"], t["lon"], travel_s * PATHLET_SLACK / 1000 + 55.6),
-            settings.observation_radius_km,
-        )
-        for t in tops
+        fetch_pathlet(store, "gulf", window, box, settings.observation_radius_km) for box in boxes
     ]
     fetch_s = time.perf_counter() - start
     start = time.perf_counter()

@@ -2,6 +2,8 @@
 
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -41,6 +43,17 @@ def small_synth(tmp_path_factory) -> Path:
 
     path = tmp_path_factory.mktemp("synth") / "small.nc"
     return write_synthetic(path, seed=3, frames=6, hours_per_frame=24.0, **SMALL_BOX)
+
+
+def run_waitr(*args, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """Run `waitr ARGS` in a subprocess, as a user would, with extra environment variables."""
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *map(str, args)],
+        cwd=REPO,
+        env={**os.environ, **(env or {})},
+        capture_output=True,
+        text=True,
+    )
 
 
 def make_settings(tmp_path: Path, **overrides) -> Settings:

@@ -1,28 +1,19 @@
 """The `waitr` command as a user runs it: ingest of real and synthetic data, bad input."""
 
 import json
-import os
-import subprocess
-import sys
 
 import pyoxigraph as ox
 import pytest
 
-from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, REPO
+from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, run_waitr
 
 
 def waitr(*args, store, db=None):
-    """Run `waitr ARGS` in a subprocess against the given store folder."""
-    env = {**os.environ, "WAITR_STORE_URL": f"oxigraph:{store}"}
+    """Run `waitr ARGS` in a subprocess against the given store folder (and database)."""
+    env = {"WAITR_STORE_URL": f"oxigraph:{store}"}
     if db:
         env["WAITR_DATABASE_URL"] = f"sqlite:///{db}"
-    return subprocess.run(
-        [sys.executable, "-m", "app.cli", *map(str, args)],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    return run_waitr(*args, env=env)
 
 
 def snapshot(store_dir) -> set[str]:

@@ -25,8 +25,6 @@ from app.kg.terms import stamp as frame_stamp
 RDFS_LABEL = "<http://www.w3.org/2000/01/rdf-schema#label>"
 DCAT_DATASET = "<http://www.w3.org/ns/dcat#Dataset>"
 TIME_INTERVAL = "<http://www.w3.org/2006/time#ProperInterval>"
-SENSOR = iri("sensor", "hycom")
-SOFTWARE = iri("software", "waitr-kg")
 
 
 def _p(term) -> str:
@@ -35,6 +33,8 @@ def _p(term) -> str:
 
 
 A = RDF_TYPE
+# Grid coordinates carry float32 noise (25.440001); 4 decimals (11 m) is far below a cell.
+COORD_DIGITS = 4
 W = {name: _p(getattr(WAITR, name)) for name in WAITR.__annotations__}
 
 
@@ -63,12 +63,6 @@ def frame_iri(dataset: str, stamp: str, base: str = BASE_IRI) -> str:
     return iri("frame", dataset, stamp, base=base)
 
 
-def dataset_graph_names(dataset: str, stamps: list[str], base: str = BASE_IRI) -> list[str]:
-    """Every graph an ingest of this data set writes (besides the shared prov graph)."""
-    names = [graph_iri("static", dataset, base=base), graph_iri("temporal", dataset, base=base)]
-    return names + [graph_iri("frame", dataset, s, base=base) for s in stamps]
-
-
 def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[str, list[str]]:
     """Every data-set graph of DESIGN.md as N-Triples lines, keyed by graph IRI."""
     ds = products.dataset
@@ -93,6 +87,7 @@ def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> 
     ds = products.dataset
     opts = products.options
     d = u(iri("dataset", ds, base=base))
+    sensor = u(iri("sensor", "hycom", base=base))
     lines = [
         f"{d} {A} {W['Dataset']} .",
         f"{d} {A} {DCAT_DATASET} .",
@@ -101,8 +96,8 @@ def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> 
         f"{d} {W['hazardSpeedThreshold']} {double(opts.hazard_speed_mps)} .",
         f"{d} {W['observationRadiusKm']} {double(opts.radius_km)} .",
         f"{d} {W['sourceFile']} {string(products.data.source)} .",
-        f"{u(SENSOR)} {A} {W['HycomModel']} .",
-        f"{u(SENSOR)} {RDFS_LABEL} {string('HYCOM ocean model output')} .",
+        f"{sensor} {A} {W['HycomModel']} .",
+        f"{sensor} {RDFS_LABEL} {string('HYCOM ocean model output')} .",
     ]
     if products.events.theta is not None:
         lines.append(f"{d} {W['eventThreshold']} {double(products.events.theta)} .")
@@ -113,14 +108,14 @@ def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> 
         lines += [
             f"{n} {A} {W['Waypoint' if kind == 'waypoint' else 'BridgeNode']} .",
             f"{n} {W['dataset']} {d} .",
-            f"{n} {W['lat']} {double(round(float(nodes.lat[i]), 6))} .",
-            f"{n} {W['lon']} {double(round(float(nodes.lon[i]), 6))} .",
+            f"{n} {W['lat']} {double(round(float(nodes.lat[i]), COORD_DIGITS))} .",
+            f"{n} {W['lon']} {double(round(float(nodes.lon[i]), COORD_DIGITS))} .",
             f"{n} {W['gridRow']} {integer(nodes.rows[i])} .",
             f"{n} {W['gridCol']} {integer(nodes.cols[i])} .",
             f"{n} {_p(GEO.hasGeometry)} <{node}/geom> .",
             f"<{node}/geom> {A} {_p(GEO.Geometry)} .",
             f"<{node}/geom> {_p(GEO.asWKT)} "
-            f"{wkt(f'POINT({nodes.lon[i]:.6f} {nodes.lat[i]:.6f})')} .",
+            f"{wkt(f'POINT({nodes.lon[i]:.4f} {nodes.lat[i]:.4f})')} .",
         ]
     lines += _edge_topology_lines(products, node_iris, base)
     for pick, node in zip(nodes.picks, node_iris, strict=False):
@@ -158,7 +153,7 @@ def _frame_lines(
     density = products.node_density[s]
     hazard = products.node_hazard[s]
     state_prefix = iri("state", ds, stamp, base=base)
-    sensor = u(SENSOR)
+    sensor = u(iri("sensor", "hycom", base=base))
     for i, node in enumerate(node_iris):
         # Bridge nodes get a state only when it says something (a hazard over them).
         if nodes.kind[i] == "bridge" and hazard[i] <= 0:
@@ -180,8 +175,8 @@ def _frame_lines(
         lines += [
             f"{p} {A} {W['PointOfInterest']} .",
             f"{p} {W['inFrame']} {f} .",
-            f"{p} {W['lat']} {double(round(float(data.lat[r]), 6))} .",
-            f"{p} {W['lon']} {double(round(float(data.lon[c]), 6))} .",
+            f"{p} {W['lat']} {double(round(float(data.lat[r]), COORD_DIGITS))} .",
+            f"{p} {W['lon']} {double(round(float(data.lon[c]), COORD_DIGITS))} .",
             f"{p} {W['eventValue']} {double(value)} .",
         ]
     hazard_prefix = iri("hazard", ds, stamp, base=base)
@@ -190,8 +185,8 @@ def _frame_lines(
         lines += [
             f"<{h}> {A} {W['StrongCurrentHazard']} .",
             f"<{h}> {W['inFrame']} {f} .",
-            f"<{h}> {W['lat']} {double(round(hz.lat, 6))} .",
-            f"<{h}> {W['lon']} {double(round(hz.lon, 6))} .",
+            f"<{h}> {W['lat']} {double(round(hz.lat, COORD_DIGITS))} .",
+            f"<{h}> {W['lon']} {double(round(hz.lon, COORD_DIGITS))} .",
             f"<{h}> {W['severity']} {double(hz.severity)} .",
             f"<{h}> {W['maxSpeedMps']} {double(hz.max_speed_mps)} .",
             f"<{h}> {W['cellCount']} {integer(hz.cell_count)} .",
@@ -277,7 +272,7 @@ def ingest_run_lines(
     r = u(iri("ingest", run.run_id, base=base))
     source_hash = hashlib.sha256(run.source.encode()).hexdigest()[:16]
     src = u(iri("source", source_hash, base=base))
-    software = u(SOFTWARE)
+    software = u(iri("software", "waitr-kg", base=base))
     lines = [
         f"{r} {A} {W['IngestRun']} .",
         f"{r} {A} {_p(PROV.Activity)} .",

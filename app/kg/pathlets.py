@@ -45,7 +45,7 @@ class Pathlet:
 class PathletCache:
     """Planner inputs and shortest-travel-time tables, valid while the graph version holds."""
 
-    size: int = 32
+    size: int = 8  # an entry can hold a whole Gulf over a horizon: tens of MB
     _items: OrderedDict = field(default_factory=OrderedDict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 

@@ -8,11 +8,13 @@ from pathlib import Path
 import pyoxigraph as ox
 
 from app.errors import InvalidRequestError, QueryError, StoreError
-from app.kg.namespace import BASE_IRI, WAITR, graph_iri, iri
+from app.kg.namespace import BASE_IRI, graph_iri, iri
 from app.kg.terms import integer
 
 ONTOLOGY_DIR = Path(__file__).resolve().parent.parent.parent / "ontology"
 XSD = "http://www.w3.org/2001/XMLSchema#"
+# The store's own version counter, in graph/meta (waitr:kgVersion is what a plan records).
+VERSION_INFO = "http://www.w3.org/2002/07/owl#versionInfo"
 
 
 def to_python(term):
@@ -99,7 +101,7 @@ class EmbeddedStore:
         """The graph version: grows on every write that changes data sets or plans."""
         rows = self.select(
             f"SELECT (MAX(?v) AS ?version) WHERE {{ GRAPH <{self.meta_graph}> "
-            f"{{ ?s <{WAITR.kgVersion}> ?v }} }}",
+            f"{{ ?s <{VERSION_INFO}> ?v }} }}",
             union_default=False,
         )
         return int(rows[0].get("version", 0)) if rows else 0
@@ -174,7 +176,7 @@ class EmbeddedStore:
     def _version_line(self) -> str:
         """The N-Triples line that records a new version in the meta graph."""
         store = iri("store", base=self.base_iri)
-        return f"<{store}> <{WAITR.kgVersion}> {integer(self._next_version())} ."
+        return f"<{store}> <{VERSION_INFO}> {integer(self._next_version())} ."
 
     def _version_update(self) -> str:
         """SPARQL update operations that replace the version triple."""

@@ -1,35 +1,22 @@
 """A store with the small synthetic scenario ingested by the real CLI, copied per test."""
 
 import shutil
-import subprocess
-import sys
 
 import pytest
 
-from tests.conftest import REPO
-
-
-def run_cli(*args, env=None, check=True):
-    """Run `waitr ...` in a subprocess, as a user would."""
-    return subprocess.run(
-        [sys.executable, "-m", "app.cli", *map(str, args)],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=check,
-    )
+from tests.conftest import run_waitr
 
 
 @pytest.fixture(scope="session")
 def ingested_kg(tmp_path_factory, small_synth):
     """An on-disk store holding the small synthetic data set 'small'."""
-    import os
-
     folder = tmp_path_factory.mktemp("ingested")
-    env = {**os.environ, "WAITR_STORE_URL": f"oxigraph:{folder / 'kg'}"}
-    run_cli("ingest", small_synth, "--dataset", "small", env=env)
-    return folder / "kg"
+    store = folder / "kg"
+    done = run_waitr(
+        "ingest", small_synth, "--dataset", "small", env={"WAITR_STORE_URL": f"oxigraph:{store}"}
+    )
+    assert done.returncode == 0, done.stderr
+    return store
 
 
 @pytest.fixture
