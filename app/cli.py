@@ -5,17 +5,20 @@ import json
 import sys
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from app.config import Settings, get_settings
-from app.errors import WaitrError
+from app.errors import InvalidRequestError, WaitrError
 
 
-def _store(settings: Settings):
-    """The configured store, with the ontology in its tbox graph."""
+def _store(settings: Settings, *, tbox: bool = True):
+    """The configured store, with the ontology in its tbox graph unless told otherwise."""
     from app.kg.ontology import ensure_tbox
     from app.kg.store import open_store
 
     store = open_store(settings.store_url, base_iri=settings.base_iri)
-    ensure_tbox(store)
+    if tbox:
+        ensure_tbox(store)
     return store
 
 
@@ -39,10 +42,13 @@ def cmd_ingest(args, settings: Settings) -> int:
     """Ingest a HYCOM source into the store."""
     from app.demo import ingest_options
     from app.ingest.jobs import run_ingest
+    from app.kg.ontology import ensure_tbox
 
-    store = _store(settings)
+    # The ontology goes in only after a successful ingest: bad input changes nothing.
+    store = _store(settings, tbox=False)
     options = ingest_options(settings, event_variable=args.event_variable, waypoints=args.waypoints)
     report = run_ingest(store, args.source, dataset=args.dataset, options=options)
+    ensure_tbox(store)
     store.close()
     if args.json:
         print(json.dumps(report.as_dict()))
@@ -76,6 +82,8 @@ def cmd_plan(args, settings: Settings) -> int:
     )
     if agents is None:
         agents = service.default_agents(args.agents, dataset=args.dataset)
+        if not agents:
+            raise InvalidRequestError("the data set has no waypoints to place agents on")
     request = PlanRequest.model_validate(
         {
             "agents": agents,
@@ -131,9 +139,31 @@ def cmd_serve(args, settings: Settings) -> int:
     )
 
     updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
-    settings = settings.model_copy(update={**updates, "demo": args.demo})
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    settings = settings.model_copy(update={**updates, "demo": args.demo or settings.demo})
+    if not _loopback(settings.host) and not args.insecure:
+        raise InvalidRequestError(
+            f"refusing to listen on {settings.host}: this service has no authentication yet, "
+            "so it serves loopback only; pass --insecure to listen there anyway"
+        )
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level.lower(),
+    )
     return 0
+
+
+def _loopback(host: str) -> bool:
+    """True for addresses only this machine can reach."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -145,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo", action="store_true", help="ingest a synthetic Gulf scenario if empty")
     p.add_argument("--host")
     p.add_argument("--port", type=int)
+    p.add_argument(
+        "--insecure", action="store_true", help="listen on a non-loopback address without auth"
+    )
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("synth", help="write a synthetic HYCOM GOMu0.04 netCDF file")
@@ -191,10 +224,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args, get_settings())
     except WaitrError as exc:
-        print(f"waitr {args.command}: {exc.message}", file=sys.stderr)
-        return 2
+        return _fail(args.command, exc.message)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'input'}: {e['msg']}" for e in exc.errors()
+        )
+        return _fail(args.command, f"invalid input: {problems}")
+    except json.JSONDecodeError as exc:
+        return _fail(args.command, f"not valid JSON: {exc}")
+    except OSError as exc:
+        return _fail(args.command, f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": "))
     except KeyboardInterrupt:
         return 130
+
+
+def _fail(command: str, message: str) -> int:
+    """One line on stderr, exit status 2."""
+    print(f"waitr {command}: {' '.join(message.split())}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -1,19 +1,22 @@
 """Plan requests end to end: pathlets from the graph, the planner, reservations, plan records."""
 
+import logging
 import math
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 
 import numpy as np
+from global_land_mask import globe
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import reservations as rsv
 from app.api.schemas import AgentPlanOut, PlanOut, PlanRequest, ReservationOut, StepOut
 from app.config import Settings
-from app.errors import InvalidRequestError, NoDataError
+from app.errors import InvalidRequestError, NoDataError, StoreError
 from app.ingest.geo import haversine_km
 from app.kg.graph import plan_lines
 from app.kg.namespace import graph_iri
 from app.kg.pathlets import (
+    KM_PER_DEG_LAT,
     FrameInfo,
     PathletCache,
     fetch_pathlet,
@@ -23,10 +26,13 @@ from app.kg.pathlets import (
     region_box,
     resolve_dataset,
     to_planner_input,
+    top_waypoints,
 )
 from app.kg.store import EmbeddedStore
 from app.planner import run_planner
 from app.planner.models import Agent, Problem
+
+log = logging.getLogger("waitr.planning")
 
 # A pathlet reaches 20% beyond what the agent can travel in the horizon (ALGORITHMS.md).
 PATHLET_SLACK = 1.2
@@ -49,8 +55,11 @@ class PlanningService:
         s = self.settings
         dataset = resolve_dataset(self.store, request.dataset)
         frames = list_frames(self.store, dataset)
-        if not frames:
-            raise NoDataError(f"data set {dataset} has no frames")
+        if len(frames) < 2:
+            raise NoDataError(
+                f"data set {dataset} has a single time step: there is nothing to plan over "
+                "until data that continues it is ingested"
+            )
         window = _window(frames, request.start, request.horizon or s.horizon, now)
         version = self.store.version()
         radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
@@ -58,7 +67,9 @@ class PlanningService:
         if not nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
         with self.sessions() as session:
-            holds = rsv.active_holds(session=session, start=window[0].start, end=window[-1].end)
+            holds = rsv.active_holds(
+                session=session, start=window[0].start, end=window[-1].end, now=now
+            )
             others = rsv.get_agents(session=session, agent_ids={h.agent_id for h in holds})
         other_radius = {i: a.observation_radius_km for i, a in others.items()}
         blocked, claims = _others(holds, other_radius, nodes, window, s.observation_radius_km)
@@ -96,17 +107,14 @@ class PlanningService:
                 for a in request.agents
             ]
         )
-        key = (version, dataset, tuple(f.index for f in window), tuple(boxes))
+        # Events up to the largest observation radius beyond the boxes count too.
+        radius = max(
+            a.observation_radius_km or self.settings.observation_radius_km for a in request.agents
+        )
+        key = (version, dataset, tuple(f.index for f in window), tuple(boxes), radius)
         cached = self.cache.get(key)
         if cached is None:
-            radius = max(
-                a.observation_radius_km or self.settings.observation_radius_km
-                for a in request.agents
-            )
-            pathlets = [
-                fetch_pathlet(self.store, dataset, window, box, radius)
-                for box in sorted(set(boxes))
-            ]
+            pathlets = [fetch_pathlet(self.store, dataset, window, box, radius) for box in boxes]
             nodes, frames = to_planner_input(merge_pathlets(pathlets), window)
             cached = (nodes, frames, {})
             self.cache.put(key, cached)
@@ -115,6 +123,7 @@ class PlanningService:
     def _commit(self, request, dataset, window, version, problem, result, now) -> PlanOut:
         """Record the plan and hold its steps in one transaction; copy it to the graph."""
         plan = _plan_out(request, dataset, window, version, problem, result, now)
+        lease_s = self.settings.reservation_ttl_s
         steps, holds = [], []
         for agent in plan.agents:
             for k, step in enumerate(agent.steps):
@@ -138,6 +147,7 @@ class PlanningService:
                             waypoint=step.waypoint,
                             start=window[k].start,
                             end=window[k].end,
+                            expires_at=_expiry(request, window[k], now, lease_s),
                         )
                     )
         agent_specs = [
@@ -146,7 +156,7 @@ class PlanningService:
             )
             for a in plan.agents
         ]
-        ttl = request.reservation_ttl_s or self.settings.reservation_ttl_s
+        ttl = request.reservation_ttl_s or lease_s
         with self.sessions() as session:
             rsv.hold_plan(
                 session=session,
@@ -198,31 +208,29 @@ class PlanningService:
 
     def default_agents(self, count: int, *, dataset: str | None = None) -> list[dict]:
         """count agents at 1 m/s on the top-ranked waypoints (the paper's set-up)."""
-        name = resolve_dataset(self.store, dataset)
-        rows = self.store.select(
-            "PREFIX waitr: <https://w3id.org/waitr/ont#> "
-            "SELECT ?lat ?lon ?rank WHERE { GRAPH <"
-            + graph_iri("static", name, base=self.store.base_iri)
-            + "> { ?w a waitr:Waypoint ; waitr:rank ?rank ; waitr:lat ?lat ; waitr:lon ?lon } }"
-            " ORDER BY ?rank LIMIT " + str(int(count))
-        )
+        rows = top_waypoints(self.store, resolve_dataset(self.store, dataset), count)
         return [
             {"id": f"auv-{i + 1}", "position": {"lat": r["lat"], "lon": r["lon"]}, "speed_mps": 1.0}
             for i, r in enumerate(rows)
         ]
 
     def _write_plan_graph(self, plan: PlanOut) -> None:
-        """Copy the plan and its reservations to its graph for analysts."""
+        """Copy the plan and its reservations to its graph for analysts (best effort)."""
         graph = graph_iri("plan", plan.id, base=self.store.base_iri)
-        self.store.replace_graphs(
-            {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
-            bump_version=False,
-        )
+        try:
+            self.store.replace_graphs(
+                {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
+                bump_version=False,
+            )
+        except StoreError:
+            # The database holds the plan and its reservations; the graph is a copy, and a
+            # client must still learn the id of what it now holds.
+            log.exception("could not copy plan %s to its graph", plan.id)
 
 
 def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOut:
     """The API's view of a planner result (reservations are added once they are held)."""
-    speed = {a.id: a.speed_mps for a in request.agents}
+    asked = {a.id: a for a in request.agents}
     radius = {a.id: a.observation_radius_km for a in problem.agents}
     agents = []
     for agent_plan in result.agents:
@@ -242,11 +250,14 @@ def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOu
                     distance_km=round(agent_plan.distance_km[k], 3),
                 )
             )
+        position = asked[agent_plan.agent_id].position
+        offset = haversine_km(position.lat, position.lon, steps[0].lat, steps[0].lon)
         agents.append(
             AgentPlanOut(
                 agent_id=agent_plan.agent_id,
-                speed_mps=speed[agent_plan.agent_id],
+                speed_mps=asked[agent_plan.agent_id].speed_mps,
                 observation_radius_km=radius[agent_plan.agent_id],
+                start_offset_km=round(float(offset), 3),
                 steps=steps,
                 expected_events=round(sum(agent_plan.expected_events), 4),
                 score=round(agent_plan.score, 6),
@@ -265,6 +276,14 @@ def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOu
         agents=agents,
         reservations=[],
     )
+
+
+def _expiry(request: PlanRequest, frame: FrameInfo, now: datetime, lease_s: int) -> datetime:
+    """When a hold lapses: after the request's TTL if given, else when its frame is over."""
+    # Never sooner than the service's lease, so that plans over archives hold too.
+    if request.reservation_ttl_s:
+        return now + timedelta(seconds=request.reservation_ttl_s)
+    return max(frame.end, now + timedelta(seconds=lease_s))
 
 
 def _window(
@@ -298,21 +317,25 @@ def _others(holds, other_radius, nodes, window, default_radius):
 
 
 def _place_agents(request, nodes, blocked, radius, spacing_deg) -> list[Agent]:
-    """Each agent on the nearest free node, refusing positions far from every node."""
+    """Each agent on the nearest free node; positions on land or far from every node refused."""
     lat = np.array([n.lat for n in nodes])
     lon = np.array([n.lon for n in nodes])
-    max_km = max(2.0 * spacing_deg * 111.2, 30.0)
+    # 1.5 lattice spacings: open water always has a node nearer; coasts may need the margin.
+    max_km = 1.5 * spacing_deg * KM_PER_DEG_LAT
     taken = {node for k, node in blocked if k == 0}
     agents = []
     for i, a in enumerate(request.agents):
+        where = f"agents[{i}].position ({a.position.lat}, {a.position.lon})"
+        if globe.is_land(a.position.lat, a.position.lon):
+            raise InvalidRequestError(f"{where} of agent {a.id} is on land")
         dist = haversine_km(a.position.lat, a.position.lon, lat, lon)
         free = [int(n) for n in np.argsort(dist, kind="stable") if int(n) not in taken]
         if not free or dist[free[0]] > max_km:
             nearest = float(dist.min()) if dist.size else math.inf
             raise InvalidRequestError(
-                f"agents[{i}].position ({a.position.lat}, {a.position.lon}) is {nearest:.0f} km "
-                f"from the nearest free ocean node (at most {max_km:.0f} km): on land, outside "
-                "the data set, or every node near it is reserved"
+                f"{where} of agent {a.id} is {nearest:.0f} km from the nearest free node of the "
+                f"data set (at most {max_km:.0f} km): outside the data set, or every node near "
+                "it is reserved"
             )
         taken.add(free[0])
         agents.append(Agent(a.id, free[0], a.speed_mps, radius[a.id]))

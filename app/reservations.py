@@ -98,6 +98,7 @@ class HoldRequest:
     start: datetime
     end: datetime
     id: str = field(default_factory=new_id)
+    expires_at: datetime | None = None  # None: now + the plan's ttl_s
 
 
 def reservation_to_dict(reservation: Reservation) -> dict[str, Any]:
@@ -466,7 +467,7 @@ def _hold_once(
             start=h.start,
             end=h.end,
             status="held",
-            expires_at=expires_at,
+            expires_at=_aware(h.expires_at, "hold expires_at") if h.expires_at else expires_at,
             created_at=now,
         )
         for h in holds

@@ -78,6 +78,7 @@ class LiveServer:
     """The app served by uvicorn on a loopback port, in a thread of this process."""
 
     def __init__(self, app) -> None:
+        self.app = app
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")

@@ -98,6 +98,13 @@ def test_bad_input_is_one_line_on_stderr_exit_2_and_the_store_unchanged(tmp_path
         assert snapshot(store) == before, name
 
 
+def test_a_failed_ingest_into_a_fresh_store_leaves_it_empty(tmp_path):
+    store = tmp_path / "fresh"
+    missing = waitr("ingest", tmp_path / "nothing.nc", store=store)
+    assert missing.returncode == 2
+    assert snapshot(store) == set()
+
+
 def test_bad_arguments(tmp_path, small_synth):
     store = tmp_path / "kg"
     wrong_variable = waitr("ingest", small_synth, "--event-variable", "chlorophyll", store=store)
@@ -105,6 +112,27 @@ def test_bad_arguments(tmp_path, small_synth):
     bad_name = waitr("ingest", small_synth, "--dataset", "a b/c", store=store)
     assert bad_name.returncode == 2 and "dataset name" in bad_name.stderr
     assert waitr("sparql", "SELECT WHERE {", store=store).returncode == 2
+    missing = waitr("sparql", f"@{tmp_path / 'no-such.rq'}", store=store)
+    assert missing.returncode == 2 and "no-such.rq" in missing.stderr
+    assert waitr("serve", "--host", "0.0.0.0", store=store).returncode == 2
+
+
+def test_bad_plan_input(tmp_path, small_synth):
+    store, db = tmp_path / "kg", tmp_path / "w.db"
+    assert waitr("ingest", small_synth, store=store).returncode == 0
+    agents_file = tmp_path / "agents.json"
+    for content, words in (
+        ("not json", "not valid JSON"),
+        ('[{"id": "a", "position": {"lat": 95, "lon": 0}, "speed_mps": 1}]', "agents.0.position"),
+    ):
+        agents_file.write_text(content)
+        result = waitr("plan", "--agents-file", agents_file, store=store, db=db)
+        assert result.returncode == 2 and words in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
+    zero = waitr("plan", "--horizon", "0", store=store, db=db)
+    assert zero.returncode == 2 and "horizon" in zero.stderr
+    missing = waitr("plan", "--agents-file", tmp_path / "none.json", store=store, db=db)
+    assert missing.returncode == 2 and "none.json" in missing.stderr
 
 
 def test_synth_plan_and_sparql_commands(tmp_path):

@@ -83,6 +83,7 @@ class AgentPlanOut(BaseModel):
     agent_id: str
     speed_mps: float
     observation_radius_km: float
+    start_offset_km: float = Field(description="from the requested position to the start node")
     steps: list[StepOut]
     expected_events: float
     score: float

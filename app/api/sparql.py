@@ -6,6 +6,8 @@ from fastapi.concurrency import run_in_threadpool
 from app.api.deps import StoreDep
 from app.api.errors import error_response
 from app.api.schemas import ErrorOut
+from app.errors import QueryError
+from app.kg.queries import inspect_query
 from app.kg.results import GRAPH_FORMATS, RESULT_FORMATS, is_graph_result, serialize
 
 router = APIRouter(tags=["sparql"])
@@ -49,11 +51,23 @@ def _choose(accept: str, graph: bool, explicit: str | None) -> str | None:
 
 def _execute(store, query: str, accept: str, fmt: str | None) -> tuple[bytes, str] | None:
     """Run the query and serialise it in one thread (Oxigraph results stay on their thread)."""
-    results = store.query(query)
+    names_graphs, uses_service = inspect_query(query)
+    if uses_service:
+        # Federated queries would make this server fetch any URL an anonymous caller names.
+        raise QueryError("SERVICE (federated query) is not allowed on this endpoint")
+    # The union of all graphs is the default graph unless the query names its own dataset.
+    results = store.query(query, union_default=not names_graphs)
     chosen = _choose(accept, is_graph_result(results), fmt)
     if chosen is None:
         return None
-    return serialize(results, chosen)
+    try:
+        # Oxigraph evaluates lazily: errors of evaluation surface while serialising.
+        return serialize(results, chosen)
+    except (OSError, RuntimeError, ValueError) as exc:
+        message = f"the query failed while running: {exc}"
+    # Oxigraph's results must be dropped on this thread, not with a traceback elsewhere.
+    del results
+    raise QueryError(message)
 
 
 async def _answer(store, query: str | None, request: Request, fmt: str | None) -> Response:
@@ -90,7 +104,11 @@ async def sparql_post(request: Request, store: StoreDep):
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     fmt = request.query_params.get("format")
     if media == "application/sparql-query":
-        return await _answer(store, (await request.body()).decode("utf-8"), request, fmt)
+        try:
+            text = (await request.body()).decode("utf-8")
+        except UnicodeDecodeError:
+            return error_response(400, "query_error", "the query is not valid UTF-8")
+        return await _answer(store, text, request, fmt)
     if media == "application/x-www-form-urlencoded":
         form = await request.form()
         query = form.get("query")

@@ -51,8 +51,8 @@ class IngestProducts:
     node_density: np.ndarray  # (S, n_nodes)
     node_hazard: np.ndarray  # (S, n_nodes)
     segments: Segments
-    density_change: np.ndarray  # (S-1, n_waypoints)
-    significant: np.ndarray  # (S-1, n_waypoints) bool
+    density_change: np.ndarray  # (S-2, n_waypoints): row j is step j+1 -> j+2
+    significant: np.ndarray  # (S-2, n_waypoints) bool
     ted_delta: float
 
     @property
@@ -110,7 +110,8 @@ def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> 
     density = node_densities(nodes, events, data.lat, data.lon, options.radius_km)
     node_hazard = severity[:, nodes.rows, nodes.cols]
     n_waypoints = len(clustering.waypoints)
-    change, significant, delta = significant_changes(density[:, :n_waypoints])
+    # Step 0 has no events by construction (nothing came before it), so TED starts at step 1.
+    change, significant, delta = significant_changes(density[1:, :n_waypoints])
     return IngestProducts(
         dataset=dataset,
         data=data,

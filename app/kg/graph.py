@@ -247,7 +247,7 @@ def _temporal_lines(products: IngestProducts, stamps: list[str], base: str) -> l
     ds = products.dataset
     nodes = products.nodes
     lines = []
-    for s in range(len(stamps) - 1):
+    for s in range(1, len(stamps) - 1):
         for i in range(len(nodes.picks)):
             local = node_local("waypoint", nodes.rows[i], nodes.cols[i])
             t = u(iri("temporal", ds, stamps[s], local, base=base))
@@ -255,8 +255,8 @@ def _temporal_lines(products: IngestProducts, stamps: list[str], base: str) -> l
                 f"{t} {A} {W['TemporalEdge']} .",
                 f"{t} {W['source']} {u(iri('state', ds, stamps[s], local, base=base))} .",
                 f"{t} {W['target']} {u(iri('state', ds, stamps[s + 1], local, base=base))} .",
-                f"{t} {W['densityChange']} {integer(products.density_change[s, i])} .",
-                f"{t} {W['dynamicallySignificant']} {boolean(products.significant[s, i])} .",
+                f"{t} {W['densityChange']} {integer(products.density_change[s - 1, i])} .",
+                f"{t} {W['dynamicallySignificant']} {boolean(products.significant[s - 1, i])} .",
             ]
     return lines
 

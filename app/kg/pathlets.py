@@ -46,6 +46,8 @@ class PathletCache:
     """Planner inputs and shortest-travel-time tables, valid while the graph version holds."""
 
     size: int = 8  # an entry can hold a whole Gulf over a horizon: tens of MB
+    hits: int = 0
+    misses: int = 0
     _items: OrderedDict = field(default_factory=OrderedDict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -53,8 +55,10 @@ class PathletCache:
         """The cached value for key, or None."""
         with self._lock:
             if key in self._items:
+                self.hits += 1
                 self._items.move_to_end(key)
                 return self._items[key]
+            self.misses += 1
             return None
 
     def put(self, key, value) -> None:
@@ -72,17 +76,26 @@ def list_datasets(store: EmbeddedStore) -> list[dict]:
 
 
 def resolve_dataset(store: EmbeddedStore, name: str | None) -> str:
-    """The named data set, or the most recently started one when no name is given."""
+    """The named data set, or when none is named the latest of those one can plan over."""
     datasets = list_datasets(store)
     if not datasets:
         raise NoDataError("no data set has been ingested yet: run `waitr ingest SOURCE` first")
     if name is None:
-        return max(datasets, key=lambda d: (d.get("last", ""), d["label"]))["label"]
+        # A single time step has no frame to move into; prefer data sets with two or more.
+        return max(datasets, key=lambda d: (d["frames"] > 1, d.get("last", ""), d["label"]))[
+            "label"
+        ]
     check_name(name)
     if name not in {d["label"] for d in datasets}:
         known = ", ".join(sorted(d["label"] for d in datasets))
         raise NotFoundError(f"no data set named {name!r}; known: {known}")
     return name
+
+
+def top_waypoints(store: EmbeddedStore, dataset: str, count: int) -> list[dict]:
+    """The count best-ranked waypoints of a data set: rank, lat, lon."""
+    static = graph_iri("static", dataset, base=store.base_iri)
+    return store.select(queries.top_waypoints(static, count))
 
 
 def list_frames(store: EmbeddedStore, dataset: str) -> list[FrameInfo]:

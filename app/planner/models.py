@@ -90,3 +90,6 @@ class PlanResult:
 
     planner: str
     agents: list[AgentPlan]
+    # What the planner reports about its own run (the oracle: objective, bound, gap, status,
+    # seconds); not part of the plan, so results compare equal without it.
+    stats: dict = field(default_factory=dict, compare=False)

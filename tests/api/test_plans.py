@@ -1,5 +1,7 @@
 """The plan API through a live server and a real HTTP client."""
 
+from datetime import datetime, timedelta
+
 import httpx
 import pytest
 
@@ -130,11 +132,61 @@ def test_invalid_requests_get_422_naming_the_field(served, change, field):
     assert field in error["message"]
 
 
-def test_a_position_on_land_is_refused(served):
-    body = {"agents": agents([{"lat": 30.5, "lon": -86.0}])}  # inland Florida panhandle
-    r = httpx.post(served.url + "/v1/plans", json=body)
+def test_positions_on_land_or_outside_the_data_are_refused(served):
+    tops = top_waypoints(served.url)
+    land = {"lat": 27.5, "lon": -82.3}  # inland Florida, near Tampa
+    r = httpx.post(served.url + "/v1/plans", json={"agents": agents([tops[0], land])})
     assert r.status_code == 422
-    assert "agents[0].position" in r.json()["error"]["message"]
+    message = r.json()["error"]["message"]
+    assert "agents[1].position" in message and "auv-1" in message and "on land" in message
+    far = {"lat": 21.0, "lon": -93.0}  # open sea, but outside the data set's box
+    r = httpx.post(served.url + "/v1/plans", json={"agents": agents([far])})
+    assert r.status_code == 422
+    assert "from the nearest free node" in r.json()["error"]["message"]
+
+
+def test_the_start_position_snaps_to_a_node_nearby(served):
+    tops = top_waypoints(served.url)
+    nudged = {"lat": tops[0]["lat"] + 0.05, "lon": tops[0]["lon"]}
+    plan = httpx.post(
+        served.url + "/v1/plans", json={"agents": agents([nudged]), "reserve": False}
+    ).json()
+    first = plan["agents"][0]
+    assert first["steps"][0]["waypoint"] == tops[0]["iri"]
+    assert 5.0 < first["start_offset_km"] < 6.0  # 0.05 degree of latitude
+
+
+def test_holds_last_until_their_frame_is_over_unless_a_ttl_is_given(served):
+    tops = top_waypoints(served.url)
+    plan = httpx.post(served.url + "/v1/plans", json={"agents": agents(tops[:1]), "horizon": 3})
+    for r in plan.json()["reservations"]:
+        # The synthetic frames lie in 2024: the service's one-day lease is the later bound.
+        assert r["expires_at"] > r["end"]
+    leased = httpx.post(
+        served.url + "/v1/plans",
+        json={"agents": agents(tops[1:2], prefix="lease"), "reservation_ttl_s": 60},
+    ).json()
+    created = datetime.fromisoformat(leased["created_at"])
+    for r in leased["reservations"]:
+        assert datetime.fromisoformat(r["expires_at"]) - created == timedelta(seconds=60)
+
+
+def test_start_must_carry_a_zone_and_lie_within_the_data(served):
+    body = {"agents": agents([{"lat": 25.0, "lon": -87.0}]), "start": "2024-01-02T00:00:00"}
+    r = httpx.post(served.url + "/v1/plans", json=body)
+    assert r.status_code == 422 and "time zone" in r.json()["error"]["message"]
+    body["start"] = "2031-01-01T00:00:00Z"
+    r = httpx.post(served.url + "/v1/plans", json=body)
+    assert r.status_code == 422 and "after the last frame" in r.json()["error"]["message"]
+
+
+def test_a_later_start_plans_from_that_frame(served):
+    tops = top_waypoints(served.url)
+    body = {"agents": agents(tops[:1]), "start": "2024-01-03T06:00:00Z", "reserve": False}
+    plan = httpx.post(served.url + "/v1/plans", json=body).json()
+    # Frame 2 (2024-01-03) is the one not over at that time; the data end after frame 5.
+    assert plan["start"] == "2024-01-03T00:00:00Z" and plan["horizon"] == 3
+    assert [s["frame"] for s in plan["agents"][0]["steps"]] == [2, 3, 4, 5]
 
 
 def test_planning_without_data_is_a_409(live):
@@ -150,3 +202,26 @@ def test_health_and_readiness(served):
     assert httpx.get(served.url + "/healthz").json() == {"status": "ok"}
     ready = httpx.get(served.url + "/readyz")
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
+
+
+def test_a_data_set_of_one_time_step_cannot_be_planned_on(live, tmp_path, hycom_dir):
+    from tests.conftest import REAL_SMALL, run_waitr
+
+    store = tmp_path / "single-kg"
+    done = run_waitr("ingest", REAL_SMALL, env={"WAITR_STORE_URL": f"oxigraph:{store}"})
+    assert done.returncode == 0, done.stderr
+    server = live(store_url=f"oxigraph:{store}")
+    body = {"agents": agents([{"lat": 22.0, "lon": -96.5}])}
+    r = httpx.post(server.url + "/v1/plans", json=body)
+    assert r.status_code == 409
+    assert "single time step" in r.json()["error"]["message"]
+
+
+def test_the_pathlet_cache_serves_repeated_requests(served):
+    tops = top_waypoints(served.url)
+    body = {"agents": agents(tops[:2]), "reserve": False}
+    first = httpx.post(served.url + "/v1/plans", json=body).json()
+    second = httpx.post(served.url + "/v1/plans", json=body).json()
+    assert first["agents"] == second["agents"]
+    cache = served.app.state.planning.cache
+    assert (cache.misses, cache.hits) == (1, 1)

@@ -76,3 +76,28 @@ def test_plans_are_visible_to_analysts(served):
     assert _count(httpx.get(served.url + "/sparql", params={"query": query})) == len(
         plan["reservations"]
     )
+
+
+def test_a_query_that_names_its_dataset_gets_that_dataset(served):
+    frames = httpx.get(
+        served.url + "/sparql",
+        params={"query": "SELECT ?g WHERE { ?f <https://w3id.org/waitr/ont#frameGraph> ?g }"},
+    ).json()["results"]["bindings"]
+    graph = sorted(b["g"]["value"] for b in frames)[0]
+    count = "SELECT (COUNT(*) AS ?n) {FROM} WHERE {{ ?s ?p ?o }}"
+    union = _count(httpx.get(served.url + "/sparql", params={"query": count.format(FROM="")}))
+    one = _count(
+        httpx.get(served.url + "/sparql", params={"query": count.format(FROM=f"FROM <{graph}>")})
+    )
+    assert 0 < one < union
+
+
+def test_federated_queries_and_bad_bytes_are_refused(served):
+    url = served.url + "/sparql"
+    service = "SELECT * WHERE { SERVICE <http://127.0.0.1:9/sparql> { ?s ?p ?o } }"
+    r = httpx.get(url, params={"query": service})
+    assert r.status_code == 400 and "SERVICE" in r.json()["error"]["message"]
+    r = httpx.post(
+        url, content=b"SELECT \xff", headers={"content-type": "application/sparql-query"}
+    )
+    assert r.status_code == 400 and "UTF-8" in r.json()["error"]["message"]

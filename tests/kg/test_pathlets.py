@@ -50,9 +50,7 @@ def test_the_whole_region_gives_back_every_node_edge_and_event(ingested):
         # Currents keep their sign: the reverse direction sees the negative.
         a, b, data = next(iter(frame.graph.edges(data=True)))
         assert frame.graph[b][a]["current_along_mps"] == pytest.approx(-data["current_along_mps"])
-        assert np.count_nonzero(frame.node_hazard) == np.count_nonzero(
-            products.node_hazard[s] > 0
-        )
+        assert np.count_nonzero(frame.node_hazard) == np.count_nonzero(products.node_hazard[s] > 0)
 
 
 def test_a_box_keeps_only_what_lies_inside(ingested):
