@@ -1,4 +1,4 @@
-"""The `waitr` command: serve, synth, ingest, plan, sparql, db."""
+"""The `waitr` command: serve, synth, ingest, plan, evaluate, sparql, db."""
 
 import argparse
 import json
@@ -105,6 +105,35 @@ def cmd_plan(args, settings: Settings) -> int:
     return 0
 
 
+def cmd_evaluate(args, settings: Settings) -> int:
+    """Run the paper's evaluation protocol on a data set and print its tables (or JSON)."""
+    from app.evaluation import evaluate_source, format_report
+
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    result = evaluate_source(
+        args.source,
+        planners=planners,
+        agents=args.agents,
+        horizon=args.horizon,
+        gamma=args.gamma,
+        radius_km=args.radius_km,
+        waypoints=args.waypoints,
+        predictor=args.predictor,
+        oracle_time_limit_s=args.oracle_time_limit,
+        frame_hours=args.frame_hours,
+        event_variable=args.event_variable,
+        plot_dir=args.plot,
+        settings=settings,
+    )
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(format_report(result))
+    if args.plot:
+        print(f"\nwrote {len(result['plots'])} PNG files to {args.plot}")
+    return 0
+
+
 def cmd_sparql(args, settings: Settings) -> int:
     """Run a SPARQL query against the store and print the results."""
     from app.kg.results import serialize
@@ -206,6 +235,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reserve", action="store_true", help="plan without holding reservations")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("evaluate", help="compare planners on a data set (the paper's protocol)")
+    p.add_argument("source", help="HYCOM netCDF file, ingested into a store in memory")
+    p.add_argument(
+        "--planners", default="waitr,greedy,oracle", help="comma-separated; name@predictor"
+    )
+    p.add_argument("--agents", type=int, default=3, help="agents, started on the top waypoints")
+    p.add_argument("--horizon", type=int, default=6)
+    p.add_argument("--gamma", type=float, default=0.9)
+    p.add_argument("--radius-km", type=float, default=55.6, help="observation radius")
+    p.add_argument("--waypoints", type=int, default=20, help="number of PR/WPR waypoints (top-K)")
+    p.add_argument("--predictor", default="forecast", help="forecast, persistence, oracle, ...")
+    p.add_argument("--oracle-time-limit", type=float, default=60.0, help="seconds for the MILP")
+    p.add_argument("--frame-hours", type=float, help="resample the steps to frames this long")
+    p.add_argument("--event-variable", help="water_temp, salinity, surf_el or current_speed")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="DIR", help="write one PNG per frame and ecr.png to DIR")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("sparql", help="run a SPARQL query (text, or @file)")
     p.add_argument("query")

@@ -6,7 +6,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from app.api import errors as api_errors
-from app.api import health, plans, sparql
+from app.api import features, health, plans, sparql
 from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
@@ -52,4 +52,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(plans.router)
     app.include_router(sparql.router)
+    app.include_router(features.router)
     return app

@@ -60,10 +60,14 @@ class PlanningService:
                 f"data set {dataset} has a single time step: there is nothing to plan over "
                 "until data that continues it is ingested"
             )
-        window = _window(frames, request.start, request.horizon or s.horizon, now)
+        window = _window(frames, request.start, request.horizon, s.horizon, now)
+        # The frame before the window, whose events give the TED predictor its trend.
+        before = frames[window[0].index - 1] if window[0].index > 0 else None
         version = self.store.version()
         radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
-        nodes, planner_frames, reach_cache = self._planner_input(dataset, window, request, version)
+        nodes, planner_frames, reach_cache, significant, previous = self._planner_input(
+            dataset, window, before, request, version
+        )
         if not nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
         with self.sessions() as session:
@@ -88,11 +92,13 @@ class PlanningService:
             predictor=request.predictor,
             confidence_decay=s.confidence_decay,
             reach_cache=reach_cache,
+            previous_events=previous,
         )
         result = run_planner(problem, request.planner)
-        return self._commit(request, dataset, window, version, problem, result, now)
+        plan = _plan_out(request, dataset, window, version, problem, result, significant, now)
+        return self._commit(request, window, plan, now)
 
-    def _planner_input(self, dataset, window, request, version):
+    def _planner_input(self, dataset, window, before, request, version):
         """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
         travel_s = sum(f.duration_s for f in window[:-1])
         # Room to snap a start position onto a node, and to see events around the edge.
@@ -114,15 +120,21 @@ class PlanningService:
         key = (version, dataset, tuple(f.index for f in window), tuple(boxes), radius)
         cached = self.cache.get(key)
         if cached is None:
-            pathlets = [fetch_pathlet(self.store, dataset, window, box, radius) for box in boxes]
-            nodes, frames = to_planner_input(merge_pathlets(pathlets), window)
-            cached = (nodes, frames, {})
+            fetched = ([before] if before else []) + window
+            pathlets = [fetch_pathlet(self.store, dataset, fetched, box, radius) for box in boxes]
+            merged = merge_pathlets(pathlets)
+            nodes, frames = to_planner_input(merged, window)
+            previous = (
+                np.array(merged.events.get(before.graph, []), dtype=float).reshape(-1, 2)
+                if before
+                else None
+            )
+            cached = (nodes, frames, {}, merged.significant, previous)
             self.cache.put(key, cached)
         return cached
 
-    def _commit(self, request, dataset, window, version, problem, result, now) -> PlanOut:
+    def _commit(self, request, window, plan: PlanOut, now) -> PlanOut:
         """Record the plan and hold its steps in one transaction; copy it to the graph."""
-        plan = _plan_out(request, dataset, window, version, problem, result, now)
         lease_s = self.settings.reservation_ttl_s
         steps, holds = [], []
         for agent in plan.agents:
@@ -163,8 +175,8 @@ class PlanningService:
                 plan=rsv.PlanSpec(
                     id=plan.id,
                     planner=plan.planner,
-                    dataset=dataset,
-                    kg_version=str(version),
+                    dataset=plan.dataset,
+                    kg_version=plan.kg_version,
                     request=request.model_dump(mode="json", by_alias=True),
                     response=plan.model_dump(mode="json"),
                 ),
@@ -228,7 +240,7 @@ class PlanningService:
             log.exception("could not copy plan %s to its graph", plan.id)
 
 
-def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOut:
+def _plan_out(request, dataset, window, version, problem, result, significant, now) -> PlanOut:
     """The API's view of a planner result (reservations are added once they are held)."""
     asked = {a.id: a for a in request.agents}
     radius = {a.id: a.observation_radius_km for a in problem.agents}
@@ -248,6 +260,7 @@ def _plan_out(request, dataset, window, version, problem, result, now) -> PlanOu
                     expected_events=round(agent_plan.expected_events[k], 4),
                     hazard_exposure=round(agent_plan.hazard_exposure[k], 4),
                     distance_km=round(agent_plan.distance_km[k], 3),
+                    significant=node.id in significant.get(window[k].graph, ()),
                 )
             )
         position = asked[agent_plan.agent_id].position
@@ -287,9 +300,12 @@ def _expiry(request: PlanRequest, frame: FrameInfo, now: datetime, lease_s: int)
 
 
 def _window(
-    frames: list[FrameInfo], start: datetime | None, horizon: int, now: datetime
+    frames: list[FrameInfo], start: datetime | None, horizon: int | None, default: int, now
 ) -> list[FrameInfo]:
-    """Frames k = 0..horizon from the start frame (fewer when the data set ends sooner)."""
+    """Frames k = 0..horizon from the start frame.
+
+    A horizon the request asks for must fit the data; the default one is cut where they end.
+    """
     if start is not None:
         first = next((i for i, f in enumerate(frames) if f.end > start), None)
         if first is None:
@@ -298,7 +314,18 @@ def _window(
     else:
         # The earliest frame not yet over; an archive wholly in the past plans from its start.
         first = next((i for i, f in enumerate(frames) if f.end > now), 0)
-    return frames[first : first + horizon + 1]
+    if first == len(frames) - 1:
+        raise InvalidRequestError(
+            f"the plan would start at the data set's last frame ({frames[first].start.isoformat()})"
+            ": there is no later frame to move into"
+        )
+    remaining = len(frames) - 1 - first
+    if horizon is not None and horizon > remaining:
+        raise InvalidRequestError(
+            f"horizon {horizon} goes beyond the data: {remaining} frame(s) follow the start "
+            f"frame ({frames[first].start.isoformat()})"
+        )
+    return frames[first : first + (horizon or default) + 1]
 
 
 def _others(holds, other_radius, nodes, window, default_radius):
@@ -338,8 +365,31 @@ def _place_agents(request, nodes, blocked, radius, spacing_deg) -> list[Agent]:
                 "it is reserved"
             )
         taken.add(free[0])
-        agents.append(Agent(a.id, free[0], a.speed_mps, radius[a.id]))
+        recovery = None
+        if a.recovery is not None:
+            recovery = _nearest_node(a.recovery, f"agents[{i}].recovery", a.id, lat, lon, max_km)
+        endurance_s = a.endurance_h * 3600.0 if a.endurance_h is not None else None
+        agents.append(
+            Agent(
+                a.id, free[0], a.speed_mps, radius[a.id], recovery=recovery, endurance_s=endurance_s
+            )
+        )
     return agents
+
+
+def _nearest_node(position, where: str, agent_id: str, lat, lon, max_km: float) -> int:
+    """The node nearest a position, refusing land and places far from every node."""
+    label = f"{where} ({position.lat}, {position.lon}) of agent {agent_id}"
+    if globe.is_land(position.lat, position.lon):
+        raise InvalidRequestError(f"{label} is on land")
+    dist = haversine_km(position.lat, position.lon, lat, lon)
+    node = int(np.argmin(dist))
+    if dist[node] > max_km:
+        raise InvalidRequestError(
+            f"{label} is {dist[node]:.0f} km from the nearest node of the data set "
+            f"(at most {max_km:.0f} km) or outside this agent's reach"
+        )
+    return node
 
 
 def _reservation_out(row, now: datetime) -> ReservationOut:

@@ -5,8 +5,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-PlannerName = Literal["waitr", "greedy", "greedy-reachable"]
-PredictorName = Literal["forecast", "persistence", "oracle"]
+PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
+PredictorName = Literal["forecast", "persistence", "ted", "oracle"]
 
 
 class Position(BaseModel):
@@ -27,6 +27,10 @@ class AgentIn(BaseModel):
     position: Position
     speed_mps: float = Field(gt=0, le=10)
     observation_radius_km: float | None = Field(None, gt=0, le=500)
+    recovery: Position | None = Field(None, description="where the plan must end")
+    endurance_h: float | None = Field(
+        None, gt=0, le=24 * 365, description="hours the agent can keep moving from the start"
+    )
 
 
 class PlanRequest(BaseModel):
@@ -75,6 +79,9 @@ class StepOut(BaseModel):
     expected_events: float
     hazard_exposure: float
     distance_km: float
+    significant: bool = Field(
+        False, description="TED flagged this waypoint as dynamically significant in this frame"
+    )
 
 
 class AgentPlanOut(BaseModel):

@@ -7,6 +7,7 @@ from urllib.parse import quote
 
 import numpy as np
 
+from app.ingest.clustering import WaypointPick
 from app.ingest.products import IngestProducts
 from app.kg.namespace import BASE_IRI, GEO, PROV, SOSA, WAITR, graph_iri, iri
 from app.kg.terms import (
@@ -126,6 +127,27 @@ def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> 
             f"{n} {W['prScore']} {double(pick.pr_score)} .",
             f"{n} {W['wprScore']} {double(pick.wpr_score)} .",
             f"{n} {W['coveredEvents']} {integer(pick.covered_events)} .",
+        ]
+        lines += _cluster_lines(pick, node)
+    return lines
+
+
+def _cluster_lines(pick: WaypointPick, node: str) -> list[str]:
+    """A waypoint's PREP tour: its score, length and members {node}/member/{tour index}."""
+    n = u(node)
+    lines = [
+        f"{n} {W['tourLengthKm']} {double(round(pick.tour_length_km, 4))} .",
+        f"{n} {W['prepScore']} {double(round(pick.prep_score, 6))} .",
+    ]
+    for k, member in enumerate(pick.cluster):
+        m = f"<{node}/member/{k}>"
+        lines += [
+            f"{m} {A} {W['ClusterMember']} .",
+            f"{m} {W['memberOf']} {n} .",
+            f"{m} {W['tourIndex']} {integer(k)} .",
+            f"{m} {W['lat']} {double(round(member.lat, COORD_DIGITS))} .",
+            f"{m} {W['lon']} {double(round(member.lon, COORD_DIGITS))} .",
+            f"{m} {W['memberWeight']} {integer(member.weight)} .",
         ]
     return lines
 

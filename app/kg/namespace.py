@@ -47,6 +47,7 @@ class WAITR(DefinedNamespace):
     IngestRun: URIRef
     PlanningRun: URIRef
     HycomModel: URIRef
+    ClusterMember: URIRef
 
     # Data sets and frames
     dataset: URIRef
@@ -71,6 +72,13 @@ class WAITR(DefinedNamespace):
     prScore: URIRef
     wprScore: URIRef
     coveredEvents: URIRef
+
+    # PREP cluster tours
+    tourLengthKm: URIRef
+    prepScore: URIRef
+    memberOf: URIRef
+    tourIndex: URIRef
+    memberWeight: URIRef
 
     # Per-frame states, events, hazards
     stateOf: URIRef

@@ -39,6 +39,7 @@ class Pathlet:
     edges: dict[str, list[tuple[str, str, float, float, float]]]  # frame graph -> edges
     hazards: dict[str, dict[str, float]]  # frame graph -> node IRI -> severity
     events: dict[str, list[tuple[float, float]]]  # frame graph -> (lat, lon) of events
+    significant: dict[str, set[str]] = field(default_factory=dict)  # frame graph -> TED flags
 
 
 @dataclass
@@ -169,7 +170,8 @@ def fetch_pathlet(
     dlon = margin_km / (KM_PER_DEG_LAT * max(math.cos(math.radians(mid)), 0.05))
     event_box = (south - dlat, west - dlon, north + dlat, east + dlon)
     static = graph_iri("static", dataset, base=store.base_iri)
-    sparql = queries.pathlet(static, [f.graph for f in frames], box, event_box)
+    temporal = graph_iri("temporal", dataset, base=store.base_iri)
+    sparql = queries.pathlet(static, temporal, [f.graph for f in frames], box, event_box)
     pathlet = Pathlet({}, {f.graph: [] for f in frames}, {f.graph: {} for f in frames}, {})
     for graph in pathlet.edges:
         pathlet.events[graph] = []
@@ -180,6 +182,8 @@ def fetch_pathlet(
             pathlet.events[g].append((float(y), float(z)))
         elif kind == "hazard":
             pathlet.hazards[g][a] = float(x)
+        elif kind == "significant":
+            pathlet.significant.setdefault(g, set()).add(a)
         else:
             kind = "waypoint" if b.endswith("#Waypoint") else "bridge"
             pathlet.nodes[a] = (float(y), float(z), kind)
@@ -197,6 +201,8 @@ def merge_pathlets(pathlets: list[Pathlet]) -> Pathlet:
             merged.hazards.setdefault(g, {}).update(hz)
         for g, ev in p.events.items():
             merged.events.setdefault(g, set()).update(ev)
+        for g, flagged in p.significant.items():
+            merged.significant.setdefault(g, set()).update(flagged)
     merged.edges = {g: sorted(e) for g, e in merged.edges.items()}
     merged.events = {g: sorted(e) for g, e in merged.events.items()}
     return merged

@@ -54,6 +54,47 @@ def top_waypoints(static_graph: str, count: int) -> str:
     )
 
 
+def waypoint_features(static_graph: str, dataset_iri: str, frame: int | None = None) -> str:
+    """A data set's waypoints with their PREP tours, and their states in one frame if asked.
+
+    Waypoint rows (?w bound) come once per cluster member, in rank then tour order (a
+    waypoint without a tour comes once, ?index unbound). With a frame index, one more branch
+    gives the frame (?fg, ?start) and, where it has them, each waypoint's state in it: no
+    ?fg row at all means the data set has no such frame.
+    """
+    frame_branch = ""
+    if frame is not None:
+        frame_branch = f"""
+  UNION {{
+    ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex {int(frame)} ;
+           waitr:frameGraph ?fg ; waitr:startTime ?start .
+    OPTIONAL {{
+      GRAPH ?fg {{ ?s waitr:stateOf ?sw ; waitr:eventDensity ?density ;
+                   waitr:hazardSeverity ?severity ; waitr:active ?active . }}
+      GRAPH <{static_graph}> {{ ?sw a waitr:Waypoint }}
+    }}
+  }}"""
+    return (
+        PREFIXES
+        + f"""SELECT ?w ?rank ?lat ?lon ?pr ?wpr ?covered ?tour ?prep ?index ?mlat ?mlon ?mweight
+       ?fg ?start ?sw ?density ?severity ?active
+WHERE {{
+  {{
+    GRAPH <{static_graph}> {{
+      ?w a waitr:Waypoint ; waitr:rank ?rank ; waitr:lat ?lat ; waitr:lon ?lon ;
+         waitr:prScore ?pr ; waitr:wprScore ?wpr ; waitr:coveredEvents ?covered .
+      OPTIONAL {{ ?w waitr:tourLengthKm ?tour }}
+      OPTIONAL {{ ?w waitr:prepScore ?prep }}
+      OPTIONAL {{
+        ?m waitr:memberOf ?w ; waitr:tourIndex ?index ; waitr:lat ?mlat ; waitr:lon ?mlon ;
+           waitr:memberWeight ?mweight .
+      }}
+    }}
+  }}{frame_branch}
+}} ORDER BY ?rank ?index"""
+    )
+
+
 def _box(lat: str, lon: str, box: tuple[float, float, float, float]) -> str:
     """A FILTER clause keeping (lat, lon) inside (south, west, north, east)."""
     south, west, north, east = (float(x) for x in box)
@@ -65,11 +106,13 @@ def _box(lat: str, lon: str, box: tuple[float, float, float, float]) -> str:
 
 def pathlet(
     static_graph: str,
+    temporal_graph: str,
     frame_graphs: list[str],
     box: tuple[float, float, float, float],
     event_box: tuple[float, float, float, float],
 ) -> str:
-    """One query for a pathlet: its nodes, and per frame its edges' conditions, hazards, events.
+    """One query for a pathlet: its nodes, and per frame its edges' conditions, hazards, events
+    and the waypoints TED flags as dynamically significant.
 
     Rows are tagged by ?kind; ?g is the frame graph (the static graph for nodes).
     """
@@ -99,6 +142,11 @@ def pathlet(
     BIND("hazard" AS ?kind)
     VALUES ?g {{ {graphs} }}
     GRAPH ?g {{ ?s waitr:stateOf ?a ; waitr:hazardSeverity ?x . FILTER(?x > 0) }}
+  }} UNION {{
+    BIND("significant" AS ?kind)
+    GRAPH <{temporal_graph}> {{ ?t waitr:target ?s ; waitr:dynamicallySignificant true . }}
+    VALUES ?g {{ {graphs} }}
+    GRAPH ?g {{ ?s waitr:stateOf ?a . }}
   }} UNION {{
     BIND("event" AS ?kind)
     VALUES ?g {{ {graphs} }}

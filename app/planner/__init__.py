@@ -6,13 +6,14 @@ from collections.abc import Callable
 from app.errors import InvalidRequestError
 from app.planner.greedy import plan_greedy, plan_greedy_reachable
 from app.planner.models import PlanResult, Problem
+from app.planner.oracle import plan_oracle
 from app.planner.waitr import plan_waitr
 
 PLANNERS: dict[str, Callable[..., PlanResult]] = {
     "waitr": plan_waitr,
     "greedy": plan_greedy,
     "greedy-reachable": plan_greedy_reachable,
-    # "oracle" (the MILP optimum, app/planner/oracle.py) is registered here once it exists.
+    "oracle": plan_oracle,
 }
 
 

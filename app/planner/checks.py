@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from app.errors import InvalidRequestError
-from app.planner.models import Problem
+from app.planner.models import Agent, Problem
 
 
 def _finite(value: float) -> bool:
@@ -53,6 +53,32 @@ def validate_problem(problem: Problem) -> None:
             raise InvalidRequestError(f"agent {a.id}: speed_mps must be > 0")
         if not (_finite(a.observation_radius_km) and a.observation_radius_km >= 0.0):
             raise InvalidRequestError(f"agent {a.id}: observation_radius_km must be >= 0")
+        if a.recovery is not None and not (
+            isinstance(a.recovery, int | np.integer)
+            and not isinstance(a.recovery, bool)
+            and 0 <= a.recovery < n
+        ):
+            raise InvalidRequestError(f"agent {a.id}: recovery must be a node index in 0..{n - 1}")
+        if a.endurance_s is not None and not (_finite(a.endurance_s) and a.endurance_s >= 0.0):
+            raise InvalidRequestError(f"agent {a.id}: endurance_s must be a finite number >= 0")
+    recovering = [a for a in problem.agents if a.recovery is not None]
+    for i, a in enumerate(recovering):
+        for b in recovering[i + 1 :]:
+            # Each stays on its recovery node to the end, and a node holds one agent per frame.
+            if a.recovery == b.recovery:
+                raise InvalidRequestError(
+                    f"agents {a.id} and {b.id} share the recovery node {a.recovery}; "
+                    "a node holds one agent per frame, so each needs its own"
+                )
+    if problem.previous_events is not None:
+        previous = np.asarray(problem.previous_events)
+        if previous.size and (
+            previous.ndim != 2
+            or previous.shape[1] != 2
+            or not np.issubdtype(previous.dtype, np.number)
+            or not np.all(np.isfinite(previous))
+        ):
+            raise InvalidRequestError("previous_events must be finite (lat, lon) rows")
     for _k, node in problem.blocked:
         if not 0 <= node < n:
             raise InvalidRequestError(f"blocked node {node} is outside 0..{n - 1}")
@@ -76,3 +102,37 @@ def blocked_masks(problem: Problem) -> list[np.ndarray]:
         if 1 <= k < len(problem.frames):
             masks[k][node] = True
     return masks
+
+
+def last_step(problem: Problem, agent: Agent) -> int:
+    """K: the last frame the agent may move into within its endurance (T without one)."""
+    horizon = len(problem.frames) - 1
+    if agent.endurance_s is None:
+        return horizon
+    elapsed = np.cumsum([0.0] + [float(f.duration_s) for f in problem.frames[:-1]])
+    # A microsecond of slack: durations summed in floating point must not lose a frame that fits.
+    fits = np.flatnonzero(elapsed <= float(agent.endurance_s) + 1e-6)
+    return int(fits[-1])
+
+
+def recovery_masks(problem: Problem, base: list[np.ndarray], agent_index: int) -> list[np.ndarray]:
+    """base plus the recovery nodes of the other agents from their K on (they stay there)."""
+    masks = [m.copy() for m in base]
+    for b, other in enumerate(problem.agents):
+        if b != agent_index and other.recovery is not None:
+            for k in range(max(1, last_step(problem, other)), len(problem.frames)):
+                masks[k][other.recovery] = True
+    return masks
+
+
+def recovery_message(problem: Problem, agent: Agent) -> str:
+    """Why an agent's recovery point cannot be made, for InvalidRequestError."""
+    if agent.endurance_s is not None:
+        return (
+            f"agent {agent.id} cannot reach its recovery point within its endurance of "
+            f"{agent.endurance_s / 3600.0:g} h"
+        )
+    hours = sum(float(f.duration_s) for f in problem.frames[:-1]) / 3600.0
+    return (
+        f"agent {agent.id} cannot reach its recovery point by the end of the horizon ({hours:g} h)"
+    )

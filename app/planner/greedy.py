@@ -5,11 +5,17 @@ from collections.abc import Callable
 import numpy as np
 
 from app.errors import NoFeasiblePlanError
-from app.planner.checks import blocked_masks, validate_problem
+from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
 from app.planner.coverage import belief_coverage, truth_coverage
 from app.planner.geo import great_circle_km
 from app.planner.models import PlanResult, Problem
-from app.planner.movement import ReachTable, farthest_toward, horizon_tables
+from app.planner.movement import (
+    ReachTable,
+    farthest_toward,
+    finish_frames,
+    horizon_tables,
+    require_recovery,
+)
 from app.planner.objective import sequential_plans
 
 # A rule gets (table, current node, reward rho per node, km from the current node per node,
@@ -40,19 +46,52 @@ def reachable_rule(
     return [int(j) for j in _ranked(reach[rho[reach] > 0], rho, km)]
 
 
+def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarray) -> int | None:
+    """The free move from i that keeps the recovery point in time, soonest there first."""
+    lo, hi = table.indptr[i], table.indptr[i + 1]
+    reach, time_s = table.targets[lo:hi], table.time_s[lo:hi]
+    ok = np.isfinite(arrival[reach]) & free[reach]
+    if not ok.any():
+        return None
+    # Earliest arrival at the recovery node, then the shortest travel now, then the lowest index:
+    # the first move of the shortest path home through the coming frames.
+    reach, time_s = reach[ok], time_s[ok]
+    return int(reach[np.lexsort((reach, time_s, arrival[reach]))[0]])
+
+
 def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
     validate_problem(problem)
     truth = truth_coverage(problem)
     belief = belief_coverage(problem)  # only to score the paths, like WAITR's (fails fast too)
     waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
     blocked = blocked_masks(problem)
-    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in problem.agents}
-    paths = [[int(a.start)] for a in problem.agents]
+    agents = problem.agents
+    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
+    require_recovery(problem, tables, blocked)
+    last = [last_step(problem, a) for a in agents]
+    # Per agent: Problem.blocked plus the others' recovery holds (they stay there from their K).
+    masks = [recovery_masks(problem, blocked, a) for a in range(len(agents))]
+    # Only agents with an end to keep need the look-up (it costs as much as a WAITR pass).
+    arrival = [
+        None
+        if agent.recovery is None and agent.endurance_s is None
+        else finish_frames(problem, agent, tables[agent.speed_mps], masks[a])
+        for a, agent in enumerate(agents)
+    ]
+    paths = [[int(a.start)] for a in agents]
     for k in range(len(problem.frames) - 1):
         taken = blocked[k + 1].copy()
-        for a, agent in enumerate(problem.agents):
-            table = tables[agent.speed_mps][k]
+        # Agents past their K stay put: their nodes are held before anyone moves.
+        for a in range(len(agents)):
+            if k >= last[a]:
+                taken[paths[a][-1]] = True
+        for a, agent in enumerate(agents):
             i = paths[a][-1]
+            if k >= last[a]:
+                paths[a].append(i)
+                continue
+            free = ~(taken | masks[a][k + 1])
+            table = tables[agent.speed_mps][k]
             radius = agent.observation_radius_km
             rho = truth.node_values(k, radius)
             km = great_circle_km(truth.node_xyz, truth.node_xyz[i])
@@ -61,17 +100,23 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
             # reachable node nearest to the current one.
             options = rule(table, i, rho, km, radius, waypoint) + [i]
             options += [int(j) for j in reach[np.lexsort((reach, km[reach]))]]
-            pick = next((j for j in options if not taken[j]), None)
+            pick = next((j for j in options if free[j]), None)
+            ends = arrival[a]
+            if pick is not None and ends is not None and not np.isfinite(ends[k + 1][pick]):
+                # Return when you must: the rule's move would leave no legal way to end the
+                # path in time (recovery point, endurance), so head home instead.
+                pick = _return_step(table, i, ends[k + 1], free)
             if pick is None:
                 raise NoFeasiblePlanError(
                     f"agent {agent.id}: every node reachable at frame {k + 1} is taken"
+                    + ("" if agent.recovery is None else " or too far from its recovery point")
                 )
             taken[pick] = True
             paths[a].append(pick)
-    order = list(range(len(problem.agents)))
+    order = list(range(len(agents)))
     plans = sequential_plans(problem, order, dict(enumerate(paths)), belief, tables)
     # What greedy "expects" is the plain true reward where it stands, not the belief.
-    for plan, agent in zip(plans, problem.agents, strict=True):
+    for plan, agent in zip(plans, agents, strict=True):
         r = agent.observation_radius_km
         plan.expected_events = [truth.value_at(k, n, r) for k, n in enumerate(plan.nodes)]
     return PlanResult(name, plans)

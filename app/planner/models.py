@@ -36,12 +36,22 @@ class Frame:
 
 @dataclass(frozen=True)
 class Agent:
-    """An AUV to plan for, already placed on a start node."""
+    """An AUV to plan for, already placed on a start node.
+
+    recovery and endurance_s (both optional) end the agent's mission. Let K be the last k whose
+    travel time sum(duration_s of frames 0..k-1) is at most endurance_s (K = T without one).
+    The agent moves only up to k = K and then stays where it is for the remaining frames; with a
+    recovery node it must stand there at k = K (so, without an endurance, at k = T). While it
+    stays it keeps its node and its observations count like any other step's, so the planner's
+    scores and app.planner.metrics see the same positions.
+    """
 
     id: str
     start: int  # node index
     speed_mps: float
     observation_radius_km: float = 55.6
+    recovery: int | None = None  # node index where the plan must end
+    endurance_s: float | None = None  # seconds after frame 0's time the agent can move for
 
 
 @dataclass
@@ -70,6 +80,9 @@ class Problem:
     # may keep this dict across requests while the graph version and node set are unchanged.
     reach_cache: dict = field(default_factory=dict)
     claims: list[tuple[int, float, float, float]] = field(default_factory=list)
+    # True events of the frame before frames[0] as (lat, lon) rows, for the "ted" predictor's
+    # trend; None when there is no such frame (ted then equals persistence).
+    previous_events: np.ndarray | None = None
 
 
 @dataclass

@@ -7,7 +7,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from app.errors import InvalidRequestError
-from app.planner.models import Frame, Problem
+from app.planner.checks import last_step, recovery_masks, recovery_message
+from app.planner.models import Agent, Frame, Problem
 
 # Sources per dijkstra call: the call returns dense (sources, n) arrays, so this bounds memory
 # (about 250k cells, a few MB) while keeping the per-call overhead small.
@@ -207,3 +208,49 @@ def farthest_toward(table: ReachTable, source: int, target: int) -> int | None:
 def horizon_tables(problem: Problem, speed_mps: float) -> list[ReachTable]:
     """Reach tables of the moves k -> k+1 for k = 0..T-1, for one speed."""
     return [reach_table(problem, k, speed_mps) for k in range(len(problem.frames) - 1)]
+
+
+def finish_frames(
+    problem: Problem, agent: Agent, tables: list[ReachTable], blocked: list[np.ndarray]
+) -> list[np.ndarray]:
+    """Per frame k, per node: the earliest frame at which the agent, there at k, can stand on its
+    recovery node on a legal rest of its path (K for an agent without one); inf: no legal rest.
+
+    Legal: moves within each frame's reach, no node of blocked[k] (k >= 1), and from K on the
+    agent stays on its node (its recovery node, if it has one). For k > K the entries are K on
+    the nodes it may stay on.
+    """
+    n, horizon = len(problem.nodes), len(problem.frames) - 1
+    last = last_step(problem, agent)
+    stay_ok = ~np.any(np.stack(blocked[max(1, last) :] or [np.zeros(n, bool)]), axis=0)
+    target = stay_ok.copy()
+    if agent.recovery is not None:
+        target &= np.arange(n) == agent.recovery
+    at_last = np.where(target, float(last), np.inf)
+    arrival = [at_last] * (horizon + 1)
+    for k in range(last - 1, -1, -1):
+        table = tables[k]
+        best = np.minimum.reduceat(arrival[k + 1][table.targets], table.indptr[:-1])
+        if k > 0:
+            best[blocked[k]] = np.inf
+        r = agent.recovery
+        if r is not None and np.isfinite(best[r]):
+            best[r] = float(k)
+        arrival[k] = best
+    return arrival
+
+
+def require_recovery(
+    problem: Problem, tables: dict[float, list[ReachTable]], base: list[np.ndarray]
+) -> None:
+    """Raise InvalidRequestError for an agent whose recovery point is out of reach in time.
+
+    base holds Problem.blocked's masks; the other agents' recovery holds are added per agent.
+    """
+    for a, agent in enumerate(problem.agents):
+        if agent.recovery is None:
+            continue
+        masks = recovery_masks(problem, base, a)
+        arrival = finish_frames(problem, agent, tables[agent.speed_mps], masks)
+        if not np.isfinite(arrival[0][agent.start]):
+            raise InvalidRequestError(recovery_message(problem, agent))

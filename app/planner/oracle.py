@@ -1,37 +1,42 @@
-"""The optimum (oracle): a MILP over the time-expanded graph maximising the true event coverage.
+"""The optimum (oracle): the joint plan of maximum true event coverage, by a MILP (HiGHS)."""
 
-Variables, all in [0, 1]:
-- binary x[a, k, i]: agent a at node i at frame k, only for the (k, i) the agent can reach from
-  its start and leave again without a reserved node;
-- o[c, k, i] = sum of x[a, k, i] over the agents a of one observation radius c, where two or more
-  of them can be at (k, i): who stands on a node does not change what it sees, so events refer
-  to o (fewer nonzeros) and o <= 1 keeps those agents apart;
-- y[g] for each group g of one frame's unclaimed true events that the same x / o cover, worth
-  the group's event count (continuous: at an optimum y = min(1, cover), integral);
-- z[a, k, e] for each hazardous move e = i -> j, only with a hazard weight.
-Constraints:
-- sum_i x[a, k, i] = 1, and x[a, 0, start] is the only frame 0 variable;
-- x[a, k+1, j] <= sum of x[a, k, i] over the i that reach j in frame k: with one node per frame
-  this is exact (the node of frame k must be a predecessor of the node of frame k+1), with far
-  fewer variables than one per move; a hazardous move enters the sum as z[a, k, e] instead, with
-  z <= x[a, k, i], so the move needs z = 1 and pays its exposure;
-- at most one agent per node per frame (o <= 1 within a radius, a row across radii);
-- y[g] <= sum of the x / o covering g; a group covered by one variable adds to its gain instead.
-Objective: maximise sum weight[g] * y[g] - hazard_weight * sum exposure[e] * z[e].
-"""
+# The model, on the time-expanded graph. Variables, all in [0, 1]:
+# - binary x[a, k, i]: agent a at node i at frame k, only for the (k, i) on some complete legal
+#   path of the agent (reachable from its start, not blocked, able to go on; moves only up to its
+#   last step K and on its recovery node from K on, see models.Agent);
+# - z[a, k, e] for each move e = i -> j of frame k's reach table between two such positions;
+# - o[c, k, i] = sum of x[a, k, i] over the agents of one observation radius c, where two or more
+#   of them can be at (k, i): who stands on a node does not change what it sees, so events refer
+#   to o (fewer nonzeros than to each x), and o <= 1 keeps those agents apart;
+# - y[g] for each group g of one frame's unclaimed true events that the same x / o cover, worth
+#   the group's event count.
+# Constraints: sum_i x[a, k, i] = 1; flow: the z out of (k, i) sum to x[a, k, i] and the z into
+# (k+1, j) to x[a, k+1, j]; one agent per node per frame (o <= 1, and a row across radii);
+# y[g] <= sum of the x / o covering g (a group that one variable covers adds to its gain instead).
+# Objective: maximise sum weight[g] * y[g] - hazard_weight * sum exposure[e] * z[e].
+#
+# Only x needs to be integer: with one node per frame at k and k+1 the flow leaves z no choice
+# but the one move between them, and y = min(1, cover) at an optimum. The smaller model without
+# z, x[a, k+1, j] <= sum of x[a, k, i] over the i reaching j, is exact too (with one node per
+# frame), but its relaxation lets an agent's fractional mass jump between distant branches: on
+# 420-node lattices (3 agents, T = 6) its LP bound was about 4% above the optimum and HiGHS took
+# 10-100 s, while the flow relaxation was integral on every such instance tried. So the LP
+# relaxation is solved first, by the interior point method (about 3x faster there than the dual
+# simplex that HiGHS's branch and bound uses); integral x prove the optimum at once, and only
+# otherwise does the branch and bound run, on the same model.
 
 import math
 import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import Bounds, LinearConstraint, milp
+from scipy.optimize import Bounds, LinearConstraint, OptimizeResult, linprog, milp
 
 from app.errors import InvalidRequestError, NoFeasiblePlanError
-from app.planner.checks import blocked_masks, validate_problem
+from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
 from app.planner.coverage import Coverage, belief_coverage, truth_coverage
-from app.planner.models import PlanResult, Problem
-from app.planner.movement import ReachTable, entry, horizon_tables
+from app.planner.models import Agent, PlanResult, Problem
+from app.planner.movement import ReachTable, entry, horizon_tables, require_recovery
 from app.planner.objective import sequential_plans
 from app.planner.waitr import plan_waitr
 
@@ -40,6 +45,12 @@ from app.planner.waitr import plan_waitr
 _MIP_REL_GAP = 1e-6
 # Below this many seconds left there is no point in starting HiGHS.
 _MIN_SOLVER_S = 0.01
+# An LP solution's x this close to 0 or 1 counts as integral (HiGHS's tolerances are about 1e-7).
+_INTEGRAL_TOL = 1e-6
+_INFEASIBLE = (
+    "no joint plan keeps the agents on distinct nodes within their movement limits and the"
+    " reserved nodes"
+)
 
 Tables = dict[float, list[ReachTable]]
 
@@ -57,19 +68,31 @@ def _truth_values(problem: Problem) -> Coverage:
     return cov
 
 
-def _alive(start: int, tables: list[ReachTable], blocked: list[np.ndarray]) -> list[np.ndarray]:
-    """Per frame, the nodes an agent can occupy on some complete path avoiding blocked nodes."""
+def _alive(
+    agent: Agent, last: int, tables: list[ReachTable], blocked: list[np.ndarray]
+) -> list[np.ndarray]:
+    """Per frame, the nodes an agent can occupy on some complete legal path (see Agent)."""
     n = len(blocked[0])
     alive = [np.zeros(n, dtype=bool) for _ in blocked]
-    alive[0][start] = True
+    alive[0][agent.start] = True
     sources = [t.sources() for t in tables]
     for k, table in enumerate(tables):
-        alive[k + 1][table.targets[alive[k][sources[k]]]] = True
+        if k == last and agent.recovery is not None:
+            alive[k] &= np.arange(n) == agent.recovery
+        if k < last:
+            alive[k + 1][table.targets[alive[k][sources[k]]]] = True
+        else:
+            alive[k + 1] = alive[k].copy()
         alive[k + 1] &= ~blocked[k + 1]
-    # Backwards: a node whose every successor is blocked leads nowhere.
+    if last == len(tables) and agent.recovery is not None:
+        alive[last] &= np.arange(n) == agent.recovery
+    # Backwards: a node whose every allowed next position is blocked leads nowhere.
     for k in range(len(tables) - 1, -1, -1):
-        has_next = np.zeros(n, dtype=bool)
-        has_next[sources[k][alive[k + 1][tables[k].targets]]] = True
+        if k < last:
+            has_next = np.zeros(n, dtype=bool)
+            has_next[sources[k][alive[k + 1][tables[k].targets]]] = True
+        else:
+            has_next = alive[k + 1]
         alive[k] &= has_next
     return alive
 
@@ -79,6 +102,7 @@ class _Model:
 
     def __init__(self) -> None:
         self.gains: list[np.ndarray] = []
+        self.extra: list[tuple[int, float]] = []
         self.integer: list[np.ndarray] = []
         self.n_vars = 0
         self.triplets: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -106,15 +130,32 @@ class _Model:
 
     def add_at_most(self, lhs: np.ndarray, members: np.ndarray, sizes: np.ndarray) -> None:
         """Rows lhs[r] <= sum of the variables of members, sizes[r] of them for row r."""
+        self._add_lhs_rows(lhs, members, sizes, -np.inf)
+
+    def add_sum(self, lhs: np.ndarray, members: np.ndarray, sizes: np.ndarray) -> None:
+        """Rows lhs[r] = sum of the variables of members, sizes[r] of them for row r."""
+        self._add_lhs_rows(lhs, members, sizes, 0.0)
+
+    def _add_lhs_rows(
+        self, lhs: np.ndarray, members: np.ndarray, sizes: np.ndarray, lower: float
+    ) -> None:
+        sizes = np.asarray(sizes, dtype=np.int64)
         starts = np.concatenate(([0], np.cumsum(sizes)[:-1])) if len(sizes) else sizes
         # Each row: its lhs, then its members (insert puts lhs[r] before member block r).
         cols = np.insert(np.asarray(members, dtype=np.int64), starts, lhs)
         vals = np.insert(-np.ones(len(members)), starts, 1.0)
-        self.add_rows(np.asarray(sizes) + 1, cols, vals, -np.inf, 0.0)
+        self.add_rows(sizes + 1, cols, vals, lower, 0.0)
+
+    def add_gain(self, var: int, gain: float) -> None:
+        """Add to one variable's gain."""
+        self.extra.append((var, gain))
 
     def gain(self) -> np.ndarray:
         """The gain of every variable."""
-        return np.concatenate(self.gains)
+        gain = np.concatenate(self.gains)
+        for var, extra in self.extra:
+            gain[var] += extra
+        return gain
 
     def constraint(self) -> LinearConstraint:
         """All rows as one sparse constraint."""
@@ -123,13 +164,17 @@ class _Model:
         return LinearConstraint(matrix, np.concatenate(self.lower), np.concatenate(self.upper))
 
 
-def _positions(problem: Problem, tables: Tables, model: _Model) -> list[list[np.ndarray]]:
+def _positions(
+    problem: Problem, tables: Tables, last: list[int], model: _Model
+) -> list[list[np.ndarray]]:
     """The x variables: per agent and frame, each node's variable index (-1: none)."""
-    blocked = blocked_masks(problem)
+    base = blocked_masks(problem)
     n = len(problem.nodes)
     x = []
-    for agent in problem.agents:
-        alive = _alive(int(agent.start), tables[agent.speed_mps], blocked)
+    for a, agent in enumerate(problem.agents):
+        # The others' recovery holds too: every legal plan keeps them there from their K on.
+        blocked = recovery_masks(problem, base, a)
+        alive = _alive(agent, last[a], tables[agent.speed_mps], blocked)
         if not alive[0][agent.start]:
             raise NoFeasiblePlanError(
                 f"agent {agent.id}: no path avoids the reserved nodes within its movement limits"
@@ -145,31 +190,33 @@ def _positions(problem: Problem, tables: Tables, model: _Model) -> list[list[np.
 
 
 def _moves(
-    problem: Problem, tables: Tables, x: list[list[np.ndarray]], model: _Model, hazard: float
+    problem: Problem,
+    tables: Tables,
+    last: list[int],
+    x: list[list[np.ndarray]],
+    model: _Model,
+    hazard: float,
 ) -> None:
-    """Rows x[a, k+1, j] <= sum over the moves into j of x[a, k, i] (z for a hazardous move)."""
+    """Flow rows: the moves out of (k, i) sum to x[a, k, i], those into (k+1, j) to x[a, k+1, j]."""
     for a, agent in enumerate(problem.agents):
         for k, table in enumerate(tables[agent.speed_mps]):
             here, there = x[a][k], x[a][k + 1]
             src, dst = table.sources(), table.targets
             keep = (here[src] >= 0) & (there[dst] >= 0)
-            src, dst, exposure = src[keep], dst[keep], table.hazard_exposure[keep]
-            pred = here[src]
-            if hazard > 0:
-                risky = np.flatnonzero((exposure > 0) & (src != dst))
-                z = model.add_vars(len(risky), integer=False, gain=-hazard * exposure[risky])
-                model.add_at_most(z, pred[risky], np.ones(len(risky), dtype=np.int64))
-                pred[risky] = z
-            order = np.argsort(dst, kind="stable")
-            targets, sizes = np.unique(dst[order], return_counts=True)
-            model.add_at_most(there[targets], pred[order], sizes)
+            if k >= last[a]:
+                keep &= src == dst  # past its last step K the agent stays
+            src, dst = src[keep], dst[keep]
+            z = model.add_vars(len(src), integer=False, gain=-hazard * table.hazard_exposure[keep])
+            for ends, index in ((src, here), (dst, there)):
+                order = np.argsort(ends, kind="stable")  # src is sorted already, dst is not
+                nodes, sizes = np.unique(ends[order], return_counts=True)
+                model.add_sum(index[nodes], z[order], sizes)
 
 
 def _units(
     problem: Problem, x: list[list[np.ndarray]], model: _Model
 ) -> dict[float, list[np.ndarray]]:
-    """Per radius and frame, the variable saying a node is occupied (-1: it cannot be); the
-    rows that keep agents apart."""
+    """Per radius and frame, each node's occupied variable (-1: none); adds the apart rows."""
     radii = sorted({float(a.observation_radius_km) for a in problem.agents})
     units: dict[float, list[np.ndarray]] = {r: [] for r in radii}
     for k in range(len(problem.frames)):
@@ -196,16 +243,14 @@ def _units(
             if len(shared):
                 sub = stack[:, shared].T
                 ok = sub >= 0
-                model.add_rows(ok.sum(axis=1), sub[ok], np.ones(int(ok.sum())), 0.0, 1.0)
+                model.add_rows(ok.sum(axis=1), sub[ok], np.ones(int(ok.sum())), -np.inf, 1.0)
     return units
 
 
 def _coverage(
-    problem: Problem, units: dict[float, list[np.ndarray]], model: _Model
+    problem: Problem, truth: Coverage, units: dict[float, list[np.ndarray]], model: _Model
 ) -> tuple[int, int]:
     """Gains and y rows of the unclaimed true events; returns (events coverable, y groups)."""
-    truth = _truth_values(problem)
-    gain = np.zeros(model.n_vars)
     n_events = 0
     group_weight: list[float] = []
     group_members: list[tuple[int, ...]] = []
@@ -232,11 +277,10 @@ def _coverage(
                 n_events += 1
         for key, weight in groups.items():
             if len(key) == 1:
-                gain[key[0]] += weight
+                model.add_gain(key[0], weight)
             else:
                 group_members.append(key)
                 group_weight.append(weight)
-    model.gains = [model.gain() + gain]
     if group_members:
         y = model.add_vars(len(group_members), integer=False, gain=np.array(group_weight))
         sizes = np.array([len(m) for m in group_members], dtype=np.int64)
@@ -271,15 +315,44 @@ def _number(name: str, value: object) -> float:
     return float(value)
 
 
+def _relaxation(c: LinearConstraint, gain: np.ndarray, limit_s: float) -> OptimizeResult:
+    """The LP relaxation by HiGHS's interior point method; crossover makes it a vertex."""
+    # Every row is an equation or has only an upper side (see _Model's callers).
+    a = sp.csr_matrix(c.A)
+    equal = c.lb == c.ub
+    upper = ~equal
+    return linprog(
+        -gain,
+        A_ub=a[upper] if upper.any() else None,
+        b_ub=c.ub[upper] if upper.any() else None,
+        A_eq=a[equal],
+        b_eq=c.lb[equal],
+        bounds=(0.0, 1.0),
+        method="highs-ipm",
+        options={"time_limit": limit_s},
+    )
+
+
+def _paths(x: list[list[np.ndarray]], values: np.ndarray) -> dict[int, list[int]]:
+    """Each agent's node per frame: its largest x of the frame."""
+    paths = {}
+    for a, per_frame in enumerate(x):
+        paths[a] = []
+        for index in per_frame:
+            nodes = np.flatnonzero(index >= 0)
+            paths[a].append(int(nodes[np.argmax(values[index[nodes]])]))
+    return paths
+
+
 def plan_oracle(
     problem: Problem, *, time_limit_s: float = 30.0, hazard_weight: float = 0.0
 ) -> PlanResult:
-    """The joint plan of maximum true event coverage, minus hazard_weight x move exposure.
-
-    PlanResult.stats: objective, bound and gap (relative to max(|objective|, 1)); status
-    "optimal", "time_limit" (the best plan found, gap > 0 possible) or "no_solution_waitr" (HiGHS
-    found none in time: the WAITR plan, gap None); seconds, variables, constraints, events.
-    """
+    """The joint plan of maximum unclaimed true coverage minus hazard_weight x move exposure."""
+    # PlanResult.stats: objective (of the returned plan), bound, gap = (bound - objective) /
+    # max(|objective|, 1); status "optimal", "time_limit" (the best plan found: gap >= 0) or
+    # "no_solution_waitr" (none found in time: WAITR's plan, gap None); proof ("lp": the
+    # relaxation was integral, "mip": branch and bound, None); seconds; variables,
+    # binary_variables, constraints; events (coverable, unclaimed) and groups (y variables).
     started = time.perf_counter()
     validate_problem(problem)
     time_limit_s = _number("time_limit_s", time_limit_s)
@@ -290,14 +363,18 @@ def plan_oracle(
         raise InvalidRequestError(f"hazard_weight must be >= 0, got {hazard_weight!r}")
     agents = problem.agents
     tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
+    require_recovery(problem, tables, blocked_masks(problem))
+    last = [last_step(problem, a) for a in agents]
+    truth = _truth_values(problem)
 
     model = _Model()
-    x = _positions(problem, tables, model)
+    x = _positions(problem, tables, last, model)
     n_x = model.n_vars
-    _moves(problem, tables, x, model, hazard_weight)
+    _moves(problem, tables, last, x, model, hazard_weight)
     units = _units(problem, x, model)
-    n_events, n_groups = _coverage(problem, units, model)
+    n_events, n_groups = _coverage(problem, truth, units, model)
     gain = model.gain()
+    constraint = model.constraint()
     # Integer gains and no hazard term: every plan's value is an integer, and so is the optimum.
     integral = hazard_weight == 0 and bool(np.all(gain == np.round(gain)))
     stats: dict = {
@@ -308,47 +385,62 @@ def plan_oracle(
         "groups": n_groups,
     }
 
-    res = None
-    remaining = time_limit_s - (time.perf_counter() - started)
-    if remaining >= _MIN_SOLVER_S:
+    def left() -> float:
+        return time_limit_s - (time.perf_counter() - started)
+
+    def value_of(paths: dict[int, list[int]]) -> float:
+        return _path_value(problem, truth, tables, paths, hazard_weight)
+
+    def rounded(bound: float) -> float:
+        return float(math.floor(bound + 1e-6)) if integral else bound
+
+    paths, bound, status, proof, message = None, None, "time_limit", None, "no time left to solve"
+    # Half the time at most for the relaxation: the branch and bound needs time to find a plan.
+    if left() / 2 >= _MIN_SOLVER_S:
+        lp = _relaxation(constraint, gain, left() / 2)
+        if lp.status == 2:
+            raise NoFeasiblePlanError(_INFEASIBLE)
+        if lp.status == 0:
+            bound = rounded(-float(lp.fun))
+            xs = lp.x[:n_x]
+            if np.all(np.abs(xs - np.round(xs)) <= _INTEGRAL_TOL):
+                candidate = _paths(x, lp.x)
+                # Proven when the plan reaches the bound (it always should: the check guards
+                # against rounding).
+                if value_of(candidate) >= bound - _MIP_REL_GAP * max(1.0, abs(bound)):
+                    paths, status, proof, message = candidate, "optimal", "lp", lp.message
+    if paths is None and left() >= _MIN_SOLVER_S:
         res = milp(
             -gain,
             integrality=np.concatenate(model.integer),
             bounds=Bounds(0.0, 1.0),
-            constraints=model.constraint(),
-            options={"time_limit": remaining, "mip_rel_gap": _MIP_REL_GAP},
+            constraints=constraint,
+            options={"time_limit": left(), "mip_rel_gap": _MIP_REL_GAP},
         )
         if res.status == 2:
-            raise NoFeasiblePlanError(
-                "no joint plan keeps the agents on distinct nodes within their movement limits"
-                " and the reserved nodes"
-            )
-    bound = None
-    dual = getattr(res, "mip_dual_bound", None)
-    if dual is not None and math.isfinite(dual):
-        bound = -float(dual)
-        if integral:
-            bound = float(math.floor(bound + 1e-6))
-
-    if res is None or res.x is None:
-        # Never empty-handed: WAITR's plan is feasible too, only not proven anything.
+            raise NoFeasiblePlanError(_INFEASIBLE)
+        message = res.message
+        dual = getattr(res, "mip_dual_bound", None)
+        if dual is not None and math.isfinite(dual):
+            mip_bound = rounded(-float(dual))
+            bound = mip_bound if bound is None else min(bound, mip_bound)
+        if res.x is not None:
+            paths = _paths(x, res.x)
+            if res.status == 0:
+                status, proof = "optimal", "mip"
+    gap = None
+    if paths is None:
+        # Never empty-handed: WAITR's plan obeys the same rules, only nothing is proven about it.
         paths = dict(enumerate(p.nodes for p in plan_waitr(problem).agents))
-        status, optimal = "no_solution_waitr", False
+        status = "no_solution_waitr"
+        objective = value_of(paths)
     else:
-        paths = {}
-        for a in range(len(agents)):
-            paths[a] = []
-            for index in x[a]:
-                nodes = np.flatnonzero(index >= 0)
-                paths[a].append(int(nodes[np.argmax(res.x[index[nodes]])]))
-        optimal = res.status == 0
-        status = "optimal" if optimal else "time_limit"
-    objective = _path_value(problem, _truth_values(problem), tables, paths, hazard_weight)
-    if bound is not None:
-        bound = max(bound, objective)
-    elif optimal:
-        bound = objective
-    gap = _gap(objective, bound) if bound is not None and status != "no_solution_waitr" else None
+        objective = value_of(paths)
+        if status == "optimal" and bound is None:
+            bound = objective
+        if bound is not None:
+            bound = max(bound, objective)
+            gap = _gap(objective, bound)
     plans = sequential_plans(
         problem, list(range(len(agents))), paths, belief_coverage(problem), tables
     )
@@ -357,7 +449,8 @@ def plan_oracle(
         bound=bound,
         gap=gap,
         status=status,
-        solver_message=getattr(res, "message", "not started: no time left after building"),
+        proof=proof,
+        solver_message=message,
         seconds=time.perf_counter() - started,
     )
     return PlanResult("oracle", plans, stats=stats)

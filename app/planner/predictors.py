@@ -9,21 +9,25 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from app.errors import InvalidRequestError
+from app.planner.geo import chord, unit_vectors
 from app.planner.models import Problem
 
 
 @dataclass(frozen=True)
 class Belief:
-    """The events believed to happen in one frame, each with a confidence in [0, 1].
+    """The events believed to happen in one frame, each with what it is believed to be worth.
 
-    is_truth says the events are exactly that frame's true events in order, so that the indices
-    of Problem.claimed[k] refer to them.
+    confidence is an event's confidence c0^k, times the trend factor for "ted" (so ted's may
+    exceed 1: an event of a rising cluster stands for more than one). is_truth says the events
+    are exactly that frame's true events in order, so that the indices of Problem.claimed[k]
+    refer to them.
     """
 
     events: np.ndarray  # (m, 2) lat, lon
-    confidence: np.ndarray  # (m,)
+    confidence: np.ndarray  # (m,) >= 0
     is_truth: bool
 
 
@@ -51,6 +55,56 @@ def persistence(problem: Problem) -> list[Belief]:
     ]
 
 
+def _density_radius_km(problem: Problem) -> float:
+    """The r of the densities rho: the agents' observation radius (the largest, if they differ)."""
+    return max(a.observation_radius_km for a in problem.agents)
+
+
+def _counts_around(points: np.ndarray, events: np.ndarray, radius_km: float) -> np.ndarray:
+    """For each point, how many of the events lie within radius_km of it."""
+    if not len(points) or not len(events):
+        return np.zeros(len(points))
+    tree = cKDTree(unit_vectors(events))
+    hits = tree.query_ball_point(unit_vectors(points), chord(radius_km), return_length=True)
+    return np.asarray(hits, dtype=float)
+
+
+def trend_factors(problem: Problem, lead: int) -> np.ndarray:
+    """Per event of frame 0, ted's factor max(0, 1 + lead * g(e)) (see ted)."""
+    events = _events(problem, 0)
+    if problem.previous_events is None or not len(events):
+        return np.ones(len(events))
+    previous = np.asarray(problem.previous_events, dtype=float).reshape(-1, 2)
+    r = _density_radius_km(problem)
+    rho_now = _counts_around(events, events, r)  # >= 1: every event counts itself
+    rho_before = _counts_around(events, previous, r)
+    growth = (rho_now - rho_before) / rho_now
+    return np.maximum(0.0, 1.0 + lead * growth)
+
+
+def ted(problem: Problem) -> list[Belief]:
+    """Frame 0's events, each worth c0^k * max(0, 1 + k * g(e)): persistence plus the trend.
+
+    ALGORITHMS.md's ted believes rho_0(i) + k * (rho_0(i) - rho_prev(i)), clipped at 0, at node i
+    and lead k. Rewards are summed over believed events (so that claims work on them), so the
+    trend is put on the events: g(e) = (rho_0(e) - rho_prev(e)) / rho_0(e), the relative change of
+    the event density around e, where rho_t(e) counts frame t's events within r of e (r: the
+    agents' observation radius, the largest if they differ; Problem.previous_events is frame
+    "-1"). A node then believes sum over its events e of c0^k * max(0, rho_0(e) + k * (rho_0(e) -
+    rho_prev(e))) / rho_0(e), which is exactly c0^k * max(0, rho_0(i) + k * (rho_0(i) -
+    rho_prev(i))) whenever the events within r of node i, in both frames, are the events within r
+    of each of its frame-0 events (clusters that the node sees whole); elsewhere it is the
+    average of the nearby clusters' trends. A node with no frame-0 event believes 0, as the
+    clipped formula does. Without previous_events, g = 0: ted is persistence.
+    """
+    c0 = problem.confidence_decay
+    events = _events(problem, 0)
+    return [
+        Belief(events, c0**k * trend_factors(problem, k), is_truth=(k == 0))
+        for k in range(len(problem.frames))
+    ]
+
+
 def oracle(problem: Problem) -> list[Belief]:
     """The true events of every frame with confidence 1 (for upper bounds only)."""
     return [
@@ -63,7 +117,7 @@ PREDICTORS: dict[str, Callable[[Problem], list[Belief]]] = {
     "forecast": forecast,
     "persistence": persistence,
     "oracle": oracle,
-    # "ted" (persistence plus the recent trend) comes with issue 3.
+    "ted": ted,
 }
 
 

@@ -225,3 +225,78 @@ def test_the_pathlet_cache_serves_repeated_requests(served):
     assert first["agents"] == second["agents"]
     cache = served.app.state.planning.cache
     assert (cache.misses, cache.hits) == (1, 1)
+
+
+def test_every_planner_and_predictor_is_selectable(served):
+    tops = top_waypoints(served.url)
+    for planner in ("waitr", "greedy", "greedy-reachable", "oracle"):
+        for predictor in ("forecast", "persistence", "ted", "oracle"):
+            body = {
+                "agents": agents(tops[:2], prefix=f"{planner}-{predictor}"),
+                "planner": planner,
+                "predictor": predictor,
+                "horizon": 3,
+                "start": "2024-01-02T00:00:00Z",
+                "reserve": False,
+            }
+            r = httpx.post(served.url + "/v1/plans", json=body, timeout=120)
+            assert r.status_code == 201, (planner, predictor, r.text)
+            plan = r.json()
+            assert plan["planner"] == planner and plan["predictor"] == predictor
+            steps = [s for a in plan["agents"] for s in a["steps"]]
+            assert all(isinstance(s["significant"], bool) for s in steps)
+
+
+def test_recovery_and_endurance(served):
+    tops = top_waypoints(served.url)
+    start = {"lat": tops[0]["lat"], "lon": tops[0]["lon"]}
+    home = {"lat": start["lat"] + 0.5, "lon": start["lon"]}  # 56 km north: within a day's reach
+    body = {
+        "agents": [
+            {
+                "id": "homing",
+                "position": start,
+                "speed_mps": 1.0,
+                "recovery": home,
+                "endurance_h": 72,
+            }
+        ],
+        "horizon": 4,
+        "reserve": False,
+    }
+    r = httpx.post(served.url + "/v1/plans", json=body, timeout=120)
+    assert r.status_code == 201, r.text
+    steps = r.json()["agents"][0]["steps"]
+    # 72 h of 24 h frames: at the recovery node by frame 3 (k = 3), and staying there.
+    assert steps[3]["waypoint"] == steps[4]["waypoint"]
+    assert abs(steps[3]["lat"] - home["lat"]) < 0.2 and abs(steps[3]["lon"] - home["lon"]) < 0.2
+    assert steps[4]["distance_km"] == 0.0
+
+
+def test_an_unreachable_recovery_point_is_a_422_naming_the_agent(served):
+    tops = top_waypoints(served.url)
+    start, home = tops[0], tops[-1]
+    body = {
+        "agents": [
+            {
+                "id": "slowpoke",
+                "position": {"lat": start["lat"], "lon": start["lon"]},
+                "speed_mps": 0.05,
+                "recovery": {"lat": home["lat"], "lon": home["lon"]},
+            }
+        ],
+        "horizon": 2,
+        "reserve": False,
+    }
+    r = httpx.post(served.url + "/v1/plans", json=body, timeout=120)
+    assert r.status_code == 422, r.text
+    message = r.json()["error"]["message"]
+    assert "slowpoke" in message and "recovery" in message
+
+
+def test_a_horizon_beyond_the_data_is_a_422(served):
+    tops = top_waypoints(served.url)
+    r = httpx.post(
+        served.url + "/v1/plans", json={"agents": agents(tops[:1]), "horizon": 9, "reserve": False}
+    )
+    assert r.status_code == 422 and "beyond the data" in r.json()["error"]["message"]

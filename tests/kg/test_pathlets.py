@@ -79,3 +79,27 @@ def test_data_set_resolution(ingested):
         resolve_dataset(store, "other")
     with pytest.raises(NoDataError):
         resolve_dataset(EmbeddedStore(None), None)
+
+
+def test_ted_flags_come_with_the_pathlet(ingested):
+    store, products = ingested
+    frames = list_frames(store, "series")
+    pathlet = fetch_pathlet(store, "series", frames, WHOLE, 55.6)
+    waypoints = [
+        iri for iri, (_, _, kind) in sorted(pathlet.nodes.items()) if kind == "waypoint"
+    ]
+    by_cell = {
+        (p.row, p.col): f"https://w3id.org/waitr/id/waypoint/series/r{p.row}c{p.col}"
+        for p in products.clustering.waypoints
+    }
+    assert sorted(by_cell.values()) == waypoints
+    flagged_total = 0
+    for s in range(2, len(frames)):
+        expected = {
+            by_cell[(p.row, p.col)]
+            for i, p in enumerate(products.clustering.waypoints)
+            if products.significant[s - 2, i]
+        }
+        assert pathlet.significant.get(frames[s].graph, set()) == expected
+        flagged_total += len(expected)
+    assert flagged_total > 0

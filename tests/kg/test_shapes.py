@@ -6,7 +6,7 @@ from pathlib import Path
 import pyoxigraph as ox
 import pyshacl
 import pytest
-from rdflib import Dataset, Graph, URIRef
+from rdflib import Dataset, Graph, Literal, URIRef
 from rdflib.namespace import RDF, RDFS, SH
 
 from app.kg.namespace import WAITR
@@ -252,3 +252,34 @@ def test_helper_agrees_with_pyshacl_on_rdflib_with_ont_graph(path):
     ref_key = sorted((str(f), sorted(map(str, p))) for f, p in violations(ref_results))
     assert key == ref_key
     assert len(load_shapes()) == shapes_before
+
+
+# ---- PREP cluster members -------------------------------------------------------------------
+
+MEMBER = URIRef(BASE + "id/waypoint/gulf/r10c20/member/1")
+
+
+@pytest.mark.parametrize(
+    ("predicate", "value"),
+    [
+        (WAITR.tourIndex, Literal(0)),  # the IRI says 1
+        (WAITR.memberOf, URIRef(BASE + "id/waypoint/gulf/r30c40")),  # not the IRI's waypoint
+        (WAITR.memberWeight, Literal(0)),  # a member holds at least one event
+        (WAITR.lat, Literal(91.0)),
+    ],
+    ids=["index-not-in-iri", "other-waypoint", "no-events", "latitude"],
+)
+def test_a_broken_cluster_member_is_refused(valid, predicate, value):
+    broken = union_graph(valid)
+    broken.set((MEMBER, predicate, value))
+    conforms, results, text = validate_report(broken)
+    assert not conforms
+    assert violations(results) == [(MEMBER, {predicate})], text
+
+
+def test_a_cluster_member_needs_its_tour_index():
+    graph = union_graph(load(VALID_PATH))
+    graph.remove((MEMBER, WAITR.tourIndex, None))
+    conforms, results, text = validate_report(graph)
+    assert not conforms
+    assert violations(results) == [(MEMBER, {WAITR.tourIndex})], text

@@ -10,8 +10,8 @@ from tests.planner.helpers import line_problem
 
 
 def test_registry_names():
-    assert set(PLANNERS) == {"waitr", "greedy", "greedy-reachable"}
-    assert set(PREDICTORS) >= {"forecast", "persistence", "oracle"}
+    assert set(PLANNERS) == {"waitr", "greedy", "greedy-reachable", "oracle"}
+    assert set(PREDICTORS) == {"forecast", "persistence", "ted", "oracle"}
 
 
 @pytest.mark.parametrize("name", ["waitr", "greedy", "greedy-reachable"])

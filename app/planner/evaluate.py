@@ -1,0 +1,403 @@
+"""The paper's evaluation protocol over a whole scenario: receding horizon, the optimum, scores.
+
+A scenario is every frame of a data set with its movement graphs and true events, the top-K
+waypoints (the denominator of the paper's ECR) and the agents' start nodes. Each planner but the
+oracle runs with a receding horizon: at frame t = 0..F-2 it plans over frames t..min(t+T, F-1)
+from where the agents are, and only the first move (p_1) is executed. The oracle plans the whole
+episode at once, with the true events, and is the upper bound. The agents' realised paths over
+all F frames are what is scored, on the true events, each event counted once.
+"""
+
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.errors import InvalidRequestError, NoDataError
+from app.planner import PLANNERS, run_planner
+from app.planner.coverage import Coverage, truth_coverage
+from app.planner.metrics import evaluate
+from app.planner.models import Agent, Frame, Node, PlanResult, Problem
+from app.planner.movement import entry, reach_table
+from app.planner.objective import agent_plan
+from app.planner.predictors import PREDICTORS
+
+# Planners whose move into frame t+1 depends on frame t only: a horizon-1 window gives exactly
+# the move a longer one would, at a fraction of the cost.
+MYOPIC = frozenset({"greedy", "greedy-reachable"})
+# Planners that see the whole episode at once instead of a receding window.
+WHOLE_EPISODE = frozenset({"oracle"})
+# The k of the paper's Table 2.
+TOPK = (1, 5, 10, 20)
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """One planner run of an evaluation: a label, a registered planner, its predictor, options.
+
+    predictor None means the evaluation's default predictor.
+    """
+
+    label: str
+    planner: str
+    predictor: str | None = None
+    options: dict = field(default_factory=dict, hash=False)
+
+
+def parse_spec(text: str) -> PlannerSpec:
+    """A PlannerSpec from "name" or "name@predictor" (e.g. "waitr@persistence")."""
+    if not isinstance(text, str) or not text.strip():
+        raise InvalidRequestError(f"a planner name must be a non-empty string, got {text!r}")
+    name, _, predictor = text.strip().partition("@")
+    return PlannerSpec(text.strip(), name.strip(), predictor.strip() or None)
+
+
+@dataclass
+class Scenario:
+    """A whole episode: nodes, every frame, the top-K waypoint nodes and the agents' starts."""
+
+    nodes: list[Node]
+    frames: list[Frame]
+    waypoints: list[int]  # node indices of the top-K waypoints, in rank order
+    starts: list[int]  # node index of each agent at frame 0
+    agent_ids: list[str] | None = None  # default auv-1, auv-2, ...
+    speed_mps: float = 1.0
+    radius_km: float = 55.6
+
+    def ids(self) -> list[str]:
+        """The agents' ids."""
+        return self.agent_ids or [f"auv-{i + 1}" for i in range(len(self.starts))]
+
+
+@dataclass
+class PlannerRun:
+    """What one planner's realised paths did on the true events over the whole episode.
+
+    covered / total count the events within the observation radius of the top-K waypoints (the
+    paper's denominator); *_all count every event.
+    """
+
+    label: str
+    planner: str
+    # None when no predictor decides the moves: the greedies look at the current frame's true
+    # events only, the oracle at the true events of the whole episode.
+    predictor: str | None
+    paths: list[list[int]]  # per agent, its node at each frame 0..F-1
+    per_frame: list[int]
+    total_per_frame: list[int]
+    per_frame_all: list[int]
+    total_per_frame_all: list[int]
+    covered: int
+    total: int
+    covered_all: int
+    total_all: int
+    ecr: float
+    ecr_all: float
+    hazard_exposure: float
+    distance_km: float
+    seconds: float  # wall time of the planner calls
+    planner_calls: int
+    # covered / the oracle's covered: the oracle maximises exactly those events, so <= 1 when
+    # it proved optimality
+    ratio_to_oracle: float | None = None
+    stats: dict = field(default_factory=dict)  # the oracle's: objective, bound, gap, status, ...
+
+
+@dataclass
+class Evaluation:
+    """Every planner run of one scenario, with the scenario's event counts."""
+
+    frames: int
+    horizon: int
+    gamma: float
+    predictor: str
+    radius_km: float
+    agent_ids: list[str]
+    starts: list[int]
+    waypoints: list[int]
+    total: int
+    total_all: int
+    total_per_frame: list[int]
+    total_per_frame_all: list[int]
+    coverage_topk: dict[str, int]  # "k" -> events within the radius of the top-k waypoints
+    runs: dict[str, PlannerRun]
+
+
+def _check_number(name: str, value: object, *, low: float, high: float = math.inf) -> float:
+    ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+    if not ok or not low < value <= high:
+        bounds = f"in ({low}, {high}]" if math.isfinite(high) else f"> {low}"
+        raise InvalidRequestError(f"{name} must be a number {bounds}, got {value!r}")
+    return float(value)
+
+
+def check_specs(specs: Sequence[PlannerSpec | str], default_predictor: str) -> list[PlannerSpec]:
+    """The specs as PlannerSpecs, each planner and predictor known, labels unique."""
+    if isinstance(specs, str) or not specs:
+        raise InvalidRequestError("name at least one planner to evaluate")
+    parsed = [s if isinstance(s, PlannerSpec) else parse_spec(s) for s in specs]
+    check_predictor(default_predictor)
+    for spec in parsed:
+        if spec.planner not in PLANNERS:
+            known = ", ".join(sorted(PLANNERS))
+            raise InvalidRequestError(f"unknown planner {spec.planner!r}; known: {known}")
+        if spec.predictor is not None:
+            check_predictor(spec.predictor)
+    labels = [s.label for s in parsed]
+    if len(set(labels)) != len(labels):
+        raise InvalidRequestError(f"a planner is named twice: {', '.join(labels)}")
+    return parsed
+
+
+def check_predictor(name: str) -> None:
+    """Raise InvalidRequestError unless a predictor of that name is registered."""
+    if name not in PREDICTORS:
+        known = ", ".join(sorted(PREDICTORS))
+        raise InvalidRequestError(f"unknown predictor {name!r}; known: {known}")
+
+
+def _check_scenario(scenario: Scenario) -> None:
+    n, frames = len(scenario.nodes), scenario.frames
+    if len(frames) < 2:
+        raise NoDataError(
+            f"the scenario has {len(frames)} frame(s): at least two are needed to move at all"
+        )
+    if not scenario.starts:
+        raise InvalidRequestError("the scenario has no agents")
+    for name, indices in (("start", scenario.starts), ("waypoint", scenario.waypoints)):
+        for i in indices:
+            if not (isinstance(i, int | np.integer) and 0 <= i < n):
+                raise InvalidRequestError(f"{name} node {i!r} is outside 0..{n - 1}")
+    if len(set(scenario.starts)) != len(scenario.starts):
+        raise InvalidRequestError("two agents start on the same node")
+    if len(set(scenario.ids())) != len(scenario.starts):
+        raise InvalidRequestError("agent ids must be unique, one per start")
+    _check_number("speed_mps", scenario.speed_mps, low=0.0)
+    _check_number("radius_km", scenario.radius_km, low=0.0)
+
+
+class _Protocol:
+    """The shared state of one evaluation: scenario, problem settings, reach tables, truth."""
+
+    def __init__(self, scenario: Scenario, horizon: int, settings: dict, reach_cache: dict):
+        self.scenario = scenario
+        self.horizon = horizon
+        self.settings = settings
+        self.cache = reach_cache
+        self.episode = self.problem(scenario.frames, scenario.starts, settings["predictor"])
+        self.truth = truth_coverage(self.episode)
+        self.near = near_masks(self.truth, scenario.waypoints, scenario.radius_km)
+
+    def agents(self, positions: Iterable[int]) -> list[Agent]:
+        s = self.scenario
+        return [
+            Agent(i, int(p), s.speed_mps, s.radius_km)
+            for i, p in zip(s.ids(), positions, strict=True)
+        ]
+
+    def problem(self, frames: list[Frame], positions: Iterable[int], predictor: str) -> Problem:
+        options = {k: v for k, v in self.settings.items() if k != "predictor"}
+        return Problem(
+            nodes=self.scenario.nodes,
+            frames=frames,
+            agents=self.agents(positions),
+            predictor=predictor,
+            reach_cache=self.cache,
+            **options,
+        )
+
+    def predictor(self, spec: PlannerSpec) -> str | None:
+        """The predictor a spec's planner uses, or None when it uses none."""
+        if spec.planner in MYOPIC | WHOLE_EPISODE:
+            return None
+        return spec.predictor or self.settings["predictor"]
+
+    def receding(self, spec: PlannerSpec) -> tuple[list[list[int]], float, int]:
+        """Realised paths of a receding-horizon run: plan from frame t, execute p_1, repeat."""
+        frames = self.scenario.frames
+        last = len(frames) - 1
+        horizon = 1 if spec.planner in MYOPIC else self.horizon
+        predictor = spec.predictor or self.settings["predictor"]  # greedy: only for its scores
+        paths = [[int(s)] for s in self.scenario.starts]
+        seconds = 0.0
+        for t in range(last):
+            window = frames[t : min(t + horizon, last) + 1]
+            problem = self.problem(window, (p[-1] for p in paths), predictor)
+            started = time.perf_counter()
+            result = run_planner(problem, spec.planner, **spec.options)
+            seconds += time.perf_counter() - started
+            for path, plan in zip(paths, result.agents, strict=True):
+                path.append(int(plan.nodes[1]))
+        return paths, seconds, last
+
+    def whole(self, spec: PlannerSpec, time_limit_s: float) -> tuple[list[list[int]], float, dict]:
+        """The oracle's paths over the whole episode, maximising the top-K denominator's events."""
+        # The headline ECR counts only the events near the top-K waypoints, so those are the
+        # events the optimum maximises: then no planner can beat it on that ECR.
+        frames = [
+            Frame(f.index, f.time, f.duration_s, f.graph, f.node_hazard, self.truth_events(k))
+            for k, f in enumerate(self.scenario.frames)
+        ]
+        problem = self.problem(frames, self.scenario.starts, self.settings["predictor"])
+        options = {"time_limit_s": time_limit_s, **spec.options}
+        started = time.perf_counter()
+        result = run_planner(problem, spec.planner, **options)
+        seconds = time.perf_counter() - started
+        return [list(map(int, p.nodes)) for p in result.agents], seconds, dict(result.stats)
+
+    def truth_events(self, k: int) -> np.ndarray:
+        events = np.asarray(self.scenario.frames[k].events, dtype=float).reshape(-1, 2)
+        return events[self.near[k]]
+
+    def score(self, spec: PlannerSpec, paths: list[list[int]], seconds: float, calls: int):
+        """The PlannerRun of realised paths on the true events."""
+        result = realised_result(self.episode, self.truth, paths, spec.label)
+        metrics = evaluate(self.episode, result)
+        masks = covered_masks(self.truth, paths, self.scenario.radius_km)
+        per_frame = [int((m & n).sum()) for m, n in zip(masks, self.near, strict=True)]
+        totals = [int(n.sum()) for n in self.near]
+        covered, total = sum(per_frame), sum(totals)
+        return PlannerRun(
+            label=spec.label,
+            planner=spec.planner,
+            predictor=self.predictor(spec),
+            paths=paths,
+            per_frame=per_frame,
+            total_per_frame=totals,
+            per_frame_all=metrics.covered_per_frame,
+            total_per_frame_all=metrics.total_per_frame,
+            covered=covered,
+            total=total,
+            covered_all=metrics.covered,
+            total_all=metrics.total,
+            ecr=covered / total if total else 0.0,
+            ecr_all=metrics.ecr,
+            hazard_exposure=metrics.hazard_exposure,
+            distance_km=metrics.distance_km,
+            seconds=seconds,
+            planner_calls=calls,
+        )
+
+
+def near_masks(truth: Coverage, waypoints: Sequence[int], radius_km: float) -> list[np.ndarray]:
+    """Per frame, which true events lie within radius_km of any of the waypoints."""
+    chosen = np.asarray(sorted({int(w) for w in waypoints}), dtype=np.int64)
+    masks = []
+    for k in range(len(truth.value)):
+        matrix = truth.matrix(k, radius_km)[chosen]
+        masks.append(np.asarray(matrix.sum(axis=0)).ravel() > 0)
+    return masks
+
+
+def covered_masks(truth: Coverage, paths: list[list[int]], radius_km: float) -> list[np.ndarray]:
+    """Per frame, which true events some agent sees from where its path has it."""
+    masks = [np.zeros(len(v), dtype=bool) for v in truth.value]
+    for path in paths:
+        for k, node in enumerate(path):
+            masks[k][truth.covered(k, node, radius_km)] = True
+    return masks
+
+
+def realised_result(
+    episode: Problem, truth: Coverage, paths: list[list[int]], label: str
+) -> PlanResult:
+    """The realised paths as a PlanResult over the episode, moves checked against the frames."""
+    plans = []
+    for agent, path in zip(episode.agents, paths, strict=True):
+        if len(path) != len(episode.frames) or path[0] != agent.start:
+            raise InvalidRequestError(f"{label}: agent {agent.id}'s path does not fit the episode")
+        tables = [reach_table(episode, k, agent.speed_mps) for k in range(len(path) - 1)]
+        for k, table in enumerate(tables):
+            if entry(table, path[k], path[k + 1]) < 0:
+                raise InvalidRequestError(
+                    f"{label}: agent {agent.id} moved {path[k]} -> {path[k + 1]} in frame "
+                    f"{episode.frames[k].index}, which it cannot reach in that frame"
+                )
+        plans.append(agent_plan(episode, agent, path, truth, tables))
+    return PlanResult(label, plans)
+
+
+def topk_counts(truth: Coverage, waypoints: Sequence[int], radius_km: float) -> dict[str, int]:
+    """Table 2: events (all frames) within radius_km of the top-k waypoints, for the paper's k."""
+    ks = sorted({k for k in TOPK if k <= len(waypoints)} | ({len(waypoints)} - {0}))
+    return {
+        str(k): int(sum(m.sum() for m in near_masks(truth, waypoints[:k], radius_km))) for k in ks
+    }
+
+
+def _ratio(value: int, optimum: int) -> float | None:
+    if optimum > 0:
+        return value / optimum
+    # Nothing to cover: everyone is optimal. Something covered past a zero "optimum" can only
+    # mean the oracle stopped at its time limit: no ratio then.
+    return 1.0 if value == 0 else None
+
+
+def evaluate_scenario(
+    scenario: Scenario,
+    planners: Sequence[PlannerSpec | str],
+    *,
+    horizon: int = 6,
+    gamma: float = 0.9,
+    predictor: str = "forecast",
+    oracle_time_limit_s: float = 60.0,
+    lam: float = 0.01,
+    alpha: float = 1.0,
+    beta: float = 1.0,
+    mu: float = 10.0,
+    confidence_decay: float = 0.9,
+    reach_cache: dict | None = None,
+) -> Evaluation:
+    """Run the paper's protocol for each planner over the scenario and score the realised paths.
+
+    reach_cache is Problem.reach_cache, shared by every planning step; pass a dict to keep it.
+    """
+    specs = check_specs(planners, predictor)
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise InvalidRequestError(f"horizon must be an integer >= 1, got {horizon!r}")
+    _check_number("gamma", gamma, low=0.0, high=1.0)
+    time_limit = _check_number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
+    _check_scenario(scenario)
+    settings = {
+        "gamma": gamma,
+        "predictor": predictor,
+        "lam": lam,
+        "alpha": alpha,
+        "beta": beta,
+        "mu": mu,
+        "confidence_decay": confidence_decay,
+    }
+    protocol = _Protocol(scenario, horizon, settings, {} if reach_cache is None else reach_cache)
+    runs: dict[str, PlannerRun] = {}
+    for spec in specs:
+        if spec.planner in WHOLE_EPISODE:
+            paths, seconds, stats = protocol.whole(spec, time_limit)
+            run = protocol.score(spec, paths, seconds, 1)
+            run.stats = stats
+        else:
+            paths, seconds, calls = protocol.receding(spec)
+            run = protocol.score(spec, paths, seconds, calls)
+        runs[spec.label] = run
+    optimum = next((r for r in runs.values() if r.planner in WHOLE_EPISODE), None)
+    if optimum is not None:
+        for run in runs.values():
+            run.ratio_to_oracle = _ratio(run.covered, optimum.covered)
+    near = protocol.near
+    return Evaluation(
+        frames=len(scenario.frames),
+        horizon=horizon,
+        gamma=gamma,
+        predictor=predictor,
+        radius_km=scenario.radius_km,
+        agent_ids=scenario.ids(),
+        starts=[int(s) for s in scenario.starts],
+        waypoints=[int(w) for w in scenario.waypoints],
+        total=int(sum(m.sum() for m in near)),
+        total_all=int(sum(len(v) for v in protocol.truth.value)),
+        total_per_frame=[int(m.sum()) for m in near],
+        total_per_frame_all=[len(v) for v in protocol.truth.value],
+        coverage_topk=topk_counts(protocol.truth, scenario.waypoints, scenario.radius_km),
+        runs=runs,
+    )
