@@ -38,6 +38,7 @@ class Settings(BaseSettings):
     mu: float = Field(10.0, ge=0, description="km of weight per unit of hazard exposure")
     confidence_decay: float = Field(0.9, gt=0, le=1, description="c0 of the predictors")
     observation_radius_km: float = Field(55.6, gt=0)
+    oracle_time_limit_s: float = Field(20.0, gt=0, description="the MILP's time limit per plan")
     reservation_ttl_s: int = Field(86_400, gt=0)
 
     # Ingest defaults (ALGORITHMS.md).

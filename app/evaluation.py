@@ -155,7 +155,9 @@ def evaluate_source(
     """Ingest a source, run the paper's protocol for each planner, and return the JSON report."""
     settings = settings or get_settings()
     # Every cheap check before the ingest, so that bad input fails at once.
-    specs = check_specs(list(planners) if not isinstance(planners, str) else planners, predictor)
+    if isinstance(planners, str):
+        planners = [p for p in planners.split(",") if p.strip()]
+    specs = check_specs(list(planners), predictor)
     _count("agents", agents)
     _count("horizon", horizon)
     _count("waypoints", waypoints)
@@ -342,7 +344,7 @@ def format_report(result: dict) -> str:
         rows.append(
             [
                 x,
-                e["predictor"] or "truth",
+                e["predictor"] or "-",
                 f"{e['hazard_exposure']:.2f}",
                 f"{e['distance_km']:.1f}",
                 f"{e['seconds']:.2f}",
@@ -351,7 +353,16 @@ def format_report(result: dict) -> str:
             ]
         )
     lines += _table(
-        ["planner", "predictor", "hazard", "distance km", "seconds", "to optimum", "oracle"], rows
+        [
+            "planner",
+            "predictor",
+            "hazard exposure",
+            "distance km",
+            "seconds",
+            "to optimum",
+            "solver",
+        ],
+        rows,
     )
     return "\n".join(lines)
 

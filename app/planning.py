@@ -94,7 +94,8 @@ class PlanningService:
             reach_cache=reach_cache,
             previous_events=previous,
         )
-        result = run_planner(problem, request.planner)
+        options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
+        result = run_planner(problem, request.planner, **options)
         plan = _plan_out(request, dataset, window, version, problem, result, significant, now)
         return self._commit(request, window, plan, now)
 

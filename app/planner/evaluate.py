@@ -197,7 +197,13 @@ class _Protocol:
             for i, p in zip(s.ids(), positions, strict=True)
         ]
 
-    def problem(self, frames: list[Frame], positions: Iterable[int], predictor: str) -> Problem:
+    def problem(
+        self,
+        frames: list[Frame],
+        positions: Iterable[int],
+        predictor: str,
+        previous: np.ndarray | None = None,
+    ) -> Problem:
         options = {k: v for k, v in self.settings.items() if k != "predictor"}
         return Problem(
             nodes=self.scenario.nodes,
@@ -205,6 +211,7 @@ class _Protocol:
             agents=self.agents(positions),
             predictor=predictor,
             reach_cache=self.cache,
+            previous_events=previous,
             **options,
         )
 
@@ -224,7 +231,9 @@ class _Protocol:
         seconds = 0.0
         for t in range(last):
             window = frames[t : min(t + horizon, last) + 1]
-            problem = self.problem(window, (p[-1] for p in paths), predictor)
+            # The frame before t is history by then: ted's trend comes from it.
+            previous = frames[t - 1].events if t > 0 else None
+            problem = self.problem(window, (p[-1] for p in paths), predictor, previous)
             started = time.perf_counter()
             result = run_planner(problem, spec.planner, **spec.options)
             seconds += time.perf_counter() - started

@@ -21,7 +21,7 @@
 # frame), but its relaxation lets an agent's fractional mass jump between distant branches: on
 # 420-node lattices (3 agents, T = 6) its LP bound was about 4% above the optimum and HiGHS took
 # 10-100 s, while the flow relaxation was integral on every such instance tried. So the LP
-# relaxation is solved first, by the interior point method (about 3x faster there than the dual
+# relaxation is solved first, by the interior point method (2-3x faster there than the dual
 # simplex that HiGHS's branch and bound uses); integral x prove the optimum at once, and only
 # otherwise does the branch and bound run, on the same model.
 
@@ -344,6 +344,11 @@ def _paths(x: list[list[np.ndarray]], values: np.ndarray) -> dict[int, list[int]
     return paths
 
 
+def _waitr_paths(problem: Problem) -> dict[int, list[int]]:
+    """WAITR's paths, per agent index."""
+    return dict(enumerate(p.nodes for p in plan_waitr(problem).agents))
+
+
 def plan_oracle(
     problem: Problem, *, time_limit_s: float = 30.0, hazard_weight: float = 0.0
 ) -> PlanResult:
@@ -351,7 +356,8 @@ def plan_oracle(
     # PlanResult.stats: objective (of the returned plan), bound, gap = (bound - objective) /
     # max(|objective|, 1); status "optimal", "time_limit" (the best plan found: gap >= 0) or
     # "no_solution_waitr" (none found in time: WAITR's plan, gap None); proof ("lp": the
-    # relaxation was integral, "mip": branch and bound, None); seconds; variables,
+    # relaxation was integral, "mip": branch and bound, None); plan_from ("highs", or "waitr"
+    # when WAITR's plan is returned, better than HiGHS's at a time limit); seconds; variables,
     # binary_variables, constraints; events (coverable, unclaimed) and groups (y variables).
     started = time.perf_counter()
     validate_problem(problem)
@@ -428,19 +434,25 @@ def plan_oracle(
             paths = _paths(x, res.x)
             if res.status == 0:
                 status, proof = "optimal", "mip"
-    gap = None
+    source = "highs"
     if paths is None:
         # Never empty-handed: WAITR's plan obeys the same rules, only nothing is proven about it.
-        paths = dict(enumerate(p.nodes for p in plan_waitr(problem).agents))
-        status = "no_solution_waitr"
-        objective = value_of(paths)
-    else:
-        objective = value_of(paths)
-        if status == "optimal" and bound is None:
-            bound = objective
-        if bound is not None:
-            bound = max(bound, objective)
-            gap = _gap(objective, bound)
+        paths, status, source = _waitr_paths(problem), "no_solution_waitr", "waitr"
+    elif status != "optimal":
+        # HiGHS's first plans come from quick heuristics and can be far worse than WAITR's (a
+        # tenth of its events on a paper-scale lattice): return the better of the two.
+        try:
+            fallback = _waitr_paths(problem)
+        except NoFeasiblePlanError:
+            fallback = None
+        if fallback is not None and value_of(fallback) > value_of(paths):
+            paths, source = fallback, "waitr"
+    objective = value_of(paths)
+    if status == "optimal" and bound is None:
+        bound = objective
+    if bound is not None:
+        bound = max(bound, objective)
+    gap = None if bound is None or status == "no_solution_waitr" else _gap(objective, bound)
     plans = sequential_plans(
         problem, list(range(len(agents))), paths, belief_coverage(problem), tables
     )
@@ -450,6 +462,7 @@ def plan_oracle(
         gap=gap,
         status=status,
         proof=proof,
+        plan_from=source,
         solver_message=message,
         seconds=time.perf_counter() - started,
     )

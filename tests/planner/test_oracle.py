@@ -12,6 +12,7 @@ from scipy.optimize import OptimizeResult
 import app.planner.oracle as oracle_module
 from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner import PLANNERS, run_planner
+from app.planner.checks import last_step
 from app.planner.greedy import plan_greedy, plan_greedy_reachable
 from app.planner.metrics import evaluate
 from app.planner.models import Agent, Frame, Node, PlanResult, Problem
@@ -188,8 +189,8 @@ def test_hazard_weight_trades_events_for_exposure():
     g.add_nodes_from(range(3))
     add_edge(g, 0, 1, 10.0)
     add_edge(g, 1, 2, 10.0, exposure=0.5)
-    problem = Problem(nodes_at([0.0, 10.0, 20.0]), frames_for(g, 3, [[], [0.0, 20.0, 20.0]]),
-                      [Agent("a", 1, 1.0, 4.0)])  # fmt: skip
+    frames = frames_for(g, 3, [[], [0.0, 20.0, 20.0]])
+    problem = Problem(nodes_at([0.0, 10.0, 20.0]), frames, [Agent("a", 1, 1.0, 4.0)])
     for weight, node, objective in ((0.0, 2, 2.0), (1.0, 2, 1.5), (3.0, 0, 1.0)):
         result = plan_oracle(problem, hazard_weight=weight)
         assert result.agents[0].nodes == [1, node]
@@ -204,8 +205,9 @@ def test_recovery_point_and_endurance_are_kept():
     events = [[], [10.0], [20.0] * 3]
     problem = line_problem(5, [0], events)
     assert plan_oracle(problem).agents[0].nodes == [0, 1, 2]
-    for agent, path in ((Agent("a0", 0, 1.0, 4.0, recovery=0), [0, 1, 0]),
-                        (Agent("a0", 0, 1.0, 4.0, endurance_s=10_000.0), [0, 1, 1])):  # fmt: skip
+    home = Agent("a0", 0, 1.0, 4.0, recovery=0)
+    tired = Agent("a0", 0, 1.0, 4.0, endurance_s=10_000.0)
+    for agent, path in ((home, [0, 1, 0]), (tired, [0, 1, 1])):
         problem.agents = [agent]
         result = plan_oracle(problem)
         assert result.agents[0].nodes == path
@@ -251,8 +253,7 @@ def test_no_joint_plan_and_bad_options():
 def _random_problem(
     seed: int, n: int, n_agents: int, horizon: int, *, claims: bool = False
 ) -> Problem:
-    """Nodes in a 0.35 degree square, edges under 15 km, 8,000-20,000 s frames at about 1 m/s
-    (one or two hops), clustered events, agents of different radii, a few reserved nodes."""
+    """Nodes within 0.35 degree, edges under 15 km, one or two hops a frame, clustered events."""
     rng = np.random.default_rng(seed)
     pos = rng.uniform(0, 0.35, size=(n, 2))
     nodes = [Node(f"n{i}", float(p[0]), float(p[1])) for i, p in enumerate(pos)]
@@ -312,6 +313,11 @@ def test_never_beaten_by_the_baselines(seed):
     assert evaluate(problem, plan_waitr(problem, iterations=3)).covered <= covered
 
 
+def _timed_out(*args, **kwargs) -> OptimizeResult:
+    """A stand-in for linprog that ran out of time."""
+    return OptimizeResult(status=1, x=None, fun=None, message="time limit")
+
+
 def _seen(problem: Problem) -> list[list[list[int]]]:
     """Per agent, frame and node: the bit set of the unclaimed events it sees (haversine)."""
     claimed = [set() for _ in problem.frames]
@@ -359,15 +365,18 @@ def _brute_force(problem: Problem, hazard_weight: float) -> float:
     seen = _seen(problem)
     per_agent = []
     for agent in problem.agents:
+        last = last_step(problem, agent)
         paths = [[int(agent.start)]]
         for k in range(horizon):
             table = reach_table(problem, k, agent.speed_mps)
             paths = [
                 path + [int(j)]
                 for path in paths
-                for j in table.reachable(path[-1])
+                for j in (table.reachable(path[-1]) if k < last else [path[-1]])
                 if (k + 1, int(j)) not in problem.blocked
             ]
+        if agent.recovery is not None:
+            paths = [path for path in paths if path[last] == agent.recovery]
         per_agent.append(paths)
     best = -math.inf
     for joint in itertools.product(*per_agent):
@@ -392,7 +401,13 @@ def _brute_force(problem: Problem, hazard_weight: float) -> float:
         (55, 7, 2, 3, True, 0.7),
     ],
 )
-def test_matches_brute_force(seed, n, n_agents, horizon, claims, hazard_weight):
+@pytest.mark.parametrize("relaxation", [True, False])
+def test_matches_brute_force(
+    seed, n, n_agents, horizon, claims, hazard_weight, relaxation, monkeypatch
+):
+    # relaxation False: the LP shortcut "times out", so branch and bound proves the optimum.
+    if not relaxation:
+        monkeypatch.setattr(oracle_module, "linprog", _timed_out)
     problem = _random_problem(seed, n, n_agents, horizon, claims=claims)
     best = _brute_force(problem, hazard_weight)
     try:
@@ -402,6 +417,8 @@ def test_matches_brute_force(seed, n, n_agents, horizon, claims, hazard_weight):
         return
     _assert_legal(problem, result)
     assert result.stats["status"] == "optimal"
+    if not relaxation:
+        assert result.stats["proof"] == "mip"
     assert result.stats["objective"] == pytest.approx(best, abs=1e-9)
     assert result.stats["gap"] == pytest.approx(0.0, abs=1e-6)
     # The reported objective is the returned plan's value, recomputed independently.
@@ -409,6 +426,33 @@ def test_matches_brute_force(seed, n, n_agents, horizon, claims, hazard_weight):
     assert _value(problem, _seen(problem), paths, hazard_weight) == pytest.approx(best, abs=1e-9)
     if not claims and hazard_weight == 0:
         assert evaluate(problem, result).covered == best
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_brute_force_with_recovery_and_endurance(seed):
+    # Agent 0 must end on a node near its start, agent 1 stops moving after its first frames.
+    problem = _random_problem(seed, 7, 2, 3)
+    rng = np.random.default_rng(seed)
+    first, second = problem.agents
+    table = reach_table(problem, 0, first.speed_mps)
+    home = int(rng.choice(table.reachable(first.start)))
+    endurance = sum(f.duration_s for f in problem.frames[: 1 + seed % 2])
+    problem.agents = [
+        Agent(first.id, first.start, first.speed_mps, first.observation_radius_km, recovery=home),
+        Agent(second.id, second.start, second.speed_mps, 10.0, endurance_s=endurance),
+    ]
+    best = _brute_force(problem, 0.0)
+    try:
+        result = plan_oracle(problem)
+    except (NoFeasiblePlanError, InvalidRequestError):
+        assert best == -math.inf
+        return
+    _assert_legal(problem, result)
+    assert result.stats["objective"] == best
+    paths = [p.nodes for p in result.agents]
+    assert paths[0][-1] == home
+    stop = last_step(problem, problem.agents[1])
+    assert all(node == paths[1][stop] for node in paths[1][stop:])
 
 
 # --- time limits -------------------------------------------------------------------------------
@@ -456,11 +500,7 @@ def test_a_tiny_time_limit_still_returns_a_legal_plan_quickly():
 
 def _fake_solvers(monkeypatch, milp_result):
     # The relaxation "times out", and milp answers what the test needs.
-    monkeypatch.setattr(
-        oracle_module,
-        "linprog",
-        lambda *args, **kwargs: OptimizeResult(status=1, x=None, fun=None, message="time limit"),
-    )
+    monkeypatch.setattr(oracle_module, "linprog", _timed_out)
     monkeypatch.setattr(oracle_module, "milp", milp_result)
 
 
@@ -478,7 +518,7 @@ def test_time_limit_returns_the_incumbent_with_its_gap(monkeypatch):
     _fake_solvers(monkeypatch, stopped)
     result = plan_oracle(problem)
     _assert_legal(problem, result)
-    assert result.stats["status"] == "time_limit"
+    assert (result.stats["status"], result.stats["plan_from"]) == ("time_limit", "highs")
     assert result.stats["objective"] == 8.0
     assert result.stats["bound"] == 11.0
     assert result.stats["gap"] == pytest.approx(3.0 / 8.0)
@@ -488,14 +528,34 @@ def test_no_solution_in_time_falls_back_to_waitr(monkeypatch):
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
     _fake_solvers(
         monkeypatch,
-        lambda *a, **k: OptimizeResult(
+        lambda *args, **kwargs: OptimizeResult(
             status=1, x=None, fun=None, mip_dual_bound=-9.5, message="time limit"
-        ),  # fmt: skip
+        ),
     )
     result = plan_oracle(problem)
     _assert_legal(problem, result)
     assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
-    assert result.stats["status"] == "no_solution_waitr"
+    assert (result.stats["status"], result.stats["plan_from"]) == ("no_solution_waitr", "waitr")
     assert result.stats["gap"] is None
     assert result.stats["objective"] == 7.0  # WAITR's plan (see the first test)
     assert result.stats["bound"] == 9.0  # HiGHS's 9.5, rounded down: plans count whole events
+
+
+def test_time_limit_keeps_waitr_when_the_incumbent_is_worse(monkeypatch):
+    # milp stops with the worst plan as incumbent (it minimises coverage: 0 events), bound 8.
+    # WAITR's plan (7 events) is better and is returned, with its gap to the bound.
+    problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
+    real_milp = oracle_module.milp
+
+    def worst(c, **kwargs):
+        res = real_milp(-np.asarray(c), **kwargs)
+        return OptimizeResult(status=1, x=res.x, fun=None, mip_dual_bound=-8.0, message="limit")
+
+    _fake_solvers(monkeypatch, worst)
+    result = plan_oracle(problem)
+    _assert_legal(problem, result)
+    assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
+    stats = result.stats
+    assert (stats["status"], stats["plan_from"]) == ("time_limit", "waitr")
+    assert (stats["objective"], stats["bound"]) == (7.0, 8.0)
+    assert stats["gap"] == pytest.approx(1.0 / 7.0)
