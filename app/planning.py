@@ -289,6 +289,11 @@ def _plan_out(request, dataset, window, version, problem, result, significant, n
         horizon=len(window) - 1,
         agents=agents,
         reservations=[],
+        solver={
+            key: result.stats.get(key) for key in ("status", "objective", "bound", "gap", "seconds")
+        }
+        if result.stats
+        else None,
     )
 
 

@@ -123,6 +123,9 @@ class PlanOut(BaseModel):
     horizon: int
     agents: list[AgentPlanOut]
     reservations: list[ReservationOut]
+    solver: dict | None = Field(
+        None, description="oracle only: status, objective, bound, gap and seconds of the MILP"
+    )
 
 
 class ErrorBody(BaseModel):

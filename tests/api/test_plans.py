@@ -245,6 +245,10 @@ def test_every_planner_and_predictor_is_selectable(served):
             assert plan["planner"] == planner and plan["predictor"] == predictor
             steps = [s for a in plan["agents"] for s in a["steps"]]
             assert all(isinstance(s["significant"], bool) for s in steps)
+            if planner == "oracle":
+                assert plan["solver"]["status"] == "optimal" and plan["solver"]["gap"] == 0
+            else:
+                assert plan["solver"] is None
 
 
 def test_recovery_and_endurance(served):
