@@ -46,7 +46,14 @@ def cmd_ingest(args, settings: Settings) -> int:
 
     # The ontology goes in only after a successful ingest: bad input changes nothing.
     store = _store(settings, tbox=False)
-    options = ingest_options(settings, event_variable=args.event_variable, waypoints=args.waypoints)
+    if args.waypoints is not None and args.waypoints < 1:
+        raise InvalidRequestError(f"--waypoints must be at least 1, got {args.waypoints}")
+    options = ingest_options(
+        settings,
+        event_variable=args.event_variable,
+        waypoints=args.waypoints,
+        frame_hours=args.frame_hours,
+    )
     report = run_ingest(store, args.source, dataset=args.dataset, options=options)
     ensure_tbox(store)
     store.close()
@@ -223,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", help="data-set name (default: from the file name)")
     p.add_argument("--event-variable", help="water_temp, salinity, surf_el or current_speed")
     p.add_argument("--waypoints", type=int, help="number of PR/WPR waypoints (default 20)")
+    p.add_argument(
+        "--frame-hours", type=float, help="resample to frames this many hours apart (e.g. 24)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_ingest)
 

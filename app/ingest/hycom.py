@@ -321,3 +321,26 @@ def _plain(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def resample(data: HycomData, hours: float) -> HycomData:
+    """Every step nearest to start + n * hours (n = 0, 1, ...): coarser frames, same values.
+
+    HYCOM archives come hourly or every few hours; the planners want frames long enough for an
+    AUV to move between nodes (ALGORITHMS.md: 24 h by default).
+    """
+    if not hours > 0:
+        raise InvalidRequestError(f"frame hours must be > 0, got {hours!r}")
+    elapsed = (data.times - data.times[0]).astype("timedelta64[s]").astype(float) / 3600.0
+    targets = np.arange(0.0, elapsed[-1] + 1e-9, hours)
+    picked = np.unique(np.abs(elapsed[None, :] - targets[:, None]).argmin(axis=1))
+    return HycomData(
+        lat=data.lat,
+        lon=data.lon,
+        times=data.times[picked],
+        depth_m=data.depth_m,
+        fields={name: values[picked] for name, values in data.fields.items()},
+        ocean=data.ocean,
+        source=data.source,
+        attrs=data.attrs,
+    )

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from app.ingest.hycom import open_hycom
+from app.ingest.hycom import open_hycom, resample
 from app.ingest.products import IngestOptions, build_products
 from app.kg.graph import IngestRunInfo, ingest_run_lines, products_to_graphs
 from app.kg.namespace import graph_iri
@@ -66,6 +66,8 @@ def run_ingest(
     options = options or IngestOptions()
     dataset = check_name(dataset or default_dataset_name(str(source)))
     data = open_hycom(source, event_variable=options.event_variable)
+    if options.frame_hours:
+        data = resample(data, options.frame_hours)
     lap("open")
     products = build_products(data, dataset=dataset, options=options)
     lap("compute")

@@ -23,6 +23,7 @@ class IngestOptions:
     """The choices of ALGORITHMS.md that an ingest makes (defaults from Settings)."""
 
     event_variable: str | None = None  # None: water_temp if present, else current_speed
+    frame_hours: float | None = None  # None: every time step of the source is a frame
     event_percentile: float = 95.0
     event_threshold: float | None = None
     hazard_speed_mps: float = 0.5

@@ -103,3 +103,24 @@ def test_wpr_weighs_hazard_risk_against_events():
     )
     assert pr.waypoints[0].col < 35 and wpr.waypoints[0].col >= 35
     assert wpr.waypoints[0].wpr_score == pytest.approx(2.0)  # 2 events, no risk there
+
+
+def test_resampling_keeps_the_steps_nearest_each_period():
+    from app.ingest.hycom import HycomData, resample
+
+    hours = np.array([0, 5, 10, 15, 20, 25, 30, 35, 40, 45, 50])
+    times = np.datetime64("2020-11-01T12:00:00") + hours.astype("timedelta64[h]")
+    values = hours.astype(float)[:, None, None] * np.ones((1, 2, 2))
+    data = HycomData(
+        LAT[:2],
+        LON[:2],
+        times,
+        0.0,
+        {"water_u": values, "water_v": values},
+        np.ones((2, 2), bool),
+        "x",
+    )
+    daily = resample(data, 24.0)
+    # 24 h is nearest to 25 h, 48 h to 50 h.
+    assert daily.fields["water_u"][:, 0, 0].tolist() == [0.0, 25.0, 50.0]
+    assert daily.times.tolist() == [times[0].item(), times[5].item(), times[10].item()]
