@@ -50,13 +50,20 @@ def _choose(accept: str, graph: bool, explicit: str | None) -> str | None:
 
 
 def _execute(store, query: str, accept: str, fmt: str | None) -> tuple[bytes, str] | None:
-    """Run the query and serialise it in one thread (Oxigraph results stay on their thread)."""
+    """Check, run and serialise one query in a worker thread."""
     names_graphs, uses_service = inspect_query(query)
     if uses_service:
         # Federated queries would make this server fetch any URL an anonymous caller names.
         raise QueryError("SERVICE (federated query) is not allowed on this endpoint")
     # The union of all graphs is the default graph unless the query names its own dataset.
-    results = store.query(query, union_default=not names_graphs)
+    return _run(store, query, not names_graphs, accept, fmt)
+
+
+def _run(store, query: str, union: bool, accept: str, fmt: str | None):
+    """Run and serialise in a frame of its own, so Oxigraph's results die on this thread."""
+    # The query parser's cached exceptions keep the caller's frame alive until the garbage
+    # collector runs, on whatever thread; Oxigraph's results must not live in that frame.
+    results = store.query(query, union_default=union)
     chosen = _choose(accept, is_graph_result(results), fmt)
     if chosen is None:
         return None
@@ -65,7 +72,6 @@ def _execute(store, query: str, accept: str, fmt: str | None) -> tuple[bytes, st
         return serialize(results, chosen)
     except (OSError, RuntimeError, ValueError) as exc:
         message = f"the query failed while running: {exc}"
-    # Oxigraph's results must be dropped on this thread, not with a traceback elsewhere.
     del results
     raise QueryError(message)
 
