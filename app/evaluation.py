@@ -5,14 +5,13 @@ is cut out as one pathlet over every frame, and app.planner.evaluate runs the pr
 """
 
 import math
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from app.config import Settings, get_settings
-from app.errors import InvalidRequestError, InvalidSourceError, NoDataError
+from app.errors import InvalidRequestError, NoDataError
 from app.planner.evaluate import (
     Evaluation,
     PlannerSpec,
@@ -44,38 +43,6 @@ def _count(name: str, value: object) -> int:
     return value
 
 
-def resample(source: str | Path, frame_hours: float, out_dir: Path) -> Path:
-    """A copy of a HYCOM file keeping the steps nearest to every frame_hours from the first."""
-    import xarray as xr
-
-    path = Path(source)
-    if not path.is_file():
-        raise InvalidSourceError(f"{path}: no such file")
-    try:
-        with xr.open_dataset(path, decode_times=True, mask_and_scale=False) as ds:
-            times = ds["time"].values.astype("datetime64[s]").astype(np.int64) / 3600.0
-    except (OSError, ValueError, KeyError, RuntimeError) as exc:
-        raise InvalidSourceError(f"{path}: cannot read its time axis to resample ({exc})") from None
-    if times.size < 2:
-        raise NoDataError(f"{path}: a single time step cannot be resampled into frames")
-    step = float(np.median(np.diff(times)))
-    if frame_hours < step * 0.999:
-        raise InvalidRequestError(
-            f"frame_hours {frame_hours:g} is shorter than the data's own {step:.3g} h steps"
-        )
-    targets = np.arange(times[0], times[-1] + step / 2, frame_hours)
-    nearest = np.abs(times[None, :] - targets[:, None]).argmin(axis=1)
-    # A target with no step within half a step is a gap in the data: skipped, not filled.
-    close = np.abs(times[nearest] - targets) <= step / 2
-    picks = np.unique(nearest[close])
-    if picks.size < 2:
-        raise NoDataError(f"{path}: fewer than two frames every {frame_hours:g} h")
-    out = out_dir / f"{path.stem}_{frame_hours:g}h.nc"
-    with xr.open_dataset(path, decode_cf=False) as ds:
-        ds.isel(time=picks).to_netcdf(out)
-    return out
-
-
 def _waypoint_nodes(nodes: list[Node], rows: list[dict]) -> list[int]:
     """Node indices of the ranked waypoints (rows from top_waypoints, in rank order)."""
     candidates = [i for i, n in enumerate(nodes) if n.kind == "waypoint"]
@@ -97,6 +64,7 @@ def load_scenario(
     radius_km: float,
     waypoints: int,
     event_variable: str | None,
+    frame_hours: float | None,
     settings: Settings,
 ):
     """Ingest a source into a new in-memory store; the whole region as a Scenario.
@@ -110,7 +78,11 @@ def load_scenario(
 
     store = EmbeddedStore(None, base_iri=settings.base_iri)
     options = ingest_options(
-        settings, event_variable=event_variable, waypoints=waypoints, radius_km=radius_km
+        settings,
+        event_variable=event_variable,
+        waypoints=waypoints,
+        radius_km=radius_km,
+        frame_hours=frame_hours,
     )
     report = run_ingest(store, str(source), dataset=DATASET, options=options)
     frames = list_frames(store, DATASET)
@@ -166,16 +138,15 @@ def evaluate_source(
     _number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
     if frame_hours is not None:
         _number("frame_hours", frame_hours, low=0.0)
-    with tempfile.TemporaryDirectory(prefix="waitr-evaluate-") as tmp:
-        path = resample(source, frame_hours, Path(tmp)) if frame_hours else Path(source)
-        scenario, report, frames = load_scenario(
-            path,
-            agents=agents,
-            radius_km=radius_km,
-            waypoints=waypoints,
-            event_variable=event_variable,
-            settings=settings,
-        )
+    scenario, report, frames = load_scenario(
+        source,
+        agents=agents,
+        radius_km=radius_km,
+        waypoints=waypoints,
+        event_variable=event_variable,
+        frame_hours=frame_hours,
+        settings=settings,
+    )
     evaluation = evaluate_scenario(
         scenario,
         specs,

@@ -150,7 +150,7 @@ def test_synthetic_json_with_few_waypoints(tiny_synth):
         (["--agents", "0"], "agents must be"),
         (["--horizon", "0"], "horizon must be"),
         (["--gamma", "2"], "gamma must be"),
-        (["--frame-hours", "1"], "shorter than the data's own"),
+        (["--frame-hours", "-1"], "frame_hours must be"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(hycom_dir, args, message):

@@ -20,28 +20,36 @@ from app.planner.objective import (
 _IMPROVEMENT_TOL = 1e-9
 
 
-def best_path(
+def step_costs(problem: Problem, tables: list[ReachTable]) -> list[np.ndarray]:
+    """Per move k -> k+1, lambda * gamma^k * R of every entry of tables[k] (R: move_costs).
+
+    They depend on the frame and speed only, so plan_waitr computes them once for all agents.
+    """
+    return [problem.lam * problem.gamma**k * move_costs(problem, t) for k, t in enumerate(tables)]
+
+
+def _values(
     problem: Problem,
     agent: Agent,
     cov: Coverage,
     tables: list[ReachTable],
     blocked: list[np.ndarray],
-) -> tuple[float, list[int]]:
-    """The path maximising S(p) for one agent, and its score; NoFeasiblePlanError if none.
+    costs: list[np.ndarray],
+) -> list[np.ndarray]:
+    """Per frame k = 0..T, per node: the best S of a legal rest of the path from there (-inf: none).
 
-    blocked[k] masks the nodes the agent may not occupy at frame k (k >= 1). The agent stays
-    put after its last step K and stands on its recovery node at K if it has one (see Agent).
+    values[k] is what the moves out of frame k - 1 see (blocked and recovery masks applied); the
+    dynamic programme of ALGORITHMS.md's WAITR, backwards from T. Paths follow in _path.
     """
     rewards = step_rewards(problem, agent, cov)
     gamma, horizon = problem.gamma, len(problem.frames) - 1
     last = last_step(problem, agent)
+    values: list[np.ndarray] = [np.empty(0)] * (horizon + 1)
     value = gamma**horizon * rewards[horizon]
     value[blocked[horizon]] = -np.inf
-    choice: list[np.ndarray] = [np.empty(0, dtype=np.int64)] * horizon
-    stay = np.arange(len(problem.nodes))
     # After K only staying is allowed, and staying costs nothing: value adds up in place.
     for k in range(horizon - 1, last - 1, -1):
-        choice[k] = stay
+        values[k + 1] = value
         value = gamma**k * rewards[k] + value
         if k > 0:
             value[blocked[k]] = -np.inf
@@ -50,29 +58,107 @@ def best_path(
         value = np.full_like(value, -np.inf)
         value[agent.recovery] = at_recovery
     for k in range(last - 1, -1, -1):
+        values[k + 1] = value
         table = tables[k]
-        starts = table.indptr[:-1]
-        cand = value[table.targets] - problem.lam * gamma**k * move_costs(problem, table)
-        best = np.maximum.reduceat(cand, starts)
-        # Targets ascend within each source's entries, so the first entry reaching the maximum
-        # is the lowest node index: deterministic ties.
-        hits = np.flatnonzero(cand == np.repeat(best, np.diff(table.indptr)))
-        choice[k] = table.targets[hits[np.searchsorted(hits, starts)]]
+        cand = value[table.targets] - costs[k]
+        best = np.maximum.reduceat(cand, table.indptr[:-1])
         value = gamma**k * rewards[k] + best
         if k > 0:
             value[blocked[k]] = -np.inf
-    score = float(value[agent.start])
-    if not np.isfinite(score):
-        ends = "" if agent.recovery is None else " and reaches its recovery point in time"
-        if agent.endurance_s is not None and agent.recovery is None:
-            ends = f" and then stays put after its endurance of {agent.endurance_s / 3600.0:g} h"
-        raise NoFeasiblePlanError(
-            f"agent {agent.id}: no path avoids the reserved nodes within its movement limits{ends}"
-        )
+    values[0] = value
+    return values
+
+
+def _no_plan(agent: Agent) -> NoFeasiblePlanError:
+    ends = "" if agent.recovery is None else " and reaches its recovery point in time"
+    if agent.endurance_s is not None and agent.recovery is None:
+        ends = f" and then stays put after its endurance of {agent.endurance_s / 3600.0:g} h"
+    return NoFeasiblePlanError(
+        f"agent {agent.id}: no path avoids the reserved nodes within its movement limits{ends}"
+    )
+
+
+def _path(
+    problem: Problem,
+    agent: Agent,
+    values: list[np.ndarray],
+    tables: list[ReachTable],
+    costs: list[np.ndarray],
+) -> list[int]:
+    """Follow the best moves from the agent's start (values[0][start] must be finite)."""
+    last = last_step(problem, agent)
     path = [int(agent.start)]
-    for k in range(horizon):
-        path.append(int(choice[k][path[-1]]))
-    return score, path
+    for k in range(len(problem.frames) - 1):
+        i = path[-1]
+        if k >= last:
+            path.append(i)
+            continue
+        table = tables[k]
+        lo, hi = table.indptr[i], table.indptr[i + 1]
+        cand = values[k + 1][table.targets[lo:hi]] - costs[k][lo:hi]
+        # Targets ascend within a source's entries and argmax takes the first maximum: ties go
+        # to the lowest node index, deterministically.
+        path.append(int(table.targets[lo + int(np.argmax(cand))]))
+    return path
+
+
+def best_path(
+    problem: Problem,
+    agent: Agent,
+    cov: Coverage,
+    tables: list[ReachTable],
+    blocked: list[np.ndarray],
+    costs: list[np.ndarray] | None = None,
+) -> tuple[float, list[int]]:
+    """The path maximising S(p) for one agent, and its score; NoFeasiblePlanError if none.
+
+    blocked[k] masks the nodes the agent may not occupy at frame k (k >= 1). The agent stays
+    put after its last step K and stands on its recovery node at K if it has one (see Agent).
+    costs are step_costs(problem, tables), computed here when not given.
+    """
+    if costs is None:
+        costs = step_costs(problem, tables)
+    values = _values(problem, agent, cov, tables, blocked, costs)
+    score = float(values[0][agent.start])
+    if not np.isfinite(score):
+        raise _no_plan(agent)
+    return score, _path(problem, agent, values, tables, costs)
+
+
+def _alone_scores(
+    problem: Problem,
+    cov: Coverage,
+    tables: dict[float, list[ReachTable]],
+    costs: dict[float, list[np.ndarray]],
+    base: list[list[np.ndarray]],
+) -> list[float]:
+    """Each agent's best score on its own (best_path's score, same errors in the same order).
+
+    The values do not depend on the start, so agents that agree on speed, radius, K, recovery
+    node and masks share one dynamic programme.
+    """
+    shared: list[tuple[tuple, list[np.ndarray], np.ndarray]] = []
+    scores = []
+    for a, agent in enumerate(problem.agents):
+        key = (
+            agent.speed_mps,
+            agent.observation_radius_km,
+            last_step(problem, agent),
+            agent.recovery,
+        )
+        value = next(
+            (v for k, masks, v in shared if k == key and all(map(np.array_equal, masks, base[a]))),
+            None,
+        )
+        if value is None:
+            speed = agent.speed_mps
+            value = _values(problem, agent, cov, tables[speed], base[a], costs[speed])[0]
+            shared.append((key, base[a], value))
+        score = float(value[agent.start])
+        if not np.isfinite(score):
+            raise _no_plan(agent)
+        scores.append(score)
+    return scores
 
 
 def _occupied(base: list[np.ndarray], paths: list[list[int]]) -> list[np.ndarray]:
@@ -97,12 +183,10 @@ def plan_waitr(problem: Problem, *, iterations: int = 1) -> PlanResult:
     # Every legal plan has each recovering agent on its recovery node from its K on, so the
     # others may as well avoid those (node, frame) pairs from the start: nothing is lost.
     base = [recovery_masks(problem, reserved, a) for a in range(len(agents))]
+    costs = {speed: step_costs(problem, t) for speed, t in tables.items()}
 
     # Order: highest unconstrained best score first; the stable sort keeps the given order on ties.
-    alone = [
-        best_path(problem, agent, base_cov, tables[agent.speed_mps], base[a])[0]
-        for a, agent in enumerate(agents)
-    ]
+    alone = _alone_scores(problem, base_cov, tables, costs, base)
     order = sorted(range(len(agents)), key=lambda a: -alone[a])
 
     paths: dict[int, list[int]] = {}
@@ -110,7 +194,8 @@ def plan_waitr(problem: Problem, *, iterations: int = 1) -> PlanResult:
     for a in order:
         agent = agents[a]
         blocked = _occupied(base[a], list(paths.values()))
-        paths[a] = best_path(problem, agent, cov, tables[agent.speed_mps], blocked)[1]
+        speed = agent.speed_mps
+        paths[a] = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])[1]
         claim_path(cov, agent, paths[a])
 
     for _ in range(iterations - 1):
@@ -123,7 +208,8 @@ def plan_waitr(problem: Problem, *, iterations: int = 1) -> PlanResult:
                 claim_path(cov, agents[b], paths[b])
             blocked = _occupied(base[a], [paths[b] for b in others])
             current = agent_plan(problem, agent, paths[a], cov, tables[agent.speed_mps]).score
-            score, path = best_path(problem, agent, cov, tables[agent.speed_mps], blocked)
+            speed = agent.speed_mps
+            score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
             if score > current + _IMPROVEMENT_TOL:
                 paths[a] = path
                 improved = True
