@@ -1,8 +1,5 @@
 """The evaluation protocol: receding horizon, the whole-episode oracle, and the scores."""
 
-import math
-
-import networkx as nx
 import numpy as np
 import pytest
 
@@ -18,8 +15,8 @@ from app.planner.evaluate import (
 )
 from app.planner.greedy import plan_greedy, plan_greedy_reachable
 from app.planner.metrics import coverage_near, evaluate
-from app.planner.models import Agent, AgentPlan, Frame, Node, PlanResult, Problem
-from tests.planner.helpers import add_edge, frames_for, line_graph, nodes_at
+from app.planner.models import Agent, AgentPlan, Frame, PlanResult, Problem
+from tests.planner.helpers import frames_for, lattice_graph, lattice_nodes, line_graph, nodes_at
 
 ALL = ["waitr", "waitr@persistence", "waitr@ted", "greedy", "greedy-reachable", "oracle"]
 
@@ -41,17 +38,9 @@ def lattice_scenario(seed, n_side=5, n_frames=6, n_agents=3, n_waypoints=6):
     """An 8-neighbour lattice 10 km apart with one step per frame; random events on nodes and
     between them; random waypoints, agents on the first of them. Frame 0 has no events."""
     rng = np.random.default_rng(seed)
-    g = nx.DiGraph()
     n = n_side * n_side
-    g.add_nodes_from(range(n))
-    for y in range(n_side):
-        for x in range(n_side):
-            for dx, dy in ((1, 0), (0, 1), (1, 1), (-1, 1)):
-                if 0 <= x + dx < n_side and 0 <= y + dy < n_side:
-                    add_edge(
-                        g, y * n_side + x, (y + dy) * n_side + x + dx, 10.0 * math.hypot(dx, dy)
-                    )
-    nodes = [Node(f"n{i}", (i // n_side) * 0.09, (i % n_side) * 0.09) for i in range(n)]
+    g = lattice_graph(n_side, nodes_first=True)
+    nodes = lattice_nodes(n_side)
     frames = []
     for k in range(n_frames):
         m = 0 if k == 0 else int(rng.integers(3, 12))

@@ -19,40 +19,18 @@ from app.planner.models import Agent, Frame, Node, PlanResult, Problem
 from app.planner.movement import entry, reach_table
 from app.planner.oracle import plan_oracle
 from app.planner.waitr import plan_waitr
-from tests.planner.helpers import add_edge, at_km, frames_for, line_problem, nodes_at
-
-R_KM = 6371.0088
-
-
-def _haversine(a: tuple[float, float], b: tuple[float, float]) -> float:
-    la1, lo1, la2, lo2 = map(math.radians, (*a, *b))
-    h = (
-        math.sin((la2 - la1) / 2) ** 2
-        + math.cos(la1) * math.cos(la2) * math.sin((lo2 - lo1) / 2) ** 2
-    )
-    return 2 * R_KM * math.asin(math.sqrt(h))
-
-
-def _assert_legal(problem: Problem, result: PlanResult) -> None:
-    """Moves within each frame's reach table, no blocked node (k >= 1), one agent per node."""
-    horizon = len(problem.frames) - 1
-    assert result.planner == "oracle"
-    assert [p.agent_id for p in result.agents] == [a.id for a in problem.agents]
-    for agent, plan in zip(problem.agents, result.agents, strict=True):
-        assert plan.nodes[0] == agent.start
-        assert len(plan.nodes) == len(plan.expected_events) == horizon + 1
-        assert plan.distance_km[0] == plan.hazard_exposure[0] == 0.0
-        for k in range(horizon):
-            table = reach_table(problem, k, agent.speed_mps)
-            e = entry(table, plan.nodes[k], plan.nodes[k + 1])
-            assert e >= 0, "a move beyond the frame's reach"
-            assert plan.distance_km[k + 1] == pytest.approx(table.distance_km[e])
-            assert plan.hazard_exposure[k + 1] == pytest.approx(table.hazard_exposure[e])
-        for k in range(1, horizon + 1):
-            assert (k, plan.nodes[k]) not in problem.blocked
-    for k in range(horizon + 1):
-        at_k = [p.nodes[k] for p in result.agents]
-        assert len(set(at_k)) == len(at_k), f"two agents share a node at frame {k}"
+from tests.planner.helpers import (
+    add_edge,
+    assert_legal,
+    at_km,
+    frames_for,
+    haversine,
+    iterating_helps_problem,
+    lattice_graph,
+    lattice_nodes,
+    line_problem,
+    nodes_at,
+)
 
 
 def _assert_optimal(result: PlanResult, objective: float) -> None:
@@ -83,7 +61,7 @@ def test_finds_the_joint_plan_that_sequential_waitr_misses():
     assert a.nodes[2] in (3, 4)
     assert evaluate(problem, result).covered == 8
     _assert_optimal(result, 8.0)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
 
 
 def test_beats_one_pass_waitr_where_iterating_helps():
@@ -91,18 +69,7 @@ def test_beats_one_pass_waitr_where_iterating_helps():
     # Frame 1: 2 events at 25 km (seen from X and from B), 1 at X, 2 at Y. One WAITR pass sends
     # A to X (3 events alone, more than Y's 2) and leaves B nothing new: 3 events. The optimum:
     # A to Y (2), B stays and sees the 2 at 25 km: 4 events, what iterated WAITR also finds.
-    g = nx.DiGraph()
-    g.add_nodes_from(range(4))
-    add_edge(g, 0, 1, 10.0)
-    add_edge(g, 1, 2, 10.0)
-    nodes = [Node(f"n{i}", *at_km(10.0 * i)) for i in range(4)]
-    events = np.array([at_km(x) for x in (25.0, 25.0, 20.0, 0.0, 0.0)])
-    frames = [
-        Frame(0, "t0", 10_000.0, g, np.zeros(4), np.zeros((0, 2))),
-        Frame(1, "t1", 10_000.0, g, np.zeros(4), events),
-    ]
-    agents = [Agent("A", 1, 1.0, 6.0), Agent("B", 3, 1.0, 6.0)]
-    problem = Problem(nodes, frames, agents, confidence_decay=1.0)
+    problem = iterating_helps_problem()
     assert evaluate(problem, plan_waitr(problem)).covered == 3
     result = plan_oracle(problem)
     assert [p.nodes for p in result.agents] == [[1, 0], [3, 3]]
@@ -135,7 +102,7 @@ def test_a_blocked_node_is_avoided():
     result = plan_oracle(blocked)
     assert result.agents[0].nodes == [0, 0, 0]
     _assert_optimal(result, 1.0)
-    _assert_legal(blocked, result)
+    assert_legal(blocked, result, planner="oracle", exposure=True)
 
 
 def test_claimed_events_are_worth_nothing():
@@ -176,7 +143,7 @@ def test_agents_never_share_a_node_even_when_it_would_pay(radii):
     )
     result = plan_oracle(problem)
     _assert_optimal(result, 3.0)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     # One of them reaches node 2 (the other may step onto the hub at k = 2, seeing nothing).
     assert 2 in [p.nodes[2] for p in result.agents]
 
@@ -262,7 +229,7 @@ def _random_problem(
         g = nx.DiGraph()
         g.add_nodes_from(range(n))
         for a, b in itertools.combinations(range(n), 2):
-            km = _haversine(pos[a], pos[b])
+            km = haversine(pos[a], pos[b])
             if km < 15.0:
                 add_edge(
                     g,
@@ -298,7 +265,7 @@ def test_never_beaten_by_the_baselines(seed):
     n, n_agents, horizon = 8 + (seed * 7) % 23, 1 + seed % 3, 2 + seed % 3
     problem = _random_problem(seed, n, n_agents, horizon)
     result = plan_oracle(problem)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert result.stats["status"] == "optimal"
     assert result.stats["gap"] == 0.0
     covered = evaluate(problem, result).covered
@@ -324,7 +291,7 @@ def _seen(problem: Problem) -> list[list[list[int]]]:
     for k, lat, lon, r in problem.claims:
         if 0 <= k < len(problem.frames):
             for e, ev in enumerate(problem.frames[k].events):
-                if _haversine((lat, lon), ev) <= r:
+                if haversine((lat, lon), ev) <= r:
                     claimed[k].add(e)
     seen = []
     for agent in problem.agents:
@@ -334,7 +301,7 @@ def _seen(problem: Problem) -> list[list[list[int]]]:
             for node in problem.nodes:
                 bits = 0
                 for e, ev in enumerate(frame.events):
-                    near = _haversine((node.lat, node.lon), ev) <= agent.observation_radius_km
+                    near = haversine((node.lat, node.lon), ev) <= agent.observation_radius_km
                     if near and e not in claimed[k]:
                         bits |= 1 << e
                 masks.append(bits)
@@ -415,7 +382,7 @@ def test_matches_brute_force(
     except NoFeasiblePlanError:
         assert best == -math.inf
         return
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert result.stats["status"] == "optimal"
     if not relaxation:
         assert result.stats["proof"] == "mip"
@@ -447,7 +414,7 @@ def test_matches_brute_force_with_recovery_and_endurance(seed):
     except (NoFeasiblePlanError, InvalidRequestError):
         assert best == -math.inf
         return
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert result.stats["objective"] == best
     paths = [p.nodes for p in result.agents]
     assert paths[0][-1] == home
@@ -461,14 +428,9 @@ def test_matches_brute_force_with_recovery_and_endurance(seed):
 def _lattice(seed: int, side: int = 12, horizon: int = 5, n_events: int = 300) -> Problem:
     """An 8-neighbour lattice 10 km apart, 25,000 s frames at 1 m/s (two hops), blobs of events."""
     rng = np.random.default_rng(seed)
-    g = nx.DiGraph()
-    for y in range(side):
-        for x in range(side):
-            for dx, dy in ((1, 0), (0, 1), (1, 1), (-1, 1)):
-                if 0 <= x + dx < side and 0 <= y + dy < side:
-                    add_edge(g, y * side + x, (y + dy) * side + x + dx, 10.0 * math.hypot(dx, dy))
+    g = lattice_graph(side)
     n = side * side
-    nodes = [Node(f"n{i}", (i // side) * 0.09, (i % side) * 0.09) for i in range(n)]
+    nodes = lattice_nodes(side)
     frames = []
     for k in range(horizon + 1):
         centres = rng.uniform(0, 0.09 * side, size=(5, 2))
@@ -486,7 +448,7 @@ def test_a_tiny_time_limit_still_returns_a_legal_plan_quickly():
     elapsed = time.perf_counter() - started
     # HiGHS checks its clock coarsely (presolve can overrun it by about half a second here).
     assert elapsed < 5.0
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     stats = result.stats
     assert stats["status"] in ("optimal", "time_limit", "no_solution_waitr")
     assert stats["objective"] == evaluate(problem, result).covered
@@ -517,7 +479,7 @@ def test_time_limit_returns_the_incumbent_with_its_gap(monkeypatch):
 
     _fake_solvers(monkeypatch, stopped)
     result = plan_oracle(problem)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert (result.stats["status"], result.stats["plan_from"]) == ("time_limit", "highs")
     assert result.stats["objective"] == 8.0
     assert result.stats["bound"] == 11.0
@@ -533,7 +495,7 @@ def test_no_solution_in_time_falls_back_to_waitr(monkeypatch):
         ),
     )
     result = plan_oracle(problem)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
     assert (result.stats["status"], result.stats["plan_from"]) == ("no_solution_waitr", "waitr")
     assert result.stats["gap"] is None
@@ -553,7 +515,7 @@ def test_time_limit_keeps_waitr_when_the_incumbent_is_worse(monkeypatch):
 
     _fake_solvers(monkeypatch, worst)
     result = plan_oracle(problem)
-    _assert_legal(problem, result)
+    assert_legal(problem, result, planner="oracle", exposure=True)
     assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
     stats = result.stats
     assert (stats["status"], stats["plan_from"]) == ("time_limit", "waitr")

@@ -1,24 +1,20 @@
 """Recovery points and endurance: hand-checked lines (10 km apart, one hop per 10,000 s frame)
 and WAITR against brute force on small random graphs."""
 
-import itertools
 import math
 
-import networkx as nx
-import numpy as np
 import pytest
 
 from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner import run_planner
 from app.planner.checks import blocked_masks, last_step, recovery_masks
 from app.planner.coverage import belief_coverage
-from app.planner.geo import EARTH_RADIUS_KM
 from app.planner.greedy import plan_greedy, plan_greedy_reachable
 from app.planner.metrics import evaluate
-from app.planner.models import Agent, Frame, Node, Problem
+from app.planner.models import Agent, Problem
 from app.planner.movement import entry, horizon_tables, reach_table
 from app.planner.waitr import best_path, plan_waitr
-from tests.planner.helpers import add_edge, line_problem
+from tests.planner.helpers import brute_best, legal_end, line_problem, random_graph_problem
 
 GREEDIES = ["greedy", "greedy-reachable"]
 # The planners of this file's rules (the oracle's MILP takes them up separately).
@@ -189,152 +185,23 @@ def test_two_agents_cannot_share_a_recovery_node():
 # --- brute force on random small graphs ---------------------------------------------------------
 
 
-def _haversine(a, b):
-    la1, lo1, la2, lo2 = map(math.radians, (*a, *b))
-    h = (
-        math.sin((la2 - la1) / 2) ** 2
-        + math.cos(la1) * math.cos(la2) * math.sin((lo2 - lo1) / 2) ** 2
-    )
-    return 2 * EARTH_RADIUS_KM * math.asin(math.sqrt(h))
-
-
 def _random_problem(seed: int, n_agents: int = 1) -> Problem:
-    rng = np.random.default_rng(seed)
-    n, horizon = 7, 3
-    pos = rng.uniform(0, 0.3, size=(n, 2))
-    nodes = [Node(f"n{i}", float(p[0]), float(p[1])) for i, p in enumerate(pos)]
-    frames = []
-    for k in range(horizon + 1):
-        g = nx.DiGraph()
-        g.add_nodes_from(range(n))
-        for a, b in itertools.combinations(range(n), 2):
-            if rng.random() < 0.55:
-                km = _haversine(pos[a], pos[b]) * rng.uniform(1.0, 1.3)
-                add_edge(g, a, b, km, current=rng.uniform(-0.8, 0.8), exposure=rng.uniform(0, 0.5))
-        events = rng.uniform(0, 0.3, size=(int(rng.integers(3, 12)), 2))
-        frames.append(
-            Frame(k, f"t{k}", float(rng.uniform(8_000, 40_000)), g, rng.uniform(0, 0.3, n), events)
-        )
-    total = sum(f.duration_s for f in frames[:-1])
-    starts = rng.choice(n, size=n_agents, replace=False)
-    recoveries = rng.choice(n, size=n_agents, replace=False)
-    agents = []
-    for i, s in enumerate(starts):
-        recovery = int(recoveries[i]) if rng.random() < 0.8 else None
-        endurance = float(rng.uniform(0.3, 1.1) * total) if rng.random() < 0.7 else None
-        agents.append(
-            Agent(
-                f"a{i}",
-                int(s),
-                float(rng.uniform(0.6, 1.5)),
-                float(rng.uniform(8, 20)),
-                recovery=recovery,
-                endurance_s=endurance,
-            )
-        )
-    blocked = {(int(rng.integers(1, horizon + 1)), int(rng.integers(n))) for _ in range(2)}
-    return Problem(
-        nodes,
-        frames,
-        agents,
-        blocked=blocked,
-        lam=float(rng.uniform(0, 0.05)),
-        mu=float(rng.uniform(0, 5)),
-        gamma=float(rng.uniform(0.5, 1.0)),
+    return random_graph_problem(
+        seed,
+        n_agents,
+        n=7,
+        span=0.3,
+        edge_p=0.55,
+        n_blocked=2,
+        sparse_hazards=False,
+        recovery=True,
+        beta=False,
     )
-
-
-def _moves(problem: Problem, agent: Agent, k: int) -> dict[int, dict[int, tuple[float, float]]]:
-    """networkx's independent answer: i -> {j: (distance, exposure)} of shortest-time moves."""
-    frame = problem.frames[k]
-    g = frame.graph
-
-    def weight(u, v, d):
-        ground = agent.speed_mps + d["current_along_mps"]
-        return d["distance_km"] * 1000.0 / ground if ground > 0 else None
-
-    out = {}
-    for i in g.nodes:
-        times, paths = nx.single_source_dijkstra(g, i, weight=weight)
-        out[i] = {}
-        for j, t in times.items():
-            if t <= frame.duration_s:
-                legs = list(itertools.pairwise(paths[j]))
-                out[i][j] = (
-                    sum(g.edges[e]["distance_km"] for e in legs),
-                    sum(g.edges[e]["hazard_exposure"] for e in legs),
-                )
-    return out
-
-
-def _last(problem: Problem, agent: Agent) -> int:
-    """K written out independently: the last k whose elapsed time fits the endurance."""
-    if agent.endurance_s is None:
-        return len(problem.frames) - 1
-    elapsed, last = 0.0, 0
-    for k in range(1, len(problem.frames)):
-        elapsed += problem.frames[k - 1].duration_s
-        if elapsed <= agent.endurance_s:
-            last = k
-    return last
-
-
-def _legal_end(problem: Problem, agent: Agent, path: list[int]) -> bool:
-    last = _last(problem, agent)
-    if any(node != path[last] for node in path[last:]):
-        return False
-    return agent.recovery is None or path[last] == agent.recovery
-
-
-def _brute_best(problem: Problem, agent: Agent, taken: list[tuple[Agent, list[int]]]) -> float:
-    """Best S(p) over every legal path, given the agents already planned (taken)."""
-    horizon = len(problem.frames) - 1
-    moves = [_moves(problem, agent, k) for k in range(horizon)]
-    blocked = set(problem.blocked) | {(k, p[k]) for _, p in taken for k in range(1, horizon + 1)}
-    # Agents planned later hold their recovery nodes from their K on, whatever their path.
-    for other in problem.agents:
-        if other.id != agent.id and other.recovery is not None:
-            blocked |= {
-                (k, other.recovery) for k in range(max(1, _last(problem, other)), horizon + 1)
-            }
-    claimed = [set() for _ in problem.frames]
-    for other, p in taken:
-        for k, node in enumerate(p):
-            node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
-            for e, ev in enumerate(problem.frames[k].events):
-                if _haversine(node_pos, ev) <= other.observation_radius_km:
-                    claimed[k].add(e)
-    c0, g = problem.confidence_decay, problem.gamma
-
-    def reward(k, node):
-        node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
-        w = sum(
-            c0**k
-            for e, ev in enumerate(problem.frames[k].events)
-            if e not in claimed[k] and _haversine(node_pos, ev) <= agent.observation_radius_km
-        )
-        return problem.alpha * w - problem.beta * problem.frames[k].node_hazard[node]
-
-    best = -math.inf
-    for tail in itertools.product(range(len(problem.nodes)), repeat=horizon):
-        path = [agent.start, *tail]
-        if not _legal_end(problem, agent, path):
-            continue
-        if any((k, path[k]) in blocked for k in range(1, horizon + 1)):
-            continue
-        if any(path[k + 1] not in moves[k][path[k]] for k in range(horizon)):
-            continue
-        s = sum(g**k * reward(k, path[k]) for k in range(horizon + 1))
-        for k in range(horizon):
-            d, x = moves[k][path[k]][path[k + 1]]
-            s -= problem.lam * g**k * (d + problem.mu * x)
-        best = max(best, s)
-    return best
 
 
 def _check_legal(problem: Problem, agent: Agent, nodes: list[int]) -> None:
     assert nodes[0] == agent.start
-    assert _legal_end(problem, agent, nodes)
+    assert legal_end(problem, agent, nodes)
     for k in range(len(nodes) - 1):
         assert entry(reach_table(problem, k, agent.speed_mps), nodes[k], nodes[k + 1]) >= 0
         assert (k + 1, nodes[k + 1]) not in problem.blocked
@@ -348,7 +215,7 @@ def _infeasible_error(agent: Agent) -> type[Exception]:
 def test_waitr_is_optimal_with_recovery_and_endurance(seed):
     problem = _random_problem(seed)
     agent = problem.agents[0]
-    best = _brute_best(problem, agent, [])
+    best = brute_best(problem, agent, [])
     if best == -math.inf:
         for name in PLANNERS:
             with pytest.raises(_infeasible_error(agent)):
@@ -365,7 +232,7 @@ def test_waitr_is_optimal_with_recovery_and_endurance(seed):
 @pytest.mark.parametrize("seed", range(200, 220))
 def test_each_agent_in_turn_is_optimal_with_recovery(seed):
     problem = _random_problem(seed, n_agents=2)
-    alone = {a.id: _brute_best(problem, a, []) for a in problem.agents}
+    alone = {a.id: brute_best(problem, a, []) for a in problem.agents}
     first, second = sorted(problem.agents, key=lambda a: -alone[a.id])
     try:
         plans = {p.agent_id: p for p in plan_waitr(problem).agents}
@@ -377,10 +244,10 @@ def test_each_agent_in_turn_is_optimal_with_recovery(seed):
         blocked = recovery_masks(problem, blocked_masks(problem), index)
         tables = horizon_tables(problem, first.speed_mps)
         path = best_path(problem, first, belief_coverage(problem), tables, blocked)[1]
-        assert _brute_best(problem, second, [(first, path)]) == -math.inf
+        assert brute_best(problem, second, [(first, path)]) == -math.inf
         return
     assert plans[first.id].score == pytest.approx(alone[first.id], abs=1e-9)
-    best_second = _brute_best(problem, second, [(first, plans[first.id].nodes)])
+    best_second = brute_best(problem, second, [(first, plans[first.id].nodes)])
     assert plans[second.id].score == pytest.approx(best_second, abs=1e-9)
     for agent in problem.agents:
         _check_legal(problem, agent, plans[agent.id].nodes)

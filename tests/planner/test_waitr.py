@@ -1,6 +1,5 @@
 """WAITR on hand-checked lines (nodes 10 km apart, one hop per frame) and against brute force."""
 
-import itertools
 import math
 
 import networkx as nx
@@ -12,7 +11,15 @@ from app.planner.greedy import plan_greedy
 from app.planner.metrics import evaluate
 from app.planner.models import Agent, Frame, Node, Problem
 from app.planner.waitr import plan_waitr
-from tests.planner.helpers import add_edge, at_km, lattice_problem, line_problem
+from tests.planner.helpers import (
+    add_edge,
+    at_km,
+    brute_best,
+    iterating_helps_problem,
+    lattice_problem,
+    line_problem,
+    random_graph_problem,
+)
 
 
 def test_looks_ahead_where_greedy_stays():
@@ -152,18 +159,7 @@ def test_iterations_let_an_earlier_agent_make_room():
     # Alone: A -> X 0.9 * 3 - 0.1 = 2.6 beats A -> Y 1.7 and B's 1.8, so A first takes X and
     # B is left with nothing (0). Re-planned against B, X is worth 0.8 to A and Y 1.7: A moves
     # to Y, B keeps its 2 events: 4 events covered instead of 3.
-    g = nx.DiGraph()
-    g.add_nodes_from(range(4))
-    add_edge(g, 0, 1, 10.0)
-    add_edge(g, 1, 2, 10.0)
-    nodes = [Node(f"n{i}", *at_km(10.0 * i)) for i in range(4)]
-    events = np.array([at_km(x) for x in (25.0, 25.0, 20.0, 0.0, 0.0)])
-    frames = [
-        Frame(0, "t0", 10_000.0, g, np.zeros(4), np.zeros((0, 2))),
-        Frame(1, "t1", 10_000.0, g, np.zeros(4), events),
-    ]
-    agents = [Agent("A", 1, 1.0, 6.0), Agent("B", 3, 1.0, 6.0)]
-    problem = Problem(nodes, frames, agents, confidence_decay=1.0)
+    problem = iterating_helps_problem()
     once = plan_waitr(problem)
     assert [p.nodes for p in once.agents] == [[1, 2], [3, 3]]
     assert [p.score for p in once.agents] == pytest.approx([2.6, 0.0])
@@ -176,126 +172,24 @@ def test_iterations_let_an_earlier_agent_make_room():
 
 # --- brute force on random small graphs --------------------------------------------------------
 
-R_KM = 6371.0088
-
-
-def _haversine(a, b):
-    la1, lo1, la2, lo2 = map(math.radians, (*a, *b))
-    h = (
-        math.sin((la2 - la1) / 2) ** 2
-        + math.cos(la1) * math.cos(la2) * math.sin((lo2 - lo1) / 2) ** 2
-    )
-    return 2 * R_KM * math.asin(math.sqrt(h))
-
 
 def _random_problem(seed: int, n_agents: int = 1) -> Problem:
-    rng = np.random.default_rng(seed)
-    n, horizon = 8, 3
-    pos = rng.uniform(0, 0.4, size=(n, 2))  # about 45 km square
-    nodes = [Node(f"n{i}", float(p[0]), float(p[1]), "waypoint") for i, p in enumerate(pos)]
-    frames = []
-    for k in range(horizon + 1):
-        g = nx.DiGraph()
-        g.add_nodes_from(range(n))
-        for a, b in itertools.combinations(range(n), 2):
-            if rng.random() < 0.4:
-                km = _haversine(pos[a], pos[b]) * rng.uniform(1.0, 1.3)
-                add_edge(
-                    g,
-                    a,
-                    b,
-                    km,
-                    current=rng.uniform(-0.8, 0.8),
-                    exposure=rng.uniform(0, 1) * (rng.random() < 0.3),
-                )
-        events = rng.uniform(0, 0.4, size=(int(rng.integers(3, 12)), 2))
-        frames.append(
-            Frame(
-                k,
-                f"t{k}",
-                float(rng.uniform(8_000, 40_000)),
-                g,
-                rng.uniform(0, 1, n) * (rng.random(n) < 0.3),
-                events,
-            )
-        )
-    starts = rng.choice(n, size=n_agents, replace=False)
-    agents = [
-        Agent(f"a{i}", int(s), float(rng.uniform(0.6, 1.5)), float(rng.uniform(8, 20)))
-        for i, s in enumerate(starts)
-    ]
-    blocked = {(int(rng.integers(1, horizon + 1)), int(rng.integers(n))) for _ in range(3)}
-    return Problem(
-        nodes,
-        frames,
-        agents,
-        blocked=blocked,
-        lam=float(rng.uniform(0, 0.05)),
-        beta=float(rng.uniform(0, 1)),
-        mu=float(rng.uniform(0, 5)),
-        gamma=float(rng.uniform(0.5, 1.0)),
+    return random_graph_problem(
+        seed,
+        n_agents,
+        n=8,
+        span=0.4,  # about 45 km square
+        edge_p=0.4,
+        n_blocked=3,
+        sparse_hazards=True,
+        recovery=False,
+        beta=True,
     )
-
-
-def _moves(problem: Problem, agent: Agent, k: int) -> dict[int, dict[int, tuple[float, float]]]:
-    """networkx's independent answer: i -> {j: (distance, exposure)} of shortest-time moves."""
-    frame = problem.frames[k]
-    g = frame.graph
-
-    def weight(u, v, d):
-        ground = agent.speed_mps + d["current_along_mps"]
-        return d["distance_km"] * 1000.0 / ground if ground > 0 else None
-
-    out = {}
-    for i in g.nodes:
-        times, paths = nx.single_source_dijkstra(g, i, weight=weight)
-        out[i] = {}
-        for j, t in times.items():
-            if t <= frame.duration_s:
-                legs = list(zip(paths[j], paths[j][1:], strict=False))
-                out[i][j] = (
-                    sum(g.edges[e]["distance_km"] for e in legs),
-                    sum(g.edges[e]["hazard_exposure"] for e in legs),
-                )
-    return out
 
 
 def _brute_best(problem: Problem, agent: Agent, taken: list[tuple[Agent, list[int]]]) -> float:
-    """Best S(p) over every feasible path, given the agents already planned (taken)."""
-    horizon = len(problem.frames) - 1
-    moves = [_moves(problem, agent, k) for k in range(horizon)]
-    blocked = set(problem.blocked) | {(k, p[k]) for _, p in taken for k in range(1, horizon + 1)}
-    claimed = [set() for _ in problem.frames]
-    for other, p in taken:
-        for k, node in enumerate(p):
-            node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
-            for e, ev in enumerate(problem.frames[k].events):
-                if _haversine(node_pos, ev) <= other.observation_radius_km:
-                    claimed[k].add(e)
-    c0, g = problem.confidence_decay, problem.gamma
-
-    def reward(k, node):
-        node_pos = (problem.nodes[node].lat, problem.nodes[node].lon)
-        w = sum(
-            c0**k
-            for e, ev in enumerate(problem.frames[k].events)
-            if e not in claimed[k] and _haversine(node_pos, ev) <= agent.observation_radius_km
-        )
-        return problem.alpha * w - problem.beta * problem.frames[k].node_hazard[node]
-
-    best = -math.inf
-    for tail in itertools.product(range(len(problem.nodes)), repeat=horizon):
-        path = [agent.start, *tail]
-        if any((k, path[k]) in blocked for k in range(1, horizon + 1)):
-            continue
-        if any(path[k + 1] not in moves[k][path[k]] for k in range(horizon)):
-            continue
-        s = sum(g**k * reward(k, path[k]) for k in range(horizon + 1))
-        for k in range(horizon):
-            d, x = moves[k][path[k]][path[k + 1]]
-            s -= problem.lam * g**k * (d + problem.mu * x)
-        best = max(best, s)
-    return best
+    """Best S(p) over every feasible path (no recovery or endurance rules)."""
+    return brute_best(problem, agent, taken, recovery_rules=False)
 
 
 @pytest.mark.parametrize("seed", range(30))
