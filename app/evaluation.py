@@ -16,6 +16,7 @@ from app.planner.evaluate import (
     Evaluation,
     PlannerSpec,
     Scenario,
+    check_number,
     check_specs,
     evaluate_scenario,
 )
@@ -27,14 +28,6 @@ WORLD_BOX = (-90.0, -180.0, 90.0, 180.0)
 KM_PER_DEG_LAT = 111.2
 # Plots: at most this many event-field bins per axis (the 0.04 degree grid is averaged down).
 MAX_BINS = 120
-
-
-def _number(name: str, value: object, *, low: float, high: float = math.inf) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
-    if not ok or not low < value <= high:
-        bounds = f"in ({low}, {high}]" if math.isfinite(high) else f"> {low}"
-        raise InvalidRequestError(f"{name} must be a number {bounds}, got {value!r}")
-    return float(value)
 
 
 def _count(name: str, value: object) -> int:
@@ -133,11 +126,11 @@ def evaluate_source(
     _count("agents", agents)
     _count("horizon", horizon)
     _count("waypoints", waypoints)
-    _number("gamma", gamma, low=0.0, high=1.0)
-    _number("radius_km", radius_km, low=0.0)
-    _number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
+    check_number("gamma", gamma, low=0.0, high=1.0)
+    check_number("radius_km", radius_km, low=0.0)
+    check_number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
     if frame_hours is not None:
-        _number("frame_hours", frame_hours, low=0.0)
+        check_number("frame_hours", frame_hours, low=0.0)
     scenario, report, frames = load_scenario(
         source,
         agents=agents,

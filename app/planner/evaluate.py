@@ -125,7 +125,8 @@ class Evaluation:
     runs: dict[str, PlannerRun]
 
 
-def _check_number(name: str, value: object, *, low: float, high: float = math.inf) -> float:
+def check_number(name: str, value: object, *, low: float, high: float = math.inf) -> float:
+    """A finite number in (low, high], or InvalidRequestError naming it."""
     ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
     if not ok or not low < value <= high:
         bounds = f"in ({low}, {high}]" if math.isfinite(high) else f"> {low}"
@@ -174,8 +175,8 @@ def _check_scenario(scenario: Scenario) -> None:
         raise InvalidRequestError("two agents start on the same node")
     if len(set(scenario.ids())) != len(scenario.starts):
         raise InvalidRequestError("agent ids must be unique, one per start")
-    _check_number("speed_mps", scenario.speed_mps, low=0.0)
-    _check_number("radius_km", scenario.radius_km, low=0.0)
+    check_number("speed_mps", scenario.speed_mps, low=0.0)
+    check_number("radius_km", scenario.radius_km, low=0.0)
 
 
 class _Protocol:
@@ -366,8 +367,8 @@ def evaluate_scenario(
     specs = check_specs(planners, predictor)
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
         raise InvalidRequestError(f"horizon must be an integer >= 1, got {horizon!r}")
-    _check_number("gamma", gamma, low=0.0, high=1.0)
-    time_limit = _check_number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
+    check_number("gamma", gamma, low=0.0, high=1.0)
+    time_limit = check_number("oracle_time_limit_s", oracle_time_limit_s, low=0.0)
     _check_scenario(scenario)
     settings = {
         "gamma": gamma,
