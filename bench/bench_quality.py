@@ -15,7 +15,10 @@ whole episode. Scenarios:
   daily frames at 1 m/s reach 86 km, so agents travel between waypoints over several frames.
   A larger box (the whole Loop region, 1,100+ nodes) makes the MILP the bottleneck.
 - the real 44-step extract in ../shared/data/hycom/ (5-hourly, 2 x 2 degrees, event variable
-  current_speed), as it is.
+  current_speed) at the protocol's 24 h frames (ALGORITHMS.md: frames default to 24 h,
+  resampling finer HYCOM steps), which is in the means; and once more at its native 5 h frames,
+  reported on its own line (there a 1 m/s AUV travels 18 km a frame, less than one lattice
+  edge, so planners can barely move and differ little).
 
 Planners: waitr with the forecast, persistence and ted predictors, waitr iterated to no
 improvement (forecast), greedy (the paper's), greedy-reachable, and the oracle. One line per
@@ -55,10 +58,12 @@ def emit(record: dict) -> None:
     print(json.dumps(record), flush=True)
 
 
-def run(name: str, source: Path, time_limit_s: float) -> dict:
+def run(name: str, source: Path, time_limit_s: float, frame_hours: float | None = None) -> dict:
     """Evaluate one scenario and print its lines; returns the report."""
     started = time.perf_counter()
-    report = evaluate_source(source, planners=PLANNERS, oracle_time_limit_s=time_limit_s)
+    report = evaluate_source(
+        source, planners=PLANNERS, oracle_time_limit_s=time_limit_s, frame_hours=frame_hours
+    )
     wall = time.perf_counter() - started
     planners = report["planners"]
     greedy = planners["greedy"]["covered"]
@@ -163,11 +168,15 @@ def main() -> int:
             )
             reports[f"synth-{seed}"] = run(f"synth-{seed}", path, args.oracle_time_limit)
     synthetic = dict(reports)
+    native = {}
     if not args.no_real:
-        reports["real-44"] = run("real-44", REAL_SERIES, args.oracle_time_limit)
+        reports["real-44@24h"] = run("real-44@24h", REAL_SERIES, args.oracle_time_limit, 24.0)
+        native["real-44@5h"] = run("real-44@5h", REAL_SERIES, args.oracle_time_limit)
     if synthetic:
         emit(summary(synthetic, "synthetic"))
     emit(summary(reports, "all"))
+    if native:
+        emit(summary(native, "real extract at its native 5 h frames"))
     return 0
 
 
