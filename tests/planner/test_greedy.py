@@ -98,3 +98,21 @@ def test_score_uses_the_waitr_objective():
     assert plan.nodes == [0, 1]
     assert plan.score == pytest.approx(1.0 + 0.81 - 0.1)
     assert plan.expected_events == [1.0, 1.0]
+
+
+def test_follows_the_papers_rules_frame_by_frame():
+    # Seven waypoints 10 km apart (0..60 km), the agent at node 3, radius 12 km: in range are the
+    # waypoints 0 or 10 km away. Frame by frame (the decision at frame k uses frame k's events):
+    # k=0: one event at 40 km: rho(3) = rho(4) = 1, rho(2) = 0; the tie goes to the nearest,
+    #      node 3 itself: stay.
+    # k=1: events at 50 and 51 km: rho(4) = 2 (10 and 11 km), rho(3) = rho(2) = 0: go to 4.
+    # k=2: one event at 20 km: from 4, rho(3) = 1, rho(4) = rho(5) = 0: back to 3.
+    # k=3: the last frame: no decision left.
+    problem = line_problem(
+        7, [3], [[40.0], [50.0, 51.0], [20.0], [0.0]], radius_km=12.0, kinds=["waypoint"] * 7
+    )
+    plan = plan_greedy(problem).agents[0]
+    assert plan.nodes == [3, 3, 4, 3]
+    # What it observes where it is: 1 (40 km from 30), 0 (at 30, events 20+ km away), 0, 0.
+    assert plan.expected_events == [1.0, 0.0, 0.0, 0.0]
+    assert plan.distance_km == pytest.approx([0.0, 0.0, 10.0, 10.0])
