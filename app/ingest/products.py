@@ -7,7 +7,7 @@ import numpy as np
 from app.ingest.clustering import Clustering, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
 from app.ingest.geo import EARTH_RADIUS_KM
-from app.ingest.hycom import HycomData, event_field
+from app.ingest.hycom import HycomData, default_event_variable, event_field
 from app.ingest.network import (
     NetworkNodes,
     Segments,
@@ -64,9 +64,7 @@ class IngestProducts:
 
 def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> IngestProducts:
     """Compute events, hazards, PR/WPR waypoints and the movement network of a data set."""
-    variable = options.event_variable or (
-        "water_temp" if "water_temp" in data.fields else "current_speed"
-    )
+    variable = options.event_variable or default_event_variable(data)
     values = event_field(data, variable)
     events = compute_events(
         values, data.ocean, percentile=options.event_percentile, theta=options.event_threshold

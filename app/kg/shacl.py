@@ -1,16 +1,14 @@
 """SHACL validation of WAITR graphs against ontology/shapes.ttl, with the ontology mixed in."""
 
 from functools import lru_cache
-from pathlib import Path
 
 import pyoxigraph as ox
 import pyshacl
 from rdflib import Dataset, Graph
 from rdflib.graph import ConjunctiveGraph
 
-import app
+from app.kg.store import ONTOLOGY_DIR
 
-ONTOLOGY_DIR = Path(app.__file__).parent.parent / "ontology"
 ONTOLOGY_PATH = ONTOLOGY_DIR / "waitr.ttl"
 SHAPES_PATH = ONTOLOGY_DIR / "shapes.ttl"
 

@@ -13,20 +13,11 @@ from app.ingest.clustering import (
     tour_order,
     two_opt,
 )
-from app.ingest.events import EventSet, StepEvents
 from app.ingest.geo import haversine_km
+from tests.ingest.helpers import event_set
 
 LAT = 20.0 + 0.04 * np.arange(60)
 LON = -90.0 + 0.04 * np.arange(80)
-
-
-def _events(cells_per_step) -> EventSet:
-    steps = [StepEvents(np.zeros(0, int), np.zeros(0, int), np.zeros(0))]
-    for cells in cells_per_step:
-        rows = np.array([r for r, _ in cells], dtype=int)
-        cols = np.array([c for _, c in cells], dtype=int)
-        steps.append(StepEvents(rows, cols, np.ones(len(cells))))
-    return EventSet(theta=1.0, steps=steps)
 
 
 def _distances(lats, lons) -> np.ndarray:
@@ -130,7 +121,7 @@ def test_cluster_tour_keeps_the_heaviest_cells_with_their_weights():
 def _two_clusters():
     a = [(10, 10), (10, 11), (11, 10), (12, 12)]
     b = [(10, 60), (11, 60)]
-    return _events([a + b, a, [(10, 10)]]), np.ones((LAT.size, LON.size), bool)
+    return event_set([a + b, a, [(10, 10)]]), np.ones((LAT.size, LON.size), bool)
 
 
 def test_each_pick_gets_the_cells_it_covered_as_its_cluster():
@@ -179,7 +170,7 @@ def test_a_big_cluster_stays_bounded_and_deterministic():
     rng = np.random.default_rng(11)
     cells = {(int(r), int(c)) for r, c in rng.integers(5, 25, size=(300, 2))}
     steps = [sorted(cells), sorted(cells)[::3]]
-    events = _events(steps)
+    events = event_set(steps)
     ocean = np.ones((LAT.size, LON.size), bool)
     runs = [
         select_waypoints(events, ocean, LAT, LON, k=3, radius_km=60.0, beta=0.0) for _ in range(2)

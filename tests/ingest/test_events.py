@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from app.ingest.clustering import select_waypoints
-from app.ingest.events import EventSet, StepEvents, compute_events, find_hazards, hazard_severity
+from app.ingest.events import compute_events, find_hazards, hazard_severity
 from app.ingest.geo import disc_sum, haversine_km
+from tests.ingest.helpers import event_set
 
 LAT = 20.0 + 0.04 * np.arange(60)
 LON = -90.0 + 0.04 * np.arange(80)
@@ -65,20 +66,11 @@ def test_hazard_severity_and_regions():
     assert big.wkt.startswith("POLYGON((") and big.lat == pytest.approx(LAT[0:2].mean())
 
 
-def _events_at(cells_per_step, shape):
-    steps = [StepEvents(np.zeros(0, int), np.zeros(0, int), np.zeros(0))]
-    for cells in cells_per_step:
-        rows = np.array([r for r, _ in cells], dtype=int)
-        cols = np.array([c for _, c in cells], dtype=int)
-        steps.append(StepEvents(rows, cols, np.ones(len(cells))))
-    return EventSet(theta=1.0, steps=steps)
-
-
 def test_pr_greedy_coverage_takes_the_densest_cluster_first_and_removes_it():
     # Cluster A: 6 events around (10, 10); cluster B: 4 events around (10, 60), 200 km away.
     a = [(10, 10), (10, 11), (11, 10)]
     b = [(10, 60), (11, 60)]
-    events = _events_at([a + b, a], (LAT.size, LON.size))
+    events = event_set([a + b, a])
     ocean = np.ones((LAT.size, LON.size), bool)
     result = select_waypoints(events, ocean, LAT, LON, k=5, radius_km=20.0, beta=0.0)
     assert [w.covered_events for w in result.waypoints] == [6, 2]  # then nothing is left
@@ -93,7 +85,7 @@ def test_pr_greedy_coverage_takes_the_densest_cluster_first_and_removes_it():
 def test_wpr_weighs_hazard_risk_against_events():
     a = [(10, 10), (10, 11), (11, 10)]
     b = [(10, 60), (11, 60)]
-    events = _events_at([a + b], (LAT.size, LON.size))
+    events = event_set([a + b])
     ocean = np.ones((LAT.size, LON.size), bool)
     severity = np.zeros((LAT.size, LON.size))
     severity[:, :35] = 1.0  # cluster A sits in strong currents
