@@ -1,5 +1,7 @@
 """WAITR: per agent, exact dynamic programming over the time-expanded graph (node, k)."""
 
+import math
+
 import numpy as np
 
 from app.errors import InvalidRequestError, NoFeasiblePlanError
@@ -170,11 +172,70 @@ def _occupied(base: list[np.ndarray], paths: list[list[int]]) -> list[np.ndarray
     return masks
 
 
-def plan_waitr(problem: Problem, *, iterations: int = 1) -> PlanResult:
-    """Plan every agent with WAITR in turn; iterations > 1 re-plans each against all the others."""
+def _best_order(
+    problem: Problem,
+    default: list[int],
+    every_order: bool,
+    alone: list[float],
+    base_cov: Coverage,
+    tables: dict[float, list[ReachTable]],
+    costs: dict[float, list[np.ndarray]],
+    base: list[np.ndarray],
+) -> tuple[list[int], dict[int, list[int]]]:
+    """The agent order (and its paths) with the best team objective, each event counted once.
+
+    Agents plan in turn, each against the claims and positions of those before it. With
+    every_order, every order is searched depth first (orders sharing a prefix share its dynamic
+    programmes); otherwise only the default. The default comes first, so it wins ties.
+    """
+    best: list = [-np.inf, default, {}]
+    failure: list[NoFeasiblePlanError] = []
+
+    def visit(paths: dict[int, list[int]], total: float, cov: Coverage) -> None:
+        rest = [a for a in default if a not in paths]
+        if not rest:
+            if total > best[0] + _IMPROVEMENT_TOL:
+                best[:] = [total, list(paths), paths]
+            return
+        # Claims and positions taken only lower what an agent can get, so its score alone
+        # bounds it: a prefix that cannot beat the best order even so is not worth finishing.
+        if total + sum(alone[a] for a in rest) <= best[0] + _IMPROVEMENT_TOL:
+            return
+        choices = rest if every_order else rest[:1]
+        for a in choices:
+            agent = problem.agents[a]
+            blocked = _occupied(base[a], list(paths.values()))
+            speed = agent.speed_mps
+            try:
+                score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
+            except NoFeasiblePlanError as exc:
+                # Positions one order leaves no way around may not block another.
+                failure.append(exc)
+                continue
+            child = cov
+            if len(rest) > 1:
+                # Siblings still need cov as it is; a lone branch may claim in place.
+                child = cov.fork() if len(choices) > 1 else cov
+                claim_path(child, agent, path)
+            visit({**paths, a: path}, total + score, child)
+
+    visit({}, 0.0, base_cov.fork())
+    if not best[2]:
+        raise failure[0]
+    return best[1], best[2]
+
+
+def plan_waitr(problem: Problem, *, iterations: int = 1, max_orders: int = 6) -> PlanResult:
+    """Plan every agent with WAITR in turn; iterations > 1 re-plans each against all the others.
+
+    Which agent plans first matters (the first takes the best path for itself, which may leave
+    the others little): with at most max_orders agent orders (6: up to 3 agents) every order is
+    tried and the one with the best team objective kept.
+    """
     validate_problem(problem)
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-        raise InvalidRequestError(f"iterations must be an integer >= 1, got {iterations!r}")
+    for name, value in (("iterations", iterations), ("max_orders", max_orders)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InvalidRequestError(f"{name} must be an integer >= 1, got {value!r}")
     agents = problem.agents
     base_cov = belief_coverage(problem)
     tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
@@ -185,18 +246,12 @@ def plan_waitr(problem: Problem, *, iterations: int = 1) -> PlanResult:
     base = [recovery_masks(problem, reserved, a) for a in range(len(agents))]
     costs = {speed: step_costs(problem, t) for speed, t in tables.items()}
 
-    # Order: highest unconstrained best score first; the stable sort keeps the given order on ties.
+    # Default order: highest unconstrained best score first; the stable sort keeps the given
+    # order on ties.
     alone = _alone_scores(problem, base_cov, tables, costs, base)
-    order = sorted(range(len(agents)), key=lambda a: -alone[a])
-
-    paths: dict[int, list[int]] = {}
-    cov = base_cov.fork()
-    for a in order:
-        agent = agents[a]
-        blocked = _occupied(base[a], list(paths.values()))
-        speed = agent.speed_mps
-        paths[a] = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])[1]
-        claim_path(cov, agent, paths[a])
+    default = sorted(range(len(agents)), key=lambda a: -alone[a])
+    every_order = math.factorial(len(agents)) <= max_orders
+    order, paths = _best_order(problem, default, every_order, alone, base_cov, tables, costs, base)
 
     for _ in range(iterations - 1):
         improved = False

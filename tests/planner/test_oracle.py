@@ -47,14 +47,16 @@ def _assert_optimal(result: PlanResult, objective: float) -> None:
 def test_finds_the_joint_plan_that_sequential_waitr_misses():
     # Line 0..6 (10 km apart, one hop per frame), radius 6, T = 2, A at 2, B at 4; frame 2 holds
     # 5 events at 35 km (seen from nodes 3 and 4), 2 at node 0 and 3 at node 6.
-    # WAITR: B sees the 5 by staying (no travel cost) and beats A, who must move to see them, so
-    # B plans first; the 5 are then claimed and A goes for node 0's 2: 7 events.
+    # WAITR in one order: B sees the 5 by staying (no travel cost) and beats A, who must move to
+    # see them, so B plans first; the 5 are then claimed and A goes for node 0's 2: 7 events.
     # The optimum sends B to node 6 (4 -> 5 -> 6: 3 events) and A to the 5 (node 3 or 4 at k = 2):
     # 8 events. Every other pair of end points covers at most 7 (e.g. both at the 5: 5).
+    # WAITR trying both orders finds it too (A first).
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
-    waitr = plan_waitr(problem)
+    waitr = plan_waitr(problem, max_orders=1)
     assert [p.nodes[-1] for p in waitr.agents] == [0, 4]
     assert evaluate(problem, waitr).covered == 7
+    assert evaluate(problem, plan_waitr(problem)).covered == 8
     result = plan_oracle(problem)
     a, b = result.agents
     assert b.nodes == [4, 5, 6]
@@ -68,9 +70,11 @@ def test_beats_one_pass_waitr_where_iterating_helps():
     # Nodes 0 (Y), 1 (A's start), 2 (X), 3 (B's start, no edges: B can only stay); radius 6.
     # Frame 1: 2 events at 25 km (seen from X and from B), 1 at X, 2 at Y. One WAITR pass sends
     # A to X (3 events alone, more than Y's 2) and leaves B nothing new: 3 events. The optimum:
-    # A to Y (2), B stays and sees the 2 at 25 km: 4 events, what iterated WAITR also finds.
+    # A to Y (2), B stays and sees the 2 at 25 km: 4 events, what iterated WAITR also finds,
+    # and WAITR trying both orders (B first).
     problem = iterating_helps_problem()
-    assert evaluate(problem, plan_waitr(problem)).covered == 3
+    assert evaluate(problem, plan_waitr(problem, max_orders=1)).covered == 3
+    assert evaluate(problem, plan_waitr(problem)).covered == 4
     result = plan_oracle(problem)
     assert [p.nodes for p in result.agents] == [[1, 0], [3, 3]]
     assert evaluate(problem, result).covered == 4
@@ -499,13 +503,13 @@ def test_no_solution_in_time_falls_back_to_waitr(monkeypatch):
     assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
     assert (result.stats["status"], result.stats["plan_from"]) == ("no_solution_waitr", "waitr")
     assert result.stats["gap"] is None
-    assert result.stats["objective"] == 7.0  # WAITR's plan (see the first test)
+    assert result.stats["objective"] == 8.0  # WAITR's plan (see the first test)
     assert result.stats["bound"] == 9.0  # HiGHS's 9.5, rounded down: plans count whole events
 
 
 def test_time_limit_keeps_waitr_when_the_incumbent_is_worse(monkeypatch):
     # milp stops with the worst plan as incumbent (it minimises coverage: 0 events), bound 8.
-    # WAITR's plan (7 events) is better and is returned, with its gap to the bound.
+    # WAITR's plan (8 events) is better and is returned, with its gap to the bound (none).
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
     real_milp = oracle_module.milp
 
@@ -519,5 +523,5 @@ def test_time_limit_keeps_waitr_when_the_incumbent_is_worse(monkeypatch):
     assert [p.nodes for p in result.agents] == [p.nodes for p in plan_waitr(problem).agents]
     stats = result.stats
     assert (stats["status"], stats["plan_from"]) == ("time_limit", "waitr")
-    assert (stats["objective"], stats["bound"]) == (7.0, 8.0)
-    assert stats["gap"] == pytest.approx(1.0 / 7.0)
+    assert (stats["objective"], stats["bound"]) == (8.0, 8.0)
+    assert stats["gap"] == 0.0

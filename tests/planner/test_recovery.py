@@ -235,7 +235,7 @@ def test_each_agent_in_turn_is_optimal_with_recovery(seed):
     alone = {a.id: brute_best(problem, a, []) for a in problem.agents}
     first, second = sorted(problem.agents, key=lambda a: -alone[a.id])
     try:
-        plans = {p.agent_id: p for p in plan_waitr(problem).agents}
+        plans = {p.agent_id: p for p in plan_waitr(problem, max_orders=1).agents}
     except (InvalidRequestError, NoFeasiblePlanError):
         if alone[first.id] == -math.inf or alone[second.id] == -math.inf:
             return

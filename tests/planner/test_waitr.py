@@ -160,10 +160,10 @@ def test_iterations_let_an_earlier_agent_make_room():
     # B is left with nothing (0). Re-planned against B, X is worth 0.8 to A and Y 1.7: A moves
     # to Y, B keeps its 2 events: 4 events covered instead of 3.
     problem = iterating_helps_problem()
-    once = plan_waitr(problem)
+    once = plan_waitr(problem, max_orders=1)
     assert [p.nodes for p in once.agents] == [[1, 2], [3, 3]]
     assert [p.score for p in once.agents] == pytest.approx([2.6, 0.0])
-    twice = plan_waitr(problem, iterations=3)
+    twice = plan_waitr(problem, iterations=3, max_orders=1)
     assert [p.nodes for p in twice.agents] == [[1, 0], [3, 3]]
     assert [p.score for p in twice.agents] == pytest.approx([1.7, 1.8])
     assert evaluate(problem, once).covered == 3
@@ -192,6 +192,19 @@ def _brute_best(problem: Problem, agent: Agent, taken: list[tuple[Agent, list[in
     return brute_best(problem, agent, taken, recovery_rules=False)
 
 
+def _solo(problem: Problem, agent: Agent) -> Problem:
+    return Problem(
+        problem.nodes,
+        problem.frames,
+        [agent],
+        blocked=problem.blocked,
+        lam=problem.lam,
+        beta=problem.beta,
+        mu=problem.mu,
+        gamma=problem.gamma,
+    )
+
+
 @pytest.mark.parametrize("seed", range(30))
 def test_dp_is_optimal_against_brute_force(seed):
     problem = _random_problem(seed)
@@ -206,30 +219,59 @@ def test_dp_is_optimal_against_brute_force(seed):
 @pytest.mark.parametrize("seed", range(100, 110))
 def test_each_agent_in_turn_is_optimal_given_the_earlier_ones(seed):
     problem = _random_problem(seed, n_agents=2)
-    # The planning order: highest best score alone first.
+    # The planning order in one pass: highest best score alone first.
     alone = {a.id: _brute_best(problem, a, []) for a in problem.agents}
     first, second = sorted(problem.agents, key=lambda a: -alone[a.id])
     try:
-        plans = {p.agent_id: p for p in plan_waitr(problem).agents}
+        plans = {p.agent_id: p for p in plan_waitr(problem, max_orders=1).agents}
     except NoFeasiblePlanError:
         if alone[first.id] == -math.inf:
             return
-        solo = Problem(
-            problem.nodes,
-            problem.frames,
-            [first],
-            blocked=problem.blocked,
-            lam=problem.lam,
-            beta=problem.beta,
-            mu=problem.mu,
-            gamma=problem.gamma,
-        )
-        first_path = plan_waitr(solo).agents[0].nodes
+        first_path = plan_waitr(_solo(problem, first)).agents[0].nodes
         assert _brute_best(problem, second, [(first, first_path)]) == -math.inf
         return
     assert plans[first.id].score == pytest.approx(alone[first.id], abs=1e-9)
     best_second = _brute_best(problem, second, [(first, plans[first.id].nodes)])
     assert plans[second.id].score == pytest.approx(best_second, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(100, 110))
+def test_the_better_of_both_orders_is_kept(seed):
+    # Each order's team objective: the first agent's best path alone (the same dynamic
+    # programme), then the second's best by brute force against it.
+    problem = _random_problem(seed, n_agents=2)
+    totals = []
+    for first, second in (problem.agents, problem.agents[::-1]):
+        try:
+            path = plan_waitr(_solo(problem, first)).agents[0]
+        except NoFeasiblePlanError:
+            continue
+        rest = _brute_best(problem, second, [(first, path.nodes)])
+        if rest > -math.inf:
+            totals.append(path.score + rest)
+    if not totals:
+        with pytest.raises(NoFeasiblePlanError):
+            plan_waitr(problem)
+        return
+    team = sum(p.score for p in plan_waitr(problem).agents)
+    assert team == pytest.approx(max(totals), abs=1e-9)
+    one_order = plan_waitr(problem, max_orders=1) if len(totals) == 2 else None
+    if one_order is not None:
+        assert team >= sum(p.score for p in one_order.agents) - 1e-9
+
+
+@pytest.mark.parametrize("seed", range(120, 126))
+def test_more_agents_than_max_orders_allows_plan_in_one_order(seed):
+    # 4 agents have 24 orders: more than the default 6, so only the default order is planned;
+    # allowing all 24 can only raise the team objective.
+    problem = _random_problem(seed, n_agents=4)
+    try:
+        one = plan_waitr(problem, max_orders=1)
+    except NoFeasiblePlanError:
+        return
+    assert plan_waitr(problem) == one
+    every = plan_waitr(problem, max_orders=24)
+    assert sum(p.score for p in every.agents) >= sum(p.score for p in one.agents) - 1e-9
 
 
 def test_deterministic_and_cache_independent():
