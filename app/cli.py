@@ -16,7 +16,13 @@ def _store(settings: Settings, *, tbox: bool = True):
     from app.kg.ontology import ensure_tbox
     from app.kg.store import open_store
 
-    store = open_store(settings.store_url, base_iri=settings.base_iri)
+    store = open_store(
+        settings.store_url,
+        base_iri=settings.base_iri,
+        query_url=settings.store_query_url,
+        update_url=settings.store_update_url,
+        gsp_url=settings.store_gsp_url,
+    )
     if tbox:
         ensure_tbox(store)
     return store

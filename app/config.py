@@ -22,6 +22,7 @@ class Settings(BaseSettings):
     api_keys: str = ""
     sparql_timeout_s: float = 30.0
     sparql_max_rows: int = 100_000
+    sparql_max_concurrent: int = Field(2, ge=1, description="analyst queries running at once")
     cors_origins: str = ""
     log_level: str = "INFO"
     demo: bool = Field(False, description="ingest the demo scenario at start if the store is empty")

@@ -58,3 +58,27 @@ class QueryError(WaitrError):
     """A SPARQL query or update is malformed."""
 
     code = "query_error"
+
+
+class QueryTimeoutError(WaitrError):
+    """A SPARQL query ran past its deadline and was stopped."""
+
+    code = "query_timeout"
+
+
+class BusyError(WaitrError):
+    """Every analyst query slot stayed taken until the request's deadline."""
+
+    code = "busy"
+
+
+class TooManyRowsError(WaitrError):
+    """A query's result is larger than the endpoint's row limit."""
+
+    code = "too_many_rows"
+
+
+class ProtocolError(WaitrError):
+    """A request breaks the HTTP protocol it uses (a missing or doubled parameter)."""
+
+    code = "bad_request"

@@ -2,19 +2,34 @@
 
 import logging
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
 
 from app.api import errors as api_errors
-from app.api import features, health, plans, sparql
+from app.api import features, graph_store, health, plans, sparql
 from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
+from app.kg.analyst import LocalAnalyst, RemoteAnalyst
 from app.kg.ontology import ensure_tbox
+from app.kg.remote import RemoteStore
 from app.kg.store import open_store
 from app.planning import PlanningService
 
 log = logging.getLogger("waitr")
+STATIC = Path(__file__).resolve().parent / "api" / "static"
+
+
+def open_analyst(store, settings: Settings):
+    """The engine that runs analysts' SPARQL queries on this store."""
+    if isinstance(store, RemoteStore):
+        return RemoteAnalyst(store, workers=settings.sparql_max_concurrent)
+    # Next to an on-disk store, so that its snapshots are hard links on the same file system.
+    folder = f"{store.path}.analyst" if store.path else None
+    return LocalAnalyst(store, workers=settings.sparql_max_concurrent, folder=folder)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -23,7 +38,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        store = open_store(settings.store_url, base_iri=settings.base_iri)
+        store = open_store(
+            settings.store_url,
+            base_iri=settings.base_iri,
+            query_url=settings.store_query_url,
+            update_url=settings.store_update_url,
+            gsp_url=settings.store_gsp_url,
+        )
         ensure_tbox(store)
         if settings.demo:
             ensure_demo_data(store, settings)
@@ -31,6 +52,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.settings = settings
         app.state.store = store
+        app.state.analyst = open_analyst(store, settings)
         app.state.engine = engine
         app.state.planning = PlanningService(
             store=store, sessions=session_factory(engine), settings=settings
@@ -39,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            app.state.analyst.close()
             engine.dispose()
             store.close()
 
@@ -49,8 +72,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     api_errors.install(app)
+    origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
+    if origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=origins,
+            allow_methods=["GET", "HEAD", "POST", "PUT", "DELETE", "OPTIONS"],
+            allow_headers=["Accept", "Authorization", "Content-Type"],
+            expose_headers=["X-Result-Rows"],
+            max_age=600,
+        )
+    app.mount("/static", StaticFiles(directory=STATIC, check_dir=False), name="static")
     app.include_router(health.router)
     app.include_router(plans.router)
     app.include_router(sparql.router)
+    app.include_router(graph_store.router)
     app.include_router(features.router)
     return app

@@ -1,11 +1,14 @@
 """Shared fixtures: the real HYCOM extracts, small synthetic files, stores and live servers."""
 
 import os
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import httpx
@@ -74,6 +77,81 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+START_TIMEOUT_S = 300
+
+
+class OxigraphServer:
+    """`oxigraph serve` (the oxigraph package) on a free loopback port, as a child process."""
+
+    def __init__(self, location: Path | None = None, *, timeout_s: float | None = None) -> None:
+        self.location = location  # None: in memory
+        self.timeout_s = timeout_s
+        self.process: subprocess.Popen | None = None
+        self.url = ""
+
+    def __enter__(self) -> "OxigraphServer":
+        binary = Path(sys.executable).with_name("oxigraph")
+        binary = str(binary) if binary.exists() else shutil.which("oxigraph")
+        if binary is None:
+            pytest.fail("the `oxigraph` server is missing: install the dev dependencies")
+        log = tempfile.TemporaryFile()
+        # A port can be taken between free_port() and the server's bind: try another.
+        for _ in range(5):
+            port = free_port()
+            args = [binary, "serve", "--bind", f"127.0.0.1:{port}"]
+            if self.location is not None:
+                args += ["--location", str(self.location)]
+            if self.timeout_s is not None:
+                args += ["--timeout-s", f"{self.timeout_s:g}"]
+            self.process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=log)
+            self.url = f"http://127.0.0.1:{port}"
+            if self._answers():
+                return self
+        log.seek(0)
+        raise RuntimeError(f"oxigraph serve did not start: {log.read().decode()[-2000:]}")
+
+    def _answers(self) -> bool:
+        """Wait until the server answers a query (False if it exited first)."""
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and self.process.poll() is None:
+            try:
+                query = {"query": "ASK {}"}
+                if httpx.get(self.url + "/query", params=query, timeout=1).status_code == 200:
+                    return True
+            except httpx.HTTPError:
+                time.sleep(0.02)
+        self.__exit__()
+        return False
+
+    def clear(self) -> None:
+        """Remove every graph (DROP ALL)."""
+        done = httpx.post(self.url + "/update", data={"update": "DROP ALL"}, timeout=60)
+        done.raise_for_status()
+
+    def __exit__(self, *exc) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+
+@pytest.fixture(scope="session")
+def oxigraph_server(tmp_path_factory):
+    """One `oxigraph serve` for the whole session, on disk in a temporary folder."""
+    with OxigraphServer(tmp_path_factory.mktemp("oxigraph")) as server:
+        yield server
+
+
+@pytest.fixture
+def remote_url(oxigraph_server) -> str:
+    """The session's Oxigraph server, emptied for this test: its base URL."""
+    oxigraph_server.clear()
+    return oxigraph_server.url
+
+
 class LiveServer:
     """The app served by uvicorn on a loopback port, in a thread of this process."""
 
@@ -87,36 +165,52 @@ class LiveServer:
 
     def __enter__(self) -> "LiveServer":
         self.thread.start()
-        deadline = time.monotonic() + 60
+        # The demo start ingests a week of data first: a minute and more on a busy machine.
+        deadline = time.monotonic() + START_TIMEOUT_S
         while time.monotonic() < deadline:
             try:
                 if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
                     return self
             except httpx.HTTPError:
                 time.sleep(0.05)
-        raise RuntimeError("the live server did not start within 60 s")
+        raise RuntimeError(f"the live server did not start within {START_TIMEOUT_S} s")
 
     def __exit__(self, *exc) -> None:
         self.server.should_exit = True
         self.thread.join(timeout=30)
 
 
-@pytest.fixture
-def live(tmp_path):
-    """Start a live server on fresh storage: live(**setting overrides) -> LiveServer."""
+STORE_KINDS = ["embedded", "remote"]
+
+
+@contextmanager
+def running(settings: Settings, store_kind: str):
+    """The app on a live server; "remote": over an `oxigraph serve` of the same storage."""
     from app.main import create_app
 
-    servers = []
+    with ExitStack() as stack:
+        if store_kind == "remote" and not settings.store_url.startswith("http"):
+            url = settings.store_url
+            location = Path(url.removeprefix("oxigraph:")) if url != "memory:" else None
+            oxigraph = stack.enter_context(OxigraphServer(location))
+            settings = settings.model_copy(update={"store_url": oxigraph.url})
+        yield stack.enter_context(LiveServer(create_app(settings)))
 
-    def start(**overrides) -> LiveServer:
-        settings = make_settings(tmp_path, **overrides)
-        server = LiveServer(create_app(settings)).__enter__()
-        servers.append(server)
-        return server
 
-    yield start
-    for server in servers:
-        server.__exit__()
+@pytest.fixture(params=STORE_KINDS)
+def live(request, tmp_path):
+    """Start a live server on fresh storage: live(**setting overrides) -> LiveServer.
+
+    Each test runs twice: on the embedded store, and on a RemoteStore over an `oxigraph serve`
+    of its own that opens the same storage (store_url oxigraph:PATH, or memory:).
+    """
+    with ExitStack() as stack:
+
+        def start(**overrides) -> LiveServer:
+            settings = make_settings(tmp_path, **overrides)
+            return stack.enter_context(running(settings, request.param))
+
+        yield start
 
 
 def pytest_report_header(config):

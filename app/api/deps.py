@@ -5,6 +5,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from app.config import Settings
+from app.kg.remote import RemoteStore
 from app.kg.store import EmbeddedStore
 from app.planning import PlanningService
 
@@ -14,7 +15,7 @@ def get_planning(request: Request) -> PlanningService:
     return request.app.state.planning
 
 
-def get_store(request: Request) -> EmbeddedStore:
+def get_store(request: Request) -> EmbeddedStore | RemoteStore:
     """The knowledge-graph store of this app."""
     return request.app.state.store
 
@@ -25,5 +26,5 @@ def get_app_settings(request: Request) -> Settings:
 
 
 PlanningDep = Annotated[PlanningService, Depends(get_planning)]
-StoreDep = Annotated[EmbeddedStore, Depends(get_store)]
+StoreDep = Annotated[EmbeddedStore | RemoteStore, Depends(get_store)]
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]

@@ -20,6 +20,10 @@ STATUS = {
     errors.NoFeasiblePlanError: 409,
     errors.QueryError: 400,
     errors.StoreError: 503,
+    errors.QueryTimeoutError: 503,
+    errors.BusyError: 503,
+    errors.TooManyRowsError: 400,
+    errors.ProtocolError: 400,
 }
 
 

@@ -1,126 +1,363 @@
-"""/sparql: SPARQL 1.1 queries by GET and POST, results by Oxigraph's writers."""
+"""/sparql: the SPARQL 1.1 Protocol (query and update), formats by negotiation, limits.
 
+Queries run in the analyst engine (app.kg.analyst: worker processes on a store snapshot, with a
+deadline and a row limit); updates run on the store itself. A bare GET answers the service
+description, or the YASGUI page for browsers.
+"""
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import anyio
+import pyoxigraph as ox
 from fastapi import APIRouter, Request, Response
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, HTMLResponse
+from starlette.background import BackgroundTask
 
-from app.api.deps import StoreDep
 from app.api.errors import error_response
 from app.api.schemas import ErrorOut
+from app.api.sparql_page import yasgui_page
 from app.errors import QueryError
-from app.kg.queries import inspect_query
-from app.kg.results import GRAPH_FORMATS, RESULT_FORMATS, is_graph_result, serialize
+from app.kg.analyst import QueryJob
+from app.kg.service_description import describe
+from app.kg.sparql_text import is_update, query_shape, with_using
 
 router = APIRouter(tags=["sparql"])
 
-BY_MEDIA = {media: name for name, (_, media) in RESULT_FORMATS.items()}
-BY_MEDIA.update({media: name for name, (_, media) in GRAPH_FORMATS.items()})
-BY_MEDIA["application/json"] = "json"
-FORMAT_ALIASES = {"ttl": "turtle", "nt": "ntriples", "rdfxml": "xml", "json-ld": "jsonld"}
+SOLUTIONS = [
+    ("application/sparql-results+json", "json"),
+    ("application/json", "json"),
+    ("application/sparql-results+xml", "xml"),
+    ("application/xml", "xml"),
+    ("text/xml", "xml"),
+    ("text/csv", "csv"),
+    ("text/tab-separated-values", "tsv"),
+]
+GRAPHS = [
+    ("text/turtle", "turtle"),
+    ("application/x-turtle", "turtle"),
+    ("application/n-triples", "ntriples"),
+    ("text/plain", "ntriples"),
+    ("application/rdf+xml", "xml"),
+    ("application/ld+json", "jsonld"),
+    ("application/json", "jsonld"),
+]
+SOLUTION_MEDIA = {
+    "json": "application/sparql-results+json",
+    "xml": "application/sparql-results+xml",
+    "csv": "text/csv; charset=utf-8",
+    "tsv": "text/tab-separated-values; charset=utf-8",
+}
+GRAPH_MEDIA = {
+    "turtle": "text/turtle; charset=utf-8",
+    "ntriples": "application/n-triples",
+    "xml": "application/rdf+xml",
+    "jsonld": "application/ld+json",
+}
+GRAPH_WRITERS = {
+    "turtle": ox.RdfFormat.TURTLE,
+    "ntriples": ox.RdfFormat.N_TRIPLES,
+    "xml": ox.RdfFormat.RDF_XML,
+    "jsonld": ox.RdfFormat.JSON_LD,
+}
+# format= names (and aliases) for each kind of result.
+SOLUTION_NAMES = {"json": "json", "xml": "xml", "csv": "csv", "tsv": "tsv"}
+GRAPH_NAMES = {
+    "turtle": "turtle",
+    "ttl": "turtle",
+    "ntriples": "ntriples",
+    "nt": "ntriples",
+    "xml": "xml",
+    "rdfxml": "xml",
+    "rdf": "xml",
+    "jsonld": "jsonld",
+    "json-ld": "jsonld",
+    "json": "jsonld",
+}
+QUERY_MEDIA = "application/sparql-query"
+UPDATE_MEDIA = "application/sparql-update"
+FORM_MEDIA = "application/x-www-form-urlencoded"
+LIST_PARAMS = ("default-graph-uri", "named-graph-uri", "using-graph-uri", "using-named-graph-uri")
+VARY = {"Vary": "Accept"}
+# Threads that wait on analyst workers: their own pool, so that waiting analyst queries never
+# take the threads plan requests run on.
+ANALYST_THREADS = anyio.CapacityLimiter(16)
 
 
-def _accepted(accept: str) -> list[str]:
-    """Media types of an Accept header, best first (q-values honoured)."""
-    ranked = []
-    for position, part in enumerate(accept.split(",")):
+def _ranges(accept: str) -> list[tuple[str, str, float]]:
+    """The media ranges of an Accept header: (type, subtype, q)."""
+    ranges = []
+    for part in (accept or "*/*").split(","):
         fields = [f.strip() for f in part.split(";")]
+        media = fields[0].lower()
+        if "/" not in media:
+            continue
         q = 1.0
         for f in fields[1:]:
-            if f.startswith("q="):
+            name, _, value = f.partition("=")
+            if name.strip().lower() == "q":
                 try:
-                    q = float(f[2:])
+                    q = float(value)
                 except ValueError:
                     q = 0.0
-        if fields[0] and q > 0:
-            ranked.append((-q, position, fields[0].lower()))
-    return [media for _, _, media in sorted(ranked)]
+        kind, _, sub = media.partition("/")
+        ranges.append((kind, sub, q if math.isfinite(q) else 0.0))
+    return ranges
 
 
-def _choose(accept: str, graph: bool, explicit: str | None) -> str | None:
-    """The output format: an explicit format= wins, then the Accept header, then JSON/Turtle."""
-    if explicit:
-        return FORMAT_ALIASES.get(explicit.lower(), explicit.lower())
-    table = GRAPH_FORMATS if graph else RESULT_FORMATS
-    for media in _accepted(accept or "*/*"):
-        if media in ("*/*", "application/*", "text/*"):
-            return "turtle" if graph else "json"
-        name = BY_MEDIA.get(media)
-        if name in table and table[name][1] == media or (media == "application/json" and not graph):
-            return name
-    return None
+def negotiate(accept: str, offers: list[tuple[str, str]]) -> str | None:
+    """The offered name whose media type the client accepts most (q-values; ties: offer order).
+
+    Each offer takes the q of the most specific range that matches it (type/subtype, then
+    type/*, then */*), as RFC 9110 says; q = 0 means not acceptable.
+    """
+    ranges = _ranges(accept)
+    best, best_q = None, 0.0
+    for media, name in offers:
+        kind, _, sub = media.partition("/")
+        q, specificity = 0.0, -1
+        for r_kind, r_sub, r_q in ranges:
+            if (r_kind, r_sub) == (kind, sub):
+                s = 2
+            elif r_kind == kind and r_sub == "*":
+                s = 1
+            elif (r_kind, r_sub) == ("*", "*"):
+                s = 0
+            else:
+                continue
+            if s > specificity:
+                q, specificity = r_q, s
+        if q > best_q:
+            best, best_q = name, q
+    return best
 
 
-def _execute(store, query: str, accept: str, fmt: str | None) -> tuple[bytes, str] | None:
-    """Check, run and serialise one query in a worker thread."""
-    names_graphs, uses_service = inspect_query(query)
-    if uses_service:
+@dataclass
+class Params:
+    """The protocol parameters of one request, from the URL and a form body."""
+
+    query: str | None = None
+    update: str | None = None
+    formats: list[str] = field(default_factory=list)
+    timeout: str | None = None
+    lists: dict[str, list[str]] = field(default_factory=dict)
+
+
+def _collect(url_items: list[tuple[str, str]], body_items: list[tuple[str, str]]) -> Params:
+    """Merge URL and body parameters; QueryError for repeats and conflicting datasets."""
+    params = Params()
+    # Some clients (SPARQLWrapper) send format= twice, as a name and as a media type.
+    params.formats = list(dict.fromkeys(v for k, v in url_items + body_items if k == "format"))
+    for name in ("query", "update", "timeout"):
+        values = [v for k, v in url_items + body_items if k == name]
+        if len(values) > 1:
+            raise QueryError(f"the {name!r} parameter is given {len(values)} times; give it once")
+        setattr(params, name, values[0] if values else None)
+    for name in LIST_PARAMS:
+        in_url = [v for k, v in url_items if k == name]
+        in_body = [v for k, v in body_items if k == name]
+        if in_url and in_body and set(in_url) != set(in_body):
+            raise QueryError(
+                f"{name} is given in the URL and in the body with different graphs; give it once"
+            )
+        params.lists[name] = in_body or in_url
+    return params
+
+
+def _timeout(request: Request, params: Params) -> float:
+    """The request's deadline in seconds: the server's, or lower if the request asks."""
+    limit = request.app.state.settings.sparql_timeout_s
+    if params.timeout is None or params.timeout == "":
+        return limit
+    try:
+        asked = float(params.timeout)
+    except ValueError:
+        asked = math.nan
+    if not math.isfinite(asked) or asked <= 0:
+        raise QueryError(f"timeout must be a positive number of seconds, got {params.timeout!r}")
+    return min(asked, limit)
+
+
+def _named_format(value: str, graph: bool) -> str | None:
+    """The format a format= value names (a name or a media type), or QueryError."""
+    wanted = value.strip().lower()
+    offers = GRAPHS if graph else SOLUTIONS
+    if "/" in wanted:
+        return negotiate(wanted, offers)
+    names = GRAPH_NAMES if graph else SOLUTION_NAMES
+    if wanted not in names:
+        kinds = "CONSTRUCT/DESCRIBE" if graph else "SELECT/ASK"
+        raise QueryError(
+            f"format {value!r} does not fit a {kinds} result; "
+            f"use one of {', '.join(sorted(set(names)))}"
+        )
+    return names[wanted]
+
+
+def _choose_format(request: Request, params: Params, graph: bool) -> str | None:
+    """The result format: format= (names or media types) first, then the Accept header."""
+    if params.formats:
+        chosen = {_named_format(v, graph) for v in params.formats}
+        if len(chosen) > 1:
+            raise QueryError(f"format= names different formats: {', '.join(params.formats)}")
+        return chosen.pop()
+    return negotiate(request.headers.get("accept", ""), GRAPHS if graph else SOLUTIONS)
+
+
+async def _query(request: Request, params: Params) -> Response:
+    """Run one query through the analyst engine and answer with its results."""
+    text = params.query
+    if is_update(text):
+        raise QueryError(
+            "the 'query' parameter holds an update: send updates by POST, as the 'update' "
+            "form parameter or as application/sparql-update"
+        )
+    shape = query_shape(text)
+    if shape.uses_service:
         # Federated queries would make this server fetch any URL an anonymous caller names.
         raise QueryError("SERVICE (federated query) is not allowed on this endpoint")
-    # The union of all graphs is the default graph unless the query names its own dataset.
-    return _run(store, query, not names_graphs, accept, fmt)
+    fmt = _choose_format(request, params, shape.is_graph)
+    if fmt is None:
+        kinds = "RDF" if shape.is_graph else "SPARQL results"
+        return error_response(
+            406,
+            "not_acceptable",
+            f"no {kinds} format matches the Accept header "
+            f"{request.headers.get('accept', '')!r}; offered: "
+            + ", ".join(m for m, _ in (GRAPHS if shape.is_graph else SOLUTIONS)),
+            headers=VARY,
+        )
+    settings = request.app.state.settings
+    default, named = params.lists["default-graph-uri"], params.lists["named-graph-uri"]
+    protocol_dataset = bool(default or named)
+    job = QueryJob(
+        query=text,
+        format=fmt,
+        form=shape.form,
+        # The union of all graphs is the default graph unless the request or the query names
+        # a dataset; the protocol's dataset wins over the query's FROM, as the spec says.
+        union=not (protocol_dataset or shape.names_dataset),
+        default_graphs=default if protocol_dataset else None,
+        named_graphs=named if protocol_dataset else None,
+        timeout_s=_timeout(request, params),
+        max_rows=settings.sparql_max_rows,
+    )
+    answer = await anyio.to_thread.run_sync(
+        request.app.state.analyst.run, job, limiter=ANALYST_THREADS
+    )
+    media = (GRAPH_MEDIA if shape.is_graph else SOLUTION_MEDIA)[fmt]
+    headers = {**VARY, "X-Result-Rows": str(answer.rows)}
+    if answer.body is not None:
+        return Response(answer.body, media_type=media, headers=headers)
+    return FileResponse(
+        answer.path,
+        media_type=media,
+        headers=headers,
+        background=BackgroundTask(os.unlink, answer.path),
+    )
 
 
-def _run(store, query: str, union: bool, accept: str, fmt: str | None):
-    """Run and serialise in a frame of its own, so Oxigraph's results die on this thread."""
-    # The query parser's cached exceptions keep the caller's frame alive until the garbage
-    # collector runs, on whatever thread; Oxigraph's results must not live in that frame.
-    results = store.query(query, union_default=union)
-    chosen = _choose(accept, is_graph_result(results), fmt)
-    if chosen is None:
-        return None
-    try:
-        # Oxigraph evaluates lazily: errors of evaluation surface while serialising.
-        return serialize(results, chosen)
-    except (OSError, RuntimeError, ValueError) as exc:
-        message = f"the query failed while running: {exc}"
-    del results
-    raise QueryError(message)
+async def _update(request: Request, params: Params) -> Response:
+    """Run one update on the store (one transaction) and answer 204."""
+    text = with_using(
+        params.update,
+        params.lists["using-graph-uri"],
+        params.lists["using-named-graph-uri"],
+    )
+    await run_in_threadpool(request.app.state.store.update, text)
+    return Response(status_code=204)
 
 
-async def _answer(store, query: str | None, request: Request, fmt: str | None) -> Response:
-    """Run one query in a worker thread and answer with its serialised results."""
-    if not query:
-        return error_response(400, "query_error", "missing the 'query' parameter")
+async def _description(request: Request) -> Response:
+    """The service description (RDF by negotiation), or the YASGUI page for browsers."""
     accept = request.headers.get("accept", "")
-    answer = await run_in_threadpool(_execute, store, query, accept, fmt)
-    if answer is None:
-        return error_response(406, "not_acceptable", "no result format matches the Accept header")
-    body, media = answer
-    return Response(body, media_type=media, headers={"Vary": "Accept"})
+    offers = [("text/html", "html"), *[o for o in GRAPHS if o[0] != "text/plain"]]
+    # Browsers list text/html first and */* last: HTML only when asked for by name.
+    chosen = negotiate(accept, offers) if "text/html" in accept.lower() else None
+    if chosen == "html":
+        settings = request.app.state.settings
+        page = yasgui_page(
+            str(request.url_for("sparql_get")),
+            timeout_s=settings.sparql_timeout_s,
+            max_rows=settings.sparql_max_rows,
+        )
+        return HTMLResponse(page, headers=VARY)
+    fmt = negotiate(accept, GRAPHS) if chosen is None else chosen
+    if fmt is None:
+        return error_response(406, "not_acceptable", "no RDF format matches", headers=VARY)
+    settings = request.app.state.settings
+    graphs = await run_in_threadpool(request.app.state.store.graphs)
+    triples = describe(
+        str(request.url_for("sparql_get")),
+        graphs,
+        timeout_s=settings.sparql_timeout_s,
+        max_rows=settings.sparql_max_rows,
+        updates=True,
+    )
+    body = ox.serialize(triples, format=GRAPH_WRITERS[fmt])
+    return Response(body, media_type=GRAPH_MEDIA[fmt], headers=VARY)
 
 
 RESPONSES = {
     200: {"description": "query results (SPARQL JSON, XML, CSV, TSV; Turtle etc. for graphs)"},
-    400: {"model": ErrorOut, "description": "missing or malformed query"},
+    204: {"description": "the update was applied"},
+    400: {"model": ErrorOut, "description": "malformed query or parameters, too many rows"},
+    405: {"model": ErrorOut, "description": "update sent by GET"},
     406: {"model": ErrorOut, "description": "no acceptable result format"},
     415: {"model": ErrorOut, "description": "unsupported request media type"},
+    503: {"model": ErrorOut, "description": "timed out, or every query slot busy"},
 }
 
 
-@router.get("/sparql", responses=RESPONSES)
-async def sparql_get(
-    request: Request, store: StoreDep, query: str | None = None, format: str | None = None
-):
-    """A SPARQL query in the query string; the default graph is the union of all graphs."""
-    return await _answer(store, query, request, format)
+@router.get("/sparql", responses=RESPONSES, name="sparql_get")
+async def sparql_get(request: Request):
+    """A query in the URL; no query: the service description (or YASGUI for browsers)."""
+    params = _collect(list(request.query_params.multi_items()), [])
+    if params.update is not None:
+        return error_response(
+            405,
+            "method_not_allowed",
+            "updates must be sent by POST (form-encoded 'update' or application/sparql-update)",
+            headers={"Allow": "GET, POST"},
+        )
+    if params.query is None:
+        return await _description(request)
+    return await _query(request, params)
 
 
 @router.post("/sparql", responses=RESPONSES)
-async def sparql_post(request: Request, store: StoreDep):
-    """A SPARQL query, form-encoded or sent directly as application/sparql-query."""
+async def sparql_post(request: Request):
+    """A query or update, form-encoded or sent directly (application/sparql-query|update)."""
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    fmt = request.query_params.get("format")
-    if media == "application/sparql-query":
+    url_items = list(request.query_params.multi_items())
+    if media in (QUERY_MEDIA, UPDATE_MEDIA):
         try:
             text = (await request.body()).decode("utf-8")
         except UnicodeDecodeError:
-            return error_response(400, "query_error", "the query is not valid UTF-8")
-        return await _answer(store, text, request, fmt)
-    if media == "application/x-www-form-urlencoded":
+            return error_response(400, "query_error", "the request body is not valid UTF-8")
+        if any(k in ("query", "update") for k, _ in url_items):
+            raise QueryError("the body holds the request: do not also give 'query' or 'update'")
+        params = _collect(url_items, [])
+        if media == QUERY_MEDIA:
+            params.query = text
+            return await _query(request, params)
+        params.update = text
+        return await _update(request, params)
+    if media == FORM_MEDIA:
         form = await request.form()
-        query = form.get("query")
-        return await _answer(store, query, request, fmt or form.get("format"))
+        params = _collect(url_items, [(k, v) for k, v in form.multi_items() if isinstance(v, str)])
+        if params.query is not None and params.update is not None:
+            raise QueryError("give either 'query' or 'update', not both")
+        if params.query is not None:
+            return await _query(request, params)
+        if params.update is not None:
+            return await _update(request, params)
+        raise QueryError("missing the 'query' or 'update' parameter")
     return error_response(
         415,
         "unsupported_media_type",
-        "send application/sparql-query or application/x-www-form-urlencoded",
+        f"unsupported request media type {media or '(none)'!r}: send {QUERY_MEDIA}, "
+        f"{UPDATE_MEDIA} or {FORM_MEDIA}",
     )

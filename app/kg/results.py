@@ -20,7 +20,8 @@ GRAPH_FORMATS = {
 
 def is_graph_result(results) -> bool:
     """True for CONSTRUCT and DESCRIBE results (triples), False for SELECT and ASK."""
-    return isinstance(results, ox.QueryTriples)
+    # By exclusion: a remote store's triples are not pyoxigraph's QueryTriples.
+    return not isinstance(results, ox.QuerySolutions | ox.QueryBoolean)
 
 
 def serialize(results, fmt: str) -> tuple[bytes, str]:

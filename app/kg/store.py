@@ -4,12 +4,17 @@ import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyoxigraph as ox
 
-from app.errors import InvalidRequestError, QueryError, StoreError
+from app.errors import InvalidRequestError, NotFoundError, QueryError, StoreError
 from app.kg.namespace import BASE_IRI, graph_iri, iri
+from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.terms import integer
+
+if TYPE_CHECKING:
+    from app.kg.remote import RemoteStore
 
 ONTOLOGY_DIR = Path(__file__).resolve().parent.parent.parent / "ontology"
 XSD = "http://www.w3.org/2001/XMLSchema#"
@@ -55,6 +60,10 @@ class EmbeddedStore:
         except OSError as exc:
             raise StoreError(f"cannot open the store at {path}: {exc}") from exc
         self.base_iri = base_iri
+        self.path = path or None
+        # Counts this process's writes (every one, plan records included): what snapshots
+        # for analyst queries are keyed by.
+        self.revision = 0
         self.meta_graph = graph_iri("meta", base=base_iri)
         self._write_lock = threading.Lock()
 
@@ -114,7 +123,10 @@ class EmbeddedStore:
     def update(self, sparql: str) -> None:
         """Run a SPARQL update (one transaction) and bump the version."""
         with self._write_lock:
-            self._update(sparql + " ; " + self._version_update())
+            # On lines of their own: a final comment or ';' of the caller's text must not
+            # swallow or break the version operations.
+            body = without_trailing_semicolon(sparql)
+            self._update(body + "\n;\n" + self._version_update())
 
     def replace_graphs(
         self,
@@ -145,6 +157,7 @@ class EmbeddedStore:
                     self._store.load(_graph_blocks(lines), ox.RdfFormat.TRIG, lenient=True)
                 except (SyntaxError, OSError) as exc:
                     raise StoreError(f"writing the graphs failed: {exc}") from exc
+                self.revision += 1
                 return written
             drops = " ; ".join(f"DROP SILENT GRAPH <{g}>" for g in sorted(replaced))
             self._update(f"{drops} ; INSERT DATA {{ {_graph_blocks(lines)} }}")
@@ -168,6 +181,7 @@ class EmbeddedStore:
             raise QueryError(f"SPARQL update syntax error: {exc}") from exc
         except OSError as exc:
             raise StoreError(f"update failed: {exc}") from exc
+        self.revision += 1
 
     def _next_version(self) -> int:
         """A version above the current one; time-based so replicas rarely collide."""
@@ -184,6 +198,69 @@ class EmbeddedStore:
             f"DROP SILENT GRAPH <{self.meta_graph}> ; "
             f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
         )
+
+    # Graph Store Protocol
+
+    def graph_exists(self, graph: str | None) -> bool:
+        """True if the named graph exists (None, the default graph, always does)."""
+        if graph is None:
+            return True
+        try:
+            return self._store.contains_named_graph(graph_node(graph))
+        except OSError as exc:
+            raise StoreError(f"reading the graph list failed: {exc}") from exc
+
+    def dump_graph(self, graph: str | None, format: ox.RdfFormat) -> bytes:
+        """One graph's triples in an RDF format; NotFoundError if it does not exist."""
+        if not self.graph_exists(graph):
+            raise NotFoundError(f"graph {graph} does not exist")
+        source = graph_node(graph) if graph is not None else ox.DefaultGraph()
+        try:
+            return self._store.dump(format=format, from_graph=source)
+        except OSError as exc:
+            raise StoreError(f"reading graph {graph} failed: {exc}") from exc
+
+    def put_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
+        """Replace a graph with an RDF document in one transaction; True if it was created."""
+        return self._write_graph(graph, data, format, replace=True)
+
+    def post_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
+        """Add an RDF document to a graph in one transaction; True if it was created."""
+        return self._write_graph(graph, data, format, replace=False)
+
+    def delete_graph(self, graph: str | None) -> bool:
+        """Remove a graph (empty the default graph) and bump the version; False if absent."""
+        with self._write_lock:
+            if not self.graph_exists(graph):
+                return False
+            self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
+            return True
+
+    def _write_graph(
+        self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
+    ) -> bool:
+        """Parse first (bad RDF writes nothing), then one update with the version bump."""
+        ntriples = graph_payload(data, format, graph)
+        with self._write_lock:
+            created = not self.graph_exists(graph)
+            body = b"".join(graph_write_update(graph, ntriples, replace=replace)).decode()
+            self._update(body + "\n;\n" + self._version_update())
+            return created
+
+    def snapshot(self, target: Path) -> str:
+        """A read-only copy of the store at target, for other processes; returns its kind.
+
+        On disk: a RocksDB checkpoint (hard links, so cheap), "rocksdb". In memory: an N-Quads
+        dump, "nquads".
+        """
+        try:
+            if self.path:
+                self._store.backup(str(target))
+                return "rocksdb"
+            self._store.dump(path=str(target), format=ox.RdfFormat.N_QUADS)
+            return "nquads"
+        except OSError as exc:
+            raise StoreError(f"cannot snapshot the store to {target}: {exc}") from exc
 
     def close(self) -> None:
         """Flush to disk."""
@@ -207,15 +284,61 @@ def _graph_blocks(graphs: dict[str, list[str]]) -> str:
     return "\n".join(f"GRAPH <{g}> {{\n" + "\n".join(lines) + "\n}" for g, lines in graphs.items())
 
 
-def open_store(url: str, *, base_iri: str = BASE_IRI) -> EmbeddedStore:
-    """The store WAITR_STORE_URL names: oxigraph:PATH (on disk) or memory:."""
+def graph_node(graph: str) -> ox.NamedNode:
+    """A graph IRI as a term; InvalidRequestError if it is not a valid IRI."""
+    try:
+        return ox.NamedNode(graph)
+    except ValueError as exc:
+        raise InvalidRequestError(f"graph {graph!r} is not a valid IRI: {exc}") from exc
+
+
+def graph_payload(data: bytes, format: ox.RdfFormat, graph: str | None) -> bytes:
+    """A Graph Store request's RDF document as N-Triples; InvalidRequestError if it is bad."""
+    # Relative IRIs resolve against the graph's IRI, as the Graph Store Protocol says.
+    base = graph_node(graph).value if graph is not None else None
+    try:
+        triples = ox.parse(data, format, base_iri=base, without_named_graphs=True)
+        return ox.serialize(triples, format=ox.RdfFormat.N_TRIPLES) or b""
+    except (SyntaxError, ValueError) as exc:
+        raise InvalidRequestError(f"the {format.name} document does not parse: {exc}") from exc
+
+
+def drop_graph_update(graph: str | None) -> str:
+    """The SPARQL operation that removes a named graph or empties the default graph."""
+    return "DROP SILENT DEFAULT" if graph is None else f"DROP SILENT GRAPH {graph_node(graph)}"
+
+
+def graph_write_update(graph: str | None, ntriples: bytes, *, replace: bool) -> list[bytes]:
+    """A SPARQL update, in pieces, that writes N-Triples into a graph (replacing it if asked)."""
+    head = drop_graph_update(graph) + " ;\n" if replace else ""
+    if graph is None:
+        return [f"{head}INSERT DATA {{\n".encode(), ntriples, b"\n}"]
+    node = graph_node(graph)
+    # CREATE makes the graph exist even when the document is empty.
+    head += f"CREATE SILENT GRAPH {node} ;\nINSERT DATA {{ GRAPH {node} {{\n"
+    return [head.encode(), ntriples, b"\n} }"]
+
+
+def open_store(
+    url: str,
+    *,
+    base_iri: str = BASE_IRI,
+    query_url: str | None = None,
+    update_url: str | None = None,
+    gsp_url: str | None = None,
+) -> "EmbeddedStore | RemoteStore":
+    """The store WAITR_STORE_URL names: oxigraph:PATH (on disk), memory:, or http(s)://."""
     if url == "memory:":
         return EmbeddedStore(None, base_iri=base_iri)
     if url.startswith("oxigraph:"):
         return EmbeddedStore(url.removeprefix("oxigraph:"), base_iri=base_iri)
     if url.startswith(("http://", "https://")):
-        raise InvalidRequestError(
-            "WAITR_STORE_URL: remote SPARQL stores are not available in this version; "
-            "use oxigraph:PATH or memory:"
+        # Imported here: app.kg.remote builds on this module.
+        from app.kg.remote import RemoteStore
+
+        return RemoteStore(
+            url, base_iri=base_iri, query_url=query_url, update_url=update_url, gsp_url=gsp_url
         )
-    raise InvalidRequestError(f"WAITR_STORE_URL {url!r}: expected oxigraph:PATH or memory:")
+    raise InvalidRequestError(
+        f"WAITR_STORE_URL {url!r}: expected oxigraph:PATH, memory: or an http(s):// URL"
+    )

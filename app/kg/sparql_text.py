@@ -1,0 +1,141 @@
+"""A light lexical look at SPARQL text: the query form, dataset clauses, SERVICE, USING.
+
+Oxigraph parses every query and update for real; this only finds what the protocol layer must
+know before running one (which result formats fit, whether the text names its own dataset,
+where `using-graph-uri` goes), without the cost of a full parser on every request. Strings,
+IRIs and comments are skipped, so a keyword inside them never counts.
+"""
+
+import re
+from dataclasses import dataclass
+
+from app.errors import QueryError
+
+# Longest alternatives first: long strings before short ones.
+_TOKEN = re.compile(
+    r"""
+    (?P<space>\s+)
+  | (?P<comment>\#[^\n]*)
+  | (?P<string>\"\"\"(?:[^"\\]|\\.|"(?!""))*\"\"\"|'''(?:[^'\\]|\\.|'(?!''))*'''
+              |"(?:[^"\\\n]|\\.)*"|'(?:[^'\\\n]|\\.)*')
+  | (?P<iri><[^<>"{}|^`\\\x00-\x20]*>)
+  | (?P<var>[?$][\w\u00b7\u0300-\u036f\u203f-\u2040]+)
+  | (?P<pname>[A-Za-z_\u00c0-\uffff][\w.\-\u00b7\u00c0-\uffff]*:[\w.\-:%\\\u00b7\u00c0-\uffff]*
+              |:[\w.\-:%\\\u00b7\u00c0-\uffff]*|_:[\w.\-]+)
+  | (?P<word>[A-Za-z_]\w*)
+  | (?P<open>\{) | (?P<close>\}) | (?P<semicolon>;)
+  | (?P<other>.)
+    """,
+    re.VERBOSE | re.DOTALL,
+)
+QUERY_FORMS = ("SELECT", "ASK", "CONSTRUCT", "DESCRIBE")
+
+
+@dataclass(frozen=True)
+class Token:
+    """One lexical token: its kind, text, start offset and brace depth."""
+
+    kind: str
+    text: str
+    start: int
+    depth: int
+
+    @property
+    def keyword(self) -> str | None:
+        """The upper-cased word, for bare words only (not prefixed names or variables)."""
+        return self.text.upper() if self.kind == "word" else None
+
+
+def tokens(text: str) -> list[Token]:
+    """The significant tokens (no spaces or comments), each with its brace depth."""
+    out, depth = [], 0
+    for match in _TOKEN.finditer(text):
+        kind = match.lastgroup
+        if kind in ("space", "comment"):
+            continue
+        if kind == "close":
+            depth -= 1
+        out.append(Token(kind, match.group(), match.start(), depth))
+        if kind == "open":
+            depth += 1
+    return out
+
+
+@dataclass(frozen=True)
+class QueryShape:
+    """What the protocol layer needs to know about a query before running it."""
+
+    form: str  # SELECT, ASK, CONSTRUCT or DESCRIBE
+    names_dataset: bool  # FROM or FROM NAMED
+    uses_service: bool
+
+    @property
+    def is_graph(self) -> bool:
+        """True when the result is RDF (CONSTRUCT, DESCRIBE) rather than solutions."""
+        return self.form in ("CONSTRUCT", "DESCRIBE")
+
+
+def query_shape(text: str) -> QueryShape:
+    """The form of a query, whether it names its dataset and whether it uses SERVICE."""
+    toks = tokens(text)
+    form = next((t.keyword for t in toks if t.depth == 0 and t.keyword in QUERY_FORMS), None)
+    if form is None:
+        raise QueryError("SPARQL syntax error: expected SELECT, ASK, CONSTRUCT or DESCRIBE")
+    return QueryShape(
+        form=form,
+        names_dataset=any(t.depth == 0 and t.keyword == "FROM" for t in toks),
+        uses_service=any(t.keyword == "SERVICE" for t in toks),
+    )
+
+
+def is_update(text: str) -> bool:
+    """True when the text reads as an update (its first keyword is no query form)."""
+    for t in tokens(text):
+        if t.keyword in ("PREFIX", "BASE") or t.kind in ("iri", "pname"):
+            continue
+        return t.keyword not in QUERY_FORMS
+    return False
+
+
+def without_trailing_semicolon(text: str) -> str:
+    """The update with a final ';' removed, so further operations can follow it."""
+    toks = tokens(text)
+    if toks and toks[-1].kind == "semicolon":
+        cut = toks[-1].start
+        return text[:cut] + text[cut + 1 :]
+    return text
+
+
+def with_using(text: str, using: list[str], using_named: list[str]) -> str:
+    """The update with USING / USING NAMED clauses before each operation's WHERE.
+
+    The SPARQL 1.1 Protocol's using-graph-uri and using-named-graph-uri parameters mean exactly
+    these clauses. An update that already has USING, USING NAMED or WITH is refused, as the
+    protocol says; so is DELETE WHERE, whose short form cannot take USING.
+    """
+    if not using and not using_named:
+        return text
+    toks = tokens(text)
+    clauses = " ".join(
+        [f"USING <{g}>" for g in using] + [f"USING NAMED <{g}>" for g in using_named]
+    )
+    inserts = []
+    for i, t in enumerate(toks):
+        if t.depth != 0:
+            continue
+        if t.keyword in ("USING", "WITH"):
+            raise QueryError(
+                "using-graph-uri / using-named-graph-uri cannot be combined with USING or "
+                "WITH in the update"
+            )
+        if t.keyword == "WHERE":
+            before = toks[i - 1] if i else None
+            if before is not None and before.keyword == "DELETE":
+                raise QueryError(
+                    "using-graph-uri cannot apply to DELETE WHERE { ... }; "
+                    "write DELETE { ... } WHERE { ... }"
+                )
+            inserts.append(t.start)
+    for start in reversed(inserts):
+        text = text[:start] + clauses + " " + text[start:]
+    return text
