@@ -14,15 +14,9 @@ from app.errors import InvalidRequestError, WaitrError
 def _store(settings: Settings, *, tbox: bool = True):
     """The configured store, with the ontology in its tbox graph unless told otherwise."""
     from app.kg.ontology import ensure_tbox
-    from app.kg.store import open_store
+    from app.kg.store import open_configured_store
 
-    store = open_store(
-        settings.store_url,
-        base_iri=settings.base_iri,
-        query_url=settings.store_query_url,
-        update_url=settings.store_update_url,
-        gsp_url=settings.store_gsp_url,
-    )
+    store = open_configured_store(settings)
     if tbox:
         ensure_tbox(store)
     return store
@@ -192,6 +186,7 @@ def cmd_serve(args, settings: Settings) -> int:
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level.lower(),
+        access_log=settings.access_log,
     )
     return 0
 

@@ -16,7 +16,7 @@ from app.demo import ensure_demo_data
 from app.kg.analyst import LocalAnalyst, RemoteAnalyst
 from app.kg.ontology import ensure_tbox
 from app.kg.remote import RemoteStore
-from app.kg.store import open_store
+from app.kg.store import open_configured_store
 from app.planning import PlanningService
 
 log = logging.getLogger("waitr")
@@ -38,13 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        store = open_store(
-            settings.store_url,
-            base_iri=settings.base_iri,
-            query_url=settings.store_query_url,
-            update_url=settings.store_update_url,
-            gsp_url=settings.store_gsp_url,
-        )
+        store = open_configured_store(settings)
         ensure_tbox(store)
         if settings.demo:
             ensure_demo_data(store, settings)

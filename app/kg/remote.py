@@ -29,7 +29,7 @@ from app.kg.store import (
     graph_node,
     graph_payload,
     graph_write_update,
-    to_python,
+    solution_rows,
 )
 from app.kg.terms import integer
 
@@ -133,17 +133,7 @@ class RemoteStore:
 
     def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
         """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
-        solutions = self.query(sparql, **kwargs)
-        names = [v.value for v in solutions.variables]
-        rows = []
-        for solution in solutions:
-            row = {}
-            for name in names:
-                value = solution[name]
-                if value is not None:
-                    row[name] = to_python(value)
-            rows.append(row)
-        return rows
+        return solution_rows(self.query(sparql, **kwargs))
 
     def select_lexical(
         self,

@@ -38,6 +38,20 @@ def to_python(term):
     return term.value
 
 
+def solution_rows(solutions) -> list[dict[str, object]]:
+    """SELECT solutions as dicts of Python values (unbound variables left out)."""
+    names = [v.value for v in solutions.variables]
+    rows = []
+    for solution in solutions:
+        row = {}
+        for name in names:
+            value = solution[name]
+            if value is not None:
+                row[name] = to_python(value)
+        rows.append(row)
+    return rows
+
+
 def _lexical(cell: str) -> str | None:
     """The lexical form of one TSV cell: <iri> -> iri, "v"^^<type> -> v, bare numbers as is."""
     if not cell:
@@ -80,17 +94,7 @@ class EmbeddedStore:
 
     def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
         """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
-        solutions = self.query(sparql, **kwargs)
-        names = [v.value for v in solutions.variables]
-        rows = []
-        for solution in solutions:
-            row = {}
-            for name in names:
-                value = solution[name]
-                if value is not None:
-                    row[name] = to_python(value)
-            rows.append(row)
-        return rows
+        return solution_rows(self.query(sparql, **kwargs))
 
     def select_lexical(self, sparql: str, **kwargs) -> Iterator[list[str | None]]:
         """A SELECT's rows as lexical forms, for queries that bind only IRIs and numbers.
@@ -257,7 +261,7 @@ class EmbeddedStore:
             if self.path:
                 self._store.backup(str(target))
                 return "rocksdb"
-            self._store.dump(path=str(target), format=ox.RdfFormat.N_QUADS)
+            self._store.dump(str(target), ox.RdfFormat.N_QUADS)
             return "nquads"
         except OSError as exc:
             raise StoreError(f"cannot snapshot the store to {target}: {exc}") from exc
@@ -341,4 +345,15 @@ def open_store(
         )
     raise InvalidRequestError(
         f"WAITR_STORE_URL {url!r}: expected oxigraph:PATH, memory: or an http(s):// URL"
+    )
+
+
+def open_configured_store(settings):
+    """The store the settings name (WAITR_STORE_URL and its endpoints)."""
+    return open_store(
+        settings.store_url,
+        base_iri=settings.base_iri,
+        query_url=settings.store_query_url,
+        update_url=settings.store_update_url,
+        gsp_url=settings.store_gsp_url,
     )
