@@ -1,14 +1,6 @@
 """SPARQL text of the service's own queries; only validated terms and numbers go in."""
 
-import re
-
-from pyparsing import ParseResults
-from rdflib.plugins.sparql.parser import parseQuery
-from rdflib.plugins.sparql.parserutils import CompValue
-
 from app.kg.namespace import WAITR
-
-SERVICE_WORD = re.compile(r"\bSERVICE\b", re.IGNORECASE)
 
 PREFIXES = f"""PREFIX waitr: <{WAITR._NS}>
 PREFIX xsd: <http://www.w3.org/2001/XMLSchema#>
@@ -155,28 +147,3 @@ def pathlet(
   }}
 }}"""
     )
-
-
-def inspect_query(text: str) -> tuple[bool, bool]:
-    """(names its own dataset with FROM / FROM NAMED, uses SERVICE) for an analyst's query.
-
-    Parsed with rdflib's parser only (never evaluated there). A query that parser cannot read
-    is left to Oxigraph, with SERVICE judged by the keyword.
-    """
-    try:
-        parsed = parseQuery(text)
-    except Exception:  # noqa: BLE001 - any parse failure: let Oxigraph give the message
-        return False, bool(SERVICE_WORD.search(text))
-    body = parsed[1]
-    return "datasetClause" in body.keys(), _has_service(body)
-
-
-def _has_service(node) -> bool:
-    """True when a parse tree holds a SERVICE graph pattern anywhere."""
-    if isinstance(node, CompValue):
-        if node.name == "ServiceGraphPattern":
-            return True
-        return any(_has_service(v) for v in node.values())
-    if isinstance(node, list | tuple | ParseResults):
-        return any(_has_service(v) for v in node)
-    return False

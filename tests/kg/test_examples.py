@@ -12,7 +12,7 @@ from app.api.schemas import PlanRequest
 from app.db import make_engine, session_factory, upgrade
 from app.kg.examples import EXAMPLE_QUERIES
 from app.kg.pathlets import resolve_dataset, top_waypoints
-from app.kg.queries import inspect_query
+from app.kg.sparql_text import query_shape
 from app.kg.store import open_store
 from app.planning import PlanningService
 from tests.conftest import REPO, make_settings
@@ -96,7 +96,8 @@ def test_titles_are_unique_and_queries_valid_sparql_11():
     for title, query in EXAMPLE_QUERIES:
         parseQuery(query)  # rdflib's SPARQL 1.1 grammar, stricter than Oxigraph's own
         # No dataset of its own and no SERVICE: the endpoint runs it on the union of graphs.
-        assert inspect_query(query) == (False, False), title
+        shape = query_shape(query)
+        assert not (shape.names_dataset or shape.uses_service), title
         assert query.lstrip().startswith("PREFIX waitr: <https://w3id.org/waitr/ont#>"), title
 
 
