@@ -55,7 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
-            app.state.analyst.close()
+            await app.state.analyst.close()
             engine.dispose()
             store.close()
 
@@ -66,6 +66,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     api_errors.install(app)
+    # Added first, so that it runs inside CORS (and every middleware added later).
+    app.add_middleware(sparql.SparqlLane)
     origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
     if origins:
         app.add_middleware(

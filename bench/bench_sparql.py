@@ -1,6 +1,7 @@
 """/sparql latency and throughput against `oxigraph serve` and rdflib-endpoint (JSON lines).
 
-    python bench/bench_sparql.py [--quick] [--requests N] [--sizes demo x10] [--workdir DIR]
+    python bench/bench_sparql.py [--quick] [--requests N] [--cell-seconds S] [--rounds R]
+                                 [--sizes demo x10] [--workdir DIR]
 
 What is measured, and how:
 
@@ -28,10 +29,13 @@ What is measured, and how:
   numbers by value; rdflib's Turtle writer rounds doubles to 7 significant digits, which the
   check line reports as such). A mismatch or an error is printed on stderr, in its check line
   and in the summary; rdflib-endpoint past its budget leaves that query unchecked (listed).
-- Cells. Servers are timed one after the other (the others idle). Per size, server, query and
-  concurrency (1 and 8 clients: threads, each with its own persistent httpx.Client), the clients
-  warm up (2 requests each, none for a query that took over a second in the check), then send
-  requests until --requests are done or --cell-seconds have passed, each client at least one.
+- Cells. Per size, query and concurrency (1 and 8 clients: threads, each with its own
+  persistent httpx.Client), waitr and `oxigraph serve` take turns: the cell's --requests and
+  --cell-seconds are split into --rounds, and in each round one server runs its share, then
+  the other (the idle one waits), so that a drift of the machine's speed falls on both alike.
+  rdflib-endpoint's cells run afterwards, in one round each. In every share the clients warm up
+  (2 requests each, none for a query that took over a second in the check), then send requests
+  until the share's requests are done or its seconds have passed, each client at least one.
   p50 and p95 are over the timed requests that answered 200; rps = answered requests / wall time.
   At 8 clients waitr runs sparql_max_concurrent (2) queries at once and queues the others, where
   `oxigraph serve` runs all eight on the two cores: a queue finishes half its requests sooner, so
@@ -734,64 +738,117 @@ def cell_row(size: str, triples: int, server: str, query: Query, concurrency: in
     }
 
 
-def time_server(
-    size: str, triples: int, server: Server, single: dict, args, timeout: float
+def _skip_reason(server: Server, alone: float, concurrency: int, timeout: float) -> dict | None:
+    """The row fields of a cell not run (no answer in the check, or over rdflib's budget)."""
+    if math.isinf(alone):
+        return {
+            "lower_bound_ms": round(timeout * 1000, 1),
+            "note": f"the check got no answer within the {timeout:g} s budget",
+        }
+    if isinstance(server, RdflibServer) and concurrency * alone > timeout:
+        return {
+            "lower_bound_ms": round(alone * 1000, 1),
+            "note": (
+                f"not run: {concurrency} requests one at a time at {alone:.1f} s each "
+                f"would pass the {timeout:g} s budget"
+            ),
+        }
+    return None
+
+
+def _merge(cells: list[Cell]) -> Cell:
+    """The rounds of one server's cell as one cell."""
+    merged = Cell()
+    for cell in cells:
+        merged.latencies += cell.latencies
+        merged.errors += cell.errors
+        merged.timeouts += cell.timeouts
+        merged.wall += cell.wall
+    return merged
+
+
+def time_servers(
+    size: str,
+    triples: int,
+    servers: list[Server],
+    single: dict,
+    args,
+    timeouts: dict[str, float],
+    rounds: int,
 ) -> list[dict]:
-    """Every cell of one server; one line each."""
-    serial = isinstance(server, RdflibServer)
-    # Start every query worker and connection the cells will use before timing anything.
-    run_cell(server, PRIME, max(CONCURRENCY), 2 * max(CONCURRENCY), 5.0, timeout, 0)
+    """Every cell of these servers, taking turns in rounds; one line per server and cell.
+
+    Each cell's requests and seconds are split into rounds, and in each round every server
+    runs its share in turn: a slow drift of the machine's speed then falls on all alike.
+    """
+    for server in servers:
+        # Start every query worker and connection the cells will use before timing anything.
+        run_cell(server, PRIME, max(CONCURRENCY), 2 * max(CONCURRENCY), 5.0, 60.0, 0)
     rows = []
     for query in QUERIES:
         for concurrency in CONCURRENCY:
-            row = cell_row(size, triples, server.name, query, concurrency)
-            alone = single[(server.name, query.name)]
-            if math.isinf(alone):
-                row.update(p50_ms=None, p95_ms=None, rps=None, requests=0, budget_hit=True)
-                row["lower_bound_ms"] = round(timeout * 1000, 1)
-                row["note"] = f"the check got no answer within the {timeout:g} s budget"
-            elif serial and concurrency * alone > timeout:
-                row.update(p50_ms=None, p95_ms=None, rps=None, requests=0, budget_hit=True)
-                row["lower_bound_ms"] = round(alone * 1000, 1)
-                row["note"] = (
-                    f"not run: {concurrency} requests one at a time at {alone:.1f} s each "
-                    f"would pass the {timeout:g} s budget"
-                )
-            else:
-                warmup = 2 if alone < 1.0 else 0
-                cell = run_cell(
-                    server,
-                    query,
-                    concurrency,
-                    max(args.requests, concurrency),
-                    args.cell_seconds,
-                    timeout,
-                    warmup,
-                )
-                lat = np.array(cell.latencies) * 1000
-                row.update(
-                    p50_ms=round(float(np.percentile(lat, 50)), 2) if lat.size else None,
-                    p95_ms=round(float(np.percentile(lat, 95)), 2) if lat.size else None,
-                    rps=round(lat.size / cell.wall, 2) if lat.size and cell.wall else None,
-                    requests=int(lat.size),
-                    budget_hit=cell.timeouts > 0,
-                )
-                if cell.timeouts:
-                    row["timeouts"] = cell.timeouts
-                    row["lower_bound_ms"] = round(timeout * 1000, 1)
-                    if not lat.size:
-                        row["p50_ms"] = None
-                    if serial:
+            skips = {
+                s.name: _skip_reason(s, single[(s.name, query.name)], concurrency, timeouts[s.name])
+                for s in servers
+            }
+            timed = [s for s in servers if skips[s.name] is None]
+            cells: dict[str, list[Cell]] = {s.name: [] for s in timed}
+            for _ in range(rounds):
+                for server in timed:
+                    alone = single[(server.name, query.name)]
+                    cells[server.name].append(
+                        run_cell(
+                            server,
+                            query,
+                            concurrency,
+                            max(args.requests // rounds, concurrency),
+                            args.cell_seconds / rounds,
+                            timeouts[server.name],
+                            2 if alone < 1.0 else 0,
+                        )
+                    )
+                    if cells[server.name][-1].timeouts and isinstance(server, RdflibServer):
                         server.restart()
-                    else:
-                        shout(f"{size}/{server.name}/{query.name}: requests timed out")
-                if cell.errors:
-                    row["errors"] = len(cell.errors)
-                    row["first_error"] = cell.errors[0][:300]
-                    shout(f"{size}/{server.name}/{query.name}/c{concurrency}: {cell.errors[0]}")
-            emit(row)
-            rows.append(row)
+            for server in servers:
+                row = cell_row(size, triples, server.name, query, concurrency)
+                if skips[server.name] is not None:
+                    row.update(p50_ms=None, p95_ms=None, rps=None, requests=0, budget_hit=True)
+                    row.update(skips[server.name])
+                else:
+                    cell = _merge(cells[server.name])
+                    row.update(_cell_fields(cell, rounds, timeouts[server.name]))
+                    _report(cell, f"{size}/{server.name}/{query.name}/c{concurrency}", server)
+                emit(row)
+                rows.append(row)
     return rows
+
+
+def _cell_fields(cell: Cell, rounds: int, timeout: float) -> dict:
+    """A timed cell's figures."""
+    lat = np.array(cell.latencies) * 1000
+    fields = {
+        "p50_ms": round(float(np.percentile(lat, 50)), 3) if lat.size else None,
+        "p95_ms": round(float(np.percentile(lat, 95)), 3) if lat.size else None,
+        "rps": round(lat.size / cell.wall, 2) if lat.size and cell.wall else None,
+        "requests": int(lat.size),
+        "rounds": rounds,
+        "budget_hit": cell.timeouts > 0,
+    }
+    if cell.timeouts:
+        fields["timeouts"] = cell.timeouts
+        fields["lower_bound_ms"] = round(timeout * 1000, 1)
+    if cell.errors:
+        fields["errors"] = len(cell.errors)
+        fields["first_error"] = cell.errors[0][:300]
+    return fields
+
+
+def _report(cell: Cell, where: str, server: Server) -> None:
+    """Shout about errors, and timeouts where they are not rdflib-endpoint's budget."""
+    if cell.timeouts and not isinstance(server, RdflibServer):
+        shout(f"{where}: requests timed out")
+    if cell.errors:
+        shout(f"{where}: {cell.errors[0]}")
 
 
 def skipped_rows(size: str, triples: int, server: str, reason: str) -> list[dict]:
@@ -1073,9 +1130,13 @@ def run_size(size: str, root: Path, args, run: Run) -> None:
         run.agree = run.agree and checked["agree"]
         run.notes += checked["notes"]
         run.unchecked += checked["unchecked"]
-        rows = []
-        for name, server in servers.items():
-            rows += time_server(size, triples, server, checked["single"], args, timeouts[name])
+        # waitr and oxigraph take turns; rdflib-endpoint, restarted after a budget hit, alone.
+        rows = time_servers(
+            size, triples, [waitr, oxigraph], checked["single"], args, timeouts, args.rounds
+        )
+        if "rdflib-endpoint" in servers:
+            rdflib = [servers["rdflib-endpoint"]]
+            rows += time_servers(size, triples, rdflib, checked["single"], args, timeouts, 1)
         if rdflib_skip:
             rows += skipped_rows(size, triples, "rdflib-endpoint", rdflib_skip)
         run.rows += rows
@@ -1140,9 +1201,15 @@ def main() -> None:
     """Parse the arguments and run every size (or serve rdflib-endpoint, for the bench)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="few requests, demo size only")
-    parser.add_argument("--requests", type=int, help="timed requests per cell (default 50)")
+    parser.add_argument("--requests", type=int, help="timed requests per cell (default 2000)")
     parser.add_argument("--sizes", nargs="+", choices=["demo", "x10"], help="default both")
     parser.add_argument("--cell-seconds", type=float, help="time budget of a cell (default 6)")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=4,
+        help="turns waitr and oxigraph take in each cell (default 4)",
+    )
     parser.add_argument(
         "--rdflib-timeout", type=float, help="rdflib-endpoint's budget per request (default 60)"
     )
@@ -1161,7 +1228,7 @@ def main() -> None:
         serve_rdflib(args.serve_rdflib[0], int(args.serve_rdflib[1]))
         return
     quick = args.quick
-    args.requests = args.requests or (5 if quick else 50)
+    args.requests = args.requests or (20 if quick else 2000)
     args.cell_seconds = args.cell_seconds or (2.0 if quick else 6.0)
     args.rdflib_timeout = args.rdflib_timeout or (20.0 if quick else 60.0)
     sizes = args.sizes or (["demo"] if quick else ["demo", "x10"])

@@ -33,6 +33,11 @@ def error_response(status: int, code: str, message: str, details=None, headers=N
     return JSONResponse(body, status_code=status, headers=headers)
 
 
+def domain_error(exc: errors.WaitrError):
+    """A domain error as its status and the JSON error body."""
+    return error_response(STATUS.get(type(exc), 400), exc.code, exc.message, exc.details)
+
+
 def _field(loc) -> str:
     """A validation location as a dotted field path, without the 'body' prefix."""
     parts = [str(p) for p in loc if p not in ("body", "query", "path")]
@@ -44,7 +49,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(errors.WaitrError)
     async def _domain(request: Request, exc: errors.WaitrError):
-        return error_response(STATUS.get(type(exc), 400), exc.code, exc.message, exc.details)
+        return domain_error(exc)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):

@@ -9,20 +9,19 @@ import math
 import os
 from dataclasses import dataclass, field
 
-import anyio
 import pyoxigraph as ox
 from fastapi import APIRouter, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, HTMLResponse
 from starlette.background import BackgroundTask
 
-from app.api.errors import error_response
+from app.api.errors import domain_error, error_response
 from app.api.schemas import ErrorOut
 from app.api.sparql_page import yasgui_page
-from app.errors import QueryError
+from app.errors import QueryError, WaitrError
 from app.kg.analyst import QueryJob
 from app.kg.service_description import describe
-from app.kg.sparql_text import is_update, query_shape, with_using
+from app.kg.sparql_text import query_shape, with_using
 
 router = APIRouter(tags=["sparql"])
 
@@ -81,9 +80,6 @@ UPDATE_MEDIA = "application/sparql-update"
 FORM_MEDIA = "application/x-www-form-urlencoded"
 LIST_PARAMS = ("default-graph-uri", "named-graph-uri", "using-graph-uri", "using-named-graph-uri")
 VARY = {"Vary": "Accept"}
-# Threads that wait on analyst workers: their own pool, so that waiting analyst queries never
-# take the threads plan requests run on.
-ANALYST_THREADS = anyio.CapacityLimiter(16)
 
 
 def _ranges(accept: str) -> list[tuple[str, str, float]]:
@@ -209,11 +205,6 @@ def _choose_format(request: Request, params: Params, graph: bool) -> str | None:
 async def _query(request: Request, params: Params) -> Response:
     """Run one query through the analyst engine and answer with its results."""
     text = params.query
-    if is_update(text):
-        raise QueryError(
-            "the 'query' parameter holds an update: send updates by POST, as the 'update' "
-            "form parameter or as application/sparql-update"
-        )
     shape = query_shape(text)
     if shape.uses_service:
         # Federated queries would make this server fetch any URL an anonymous caller names.
@@ -244,9 +235,7 @@ async def _query(request: Request, params: Params) -> Response:
         timeout_s=_timeout(request, params),
         max_rows=settings.sparql_max_rows,
     )
-    answer = await anyio.to_thread.run_sync(
-        request.app.state.analyst.run, job, limiter=ANALYST_THREADS
-    )
+    answer = await request.app.state.analyst.run(job)
     media = (GRAPH_MEDIA if shape.is_graph else SOLUTION_MEDIA)[fmt]
     headers = {**VARY, "X-Result-Rows": str(answer.rows)}
     if answer.body is not None:
@@ -361,3 +350,38 @@ async def sparql_post(request: Request):
         f"unsupported request media type {media or '(none)'!r}: send {QUERY_MEDIA}, "
         f"{UPDATE_MEDIA} or {FORM_MEDIA}",
     )
+
+
+class SparqlLane:
+    """ASGI middleware that serves /sparql itself, ahead of FastAPI's routing.
+
+    FastAPI's per-request machinery (routing, dependency solving, its exception middleware)
+    costs about 0.13 ms here, a quarter of a whole lookup on `oxigraph serve`, so analysts'
+    queries skip it. The routes above stay registered: they document /sparql in the OpenAPI
+    schema, and the lane calls them, so both ways share every line of the protocol.
+    """
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        """Answer /sparql; pass everything else on."""
+        if scope["type"] != "http" or scope["path"] != "/sparql":
+            await self.app(scope, receive, send)
+            return
+        request = Request(scope, receive)
+        try:
+            if request.method == "GET":
+                response = await sparql_get(request)
+            elif request.method == "POST":
+                response = await sparql_post(request)
+            else:
+                response = error_response(
+                    405,
+                    "method_not_allowed",
+                    f"{request.method} is not allowed on /sparql: use GET or POST",
+                    headers={"Allow": "GET, POST"},
+                )
+        except WaitrError as exc:
+            response = domain_error(exc)
+        await response(scope, receive, send)

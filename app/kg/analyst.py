@@ -6,19 +6,19 @@ how many analyst queries run at once, so plan requests keep the service's own in
 store; a query past its deadline is stopped by killing its worker, which frees the CPU at once.
 """
 
+import asyncio
+import contextlib
 import logging
-import queue
-import select
+import pickle
 import shutil
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+import anyio
 import pyoxigraph as ox
 
 from app.errors import (
@@ -57,32 +57,59 @@ class Answer:
 
 
 class _Worker:
-    """One worker process, spoken to through its stdin and stdout."""
+    """One worker process, spoken to through its stdin and stdout on the event loop."""
 
-    def __init__(self, folder: str) -> None:
-        # A fresh interpreter (not a fork of this threaded one) that imports only the worker.
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "app.kg.analyst_worker", folder],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
+    def __init__(self, process: asyncio.subprocess.Process) -> None:
+        self.process = process
+        self.expired = False  # killed at a query's deadline
+
+    @classmethod
+    async def start(cls, folder: str) -> "_Worker":
+        """A fresh interpreter (not a fork of this threaded one) that imports only the worker."""
+        process = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "app.kg.analyst_worker",
+            folder,
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
             cwd=Path(__file__).resolve().parents[2],
         )
+        return cls(process)
 
-    def ask(self, message: dict, deadline: float) -> tuple | None:
-        """Send a job and wait for the answer until the deadline (None: still running)."""
-        analyst_worker.send(self.process.stdin, message)
-        out = self.process.stdout
-        ready, _, _ = select.select([out], [], [], max(0.0, deadline - time.monotonic()))
-        if not ready:
-            return None
-        return analyst_worker.receive(out)
+    async def ask(self, message: dict, seconds: float) -> tuple | None:
+        """Send a job and wait for the answer for that long (None: killed at the deadline).
 
-    def kill(self) -> None:
-        """Stop the process now (SIGKILL), wherever it is."""
-        self.process.kill()
-        self.process.wait(timeout=5)
-        self.process.stdin.close()
-        self.process.stdout.close()
+        The pipes are read on the event loop, not in a thread: a cheap query then costs one
+        round trip to the worker and no thread hand-offs. The deadline is a timer that kills
+        the process, which ends the reads below; so the kill comes on time, however busy the
+        loop is with other requests.
+        """
+        timer = asyncio.get_running_loop().call_later(max(0.0, seconds), self._expire)
+        try:
+            self.process.stdin.write(analyst_worker.frame(message))
+            await self.process.stdin.drain()
+            head = await self.process.stdout.readexactly(analyst_worker.HEAD.size)
+            (size,) = analyst_worker.HEAD.unpack(head)
+            data = await self.process.stdout.readexactly(size)
+        except (asyncio.IncompleteReadError, ConnectionError) as exc:
+            if self.expired:
+                return None
+            raise EOFError from exc
+        finally:
+            timer.cancel()
+        return pickle.loads(data)
+
+    def _expire(self) -> None:
+        self.expired = True
+        with contextlib.suppress(ProcessLookupError):
+            self.process.kill()
+
+    async def kill(self) -> None:
+        """Stop the process now (SIGKILL), wherever it is, and reap it."""
+        with contextlib.suppress(ProcessLookupError):
+            self.process.kill()
+        await self.process.wait()
 
 
 class _Snapshots:
@@ -91,33 +118,36 @@ class _Snapshots:
     def __init__(self, store, folder: Path) -> None:
         self.store = store
         self.folder = folder
-        self.lock = threading.Lock()
+        self.lock = asyncio.Lock()
         self.current: tuple[int, str, str] | None = None  # version, path, kind
         self.users: dict[str, int] = {}
 
-    def acquire(self) -> tuple[str, str]:
-        """The snapshot of the current version (made if needed): (path, kind)."""
+    def _version(self) -> int:
         # The embedded store counts every write; a store without the counter, by version.
         version = getattr(self.store, "revision", None)
-        if version is None:
-            version = self.store.version()
-        with self.lock:
-            if self.current is None or self.current[0] != version:
-                path = self.folder / f"v{version}-{uuid.uuid4().hex[:8]}"
-                kind = self.store.snapshot(path)
-                old, self.current = self.current, (version, str(path), kind)
-                if old is not None and not self.users.get(old[1]):
-                    self._remove(old[1])
-            _, path, kind = self.current
-            self.users[path] = self.users.get(path, 0) + 1
-            return path, kind
+        return self.store.version() if version is None else version
+
+    async def acquire(self) -> tuple[str, str]:
+        """The snapshot of the current version (made if needed): (path, kind)."""
+        if self.current is None or self.current[0] != self._version():
+            async with self.lock:
+                version = self._version()
+                if self.current is None or self.current[0] != version:
+                    path = self.folder / f"v{version}-{uuid.uuid4().hex[:8]}"
+                    # A checkpoint or a dump: off the event loop.
+                    kind = await asyncio.to_thread(self.store.snapshot, path)
+                    old, self.current = self.current, (version, str(path), kind)
+                    if old is not None and not self.users.get(old[1]):
+                        self._remove(old[1])
+        _, path, kind = self.current
+        self.users[path] = self.users.get(path, 0) + 1
+        return path, kind
 
     def release(self, path: str) -> None:
         """A query is done with the snapshot; remove it if it is stale and unused."""
-        with self.lock:
-            self.users[path] -= 1
-            if not self.users[path] and (self.current is None or self.current[1] != path):
-                self._remove(path)
+        self.users[path] -= 1
+        if not self.users[path] and (self.current is None or self.current[1] != path):
+            self._remove(path)
 
     def _remove(self, path: str) -> None:
         self.users.pop(path, None)
@@ -129,13 +159,15 @@ class _Snapshots:
 
     def close(self) -> None:
         """Remove every snapshot."""
-        with self.lock:
-            shutil.rmtree(self.folder, ignore_errors=True)
-            self.current = None
+        shutil.rmtree(self.folder, ignore_errors=True)
+        self.current = None
 
 
 class LocalAnalyst:
-    """Runs analyst queries on an EmbeddedStore in at most `workers` processes at once."""
+    """Runs analyst queries on an EmbeddedStore in at most `workers` processes at once.
+
+    Its methods run on the service's event loop (the workers' pipes belong to it).
+    """
 
     def __init__(self, store, *, workers: int, folder: str | None = None) -> None:
         self.root = Path(folder or tempfile.mkdtemp(prefix="waitr-analyst-"))
@@ -144,86 +176,110 @@ class LocalAnalyst:
         self.snapshots = _Snapshots(store, self.root / "snapshots")
         (self.root / "snapshots").mkdir(exist_ok=True)
         self.slots = workers
-        self.idle: queue.Queue[_Worker] = queue.Queue()
-        self.started = 0
-        self.lock = threading.Lock()
+        self.idle: list[_Worker] = []
+        self.workers: set[_Worker] = set()
+        self.starting = 0
+        # Notified whenever a worker comes back or goes away: a waiting query may go on.
+        self.changed = asyncio.Condition()
         self.closed = False
 
-    def _take(self, deadline: float) -> _Worker:
-        with self.lock:
-            if self.closed:
-                raise StoreError("the SPARQL endpoint is shutting down")
-            try:
-                return self.idle.get_nowait()
-            except queue.Empty:
-                if self.started < self.slots:
-                    self.started += 1
-                    return _Worker(str(self.spool))
+    async def _take(self, deadline: float) -> _Worker:
+        async with self.changed:
+            while True:
+                if self.closed:
+                    raise StoreError("the SPARQL endpoint is shutting down")
+                if self.idle:
+                    return self.idle.pop()
+                if len(self.workers) + self.starting < self.slots:
+                    break
+                try:
+                    async with asyncio.timeout(max(0.0, deadline - time.monotonic())):
+                        await self.changed.wait()
+                except TimeoutError:
+                    # This waiter may have been woken just as it timed out: pass that on.
+                    self.changed.notify()
+                    raise BusyError(
+                        f"all {self.slots} analyst query slots stayed busy until the deadline; "
+                        "try again later or lower the load"
+                    ) from None
+            # Counted before the start, so that concurrent queries start no more than slots.
+            self.starting += 1
         try:
-            return self.idle.get(timeout=max(0.0, deadline - time.monotonic()))
-        except queue.Empty:
-            raise BusyError(
-                f"all {self.slots} analyst query slots stayed busy until the deadline; "
-                "try again later or lower the load"
-            ) from None
+            worker = await _Worker.start(str(self.spool))
+        except BaseException:
+            self.starting -= 1
+            await self._changed()
+            raise
+        self.starting -= 1
+        self.workers.add(worker)
+        return worker
 
-    def _give_back(self, worker: _Worker | None) -> None:
-        with self.lock:
-            if worker is None:
-                self.started -= 1
-            elif self.closed:
-                worker.kill()
-            else:
-                self.idle.put(worker)
+    async def _changed(self) -> None:
+        async with self.changed:
+            self.changed.notify()
 
-    def run(self, job: QueryJob) -> Answer:
-        """Run one query (blocking: call it from a worker thread)."""
+    async def _give_back(self, worker: _Worker) -> None:
+        if self.closed or worker.expired:
+            # Expired: an answer came in just as the deadline killed the process.
+            await self._drop(worker)
+            return
+        async with self.changed:
+            self.idle.append(worker)
+            self.changed.notify()
+
+    async def _drop(self, worker: _Worker) -> None:
+        self.workers.discard(worker)
+        await worker.kill()
+        await self._changed()
+
+    async def run(self, job: QueryJob) -> Answer:
+        """Run one query; QueryTimeoutError past its deadline, BusyError if no slot frees."""
         deadline = time.monotonic() + job.timeout_s
-        worker = self._take(deadline)
-        path, kind = self.snapshots.acquire()
+        worker = await self._take(deadline)
         try:
-            message = {
-                "query": job.query,
-                "format": job.format,
-                "union": job.union,
-                "default_graphs": job.default_graphs,
-                "named_graphs": job.named_graphs,
-                "max_rows": job.max_rows,
-                "snapshot": path,
-                "snapshot_kind": kind,
-            }
-            try:
-                reply = worker.ask(message, deadline)
-            except (EOFError, OSError):
-                worker.kill()
-                worker = None
-                raise StoreError("the query worker stopped unexpectedly") from None
-            if reply is None:
-                worker.kill()
-                worker = None
-                log.warning("analyst query stopped at its %.3g s deadline", job.timeout_s)
-                raise QueryTimeoutError(
-                    f"the query ran past its {job.timeout_s:g} s deadline and was stopped"
-                )
+            path, kind = await self.snapshots.acquire()
+        except BaseException:
+            await self._give_back(worker)
+            raise
+        message = {
+            "query": job.query,
+            "format": job.format,
+            "union": job.union,
+            "default_graphs": job.default_graphs,
+            "named_graphs": job.named_graphs,
+            "max_rows": job.max_rows,
+            "snapshot": path,
+            "snapshot_kind": kind,
+        }
+        try:
+            reply = await worker.ask(message, deadline - time.monotonic())
+        except EOFError:
+            await self._drop(worker)
+            raise StoreError("the query worker stopped unexpectedly") from None
+        except BaseException:
+            # Cancelled mid-question: the worker's answer would come to the next query.
+            await self._drop(worker)
+            raise
         finally:
             self.snapshots.release(path)
-            self._give_back(worker)
+        if reply is None:
+            await self._drop(worker)
+            log.warning("analyst query stopped at its %.3g s deadline", job.timeout_s)
+            raise QueryTimeoutError(
+                f"the query ran past its {job.timeout_s:g} s deadline and was stopped"
+            )
+        await self._give_back(worker)
         return _answer(reply)
 
     def worker_pids(self) -> list[int]:
-        """Process ids of the idle workers (for monitoring and tests)."""
-        with self.idle.mutex:
-            return [w.process.pid for w in self.idle.queue]
+        """Process ids of the running workers (for monitoring and tests)."""
+        return [w.process.pid for w in self.workers]
 
-    def close(self) -> None:
+    async def close(self) -> None:
         """Stop every worker and remove snapshots and spool files."""
-        with self.lock:
-            self.closed = True
-            while True:
-                try:
-                    self.idle.get_nowait().kill()
-                except queue.Empty:
-                    break
+        self.closed = True
+        for worker in list(self.workers):
+            await self._drop(worker)
         self.snapshots.close()
         shutil.rmtree(self.root, ignore_errors=True)
 
@@ -240,21 +296,26 @@ class RemoteAnalyst:
     def __init__(self, store, *, workers: int, folder: str | None = None) -> None:
         self.store = store
         self.slots = workers
-        self.free = threading.BoundedSemaphore(workers)
+        self.free = asyncio.Semaphore(workers)
+        # Its own threads: waiting on the server never takes the threads plan requests run on.
+        self.threads = anyio.CapacityLimiter(workers)
         self.root = Path(folder or tempfile.mkdtemp(prefix="waitr-analyst-"))
         self.spool = self.root / "spool"
         self.spool.mkdir(parents=True, exist_ok=True)
 
-    def run(self, job: QueryJob) -> Answer:
-        """Run one query on the server (blocking: call it from a worker thread)."""
+    async def run(self, job: QueryJob) -> Answer:
+        """Run one query on the server; BusyError if no slot frees before the deadline."""
         deadline = time.monotonic() + job.timeout_s
-        if not self.free.acquire(timeout=job.timeout_s):
+        try:
+            async with asyncio.timeout(job.timeout_s):
+                await self.free.acquire()
+        except TimeoutError:
             raise BusyError(
                 f"all {self.slots} analyst query slots stayed busy until the deadline; "
                 "try again later or lower the load"
-            )
+            ) from None
         try:
-            return self._run(job, deadline)
+            return await anyio.to_thread.run_sync(self._run, job, deadline, limiter=self.threads)
         except analyst_worker.TooManyRows:
             raise TooManyRowsError(
                 f"the result has more than {job.max_rows} rows (the endpoint's limit); "
@@ -311,7 +372,7 @@ class RemoteAnalyst:
         """No local workers: the server runs the queries."""
         return []
 
-    def close(self) -> None:
+    async def close(self) -> None:
         """Remove spool files."""
         shutil.rmtree(self.root, ignore_errors=True)
 

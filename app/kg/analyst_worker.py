@@ -20,6 +20,7 @@ import tempfile
 import pyoxigraph as ox
 
 SPOOL_MEMORY_BYTES = 1 << 20
+HEAD = struct.Struct("<Q")  # the length of each message on the pipes
 RESULT_FORMATS = {
     "json": ox.QueryResultsFormat.JSON,
     "xml": ox.QueryResultsFormat.XML,
@@ -190,19 +191,24 @@ def run(store, job: dict, folder: str) -> tuple:
         return ("error", "failed", f"the query failed while running: {exc}")
 
 
-def send(stream, message) -> None:
-    """Write one length-prefixed pickled message."""
+def frame(message) -> bytes:
+    """One message as bytes: its pickle, prefixed by the pickle's length."""
     data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(struct.pack("<Q", len(data)) + data)
+    return HEAD.pack(len(data)) + data
+
+
+def send(stream, message) -> None:
+    """Write one framed message."""
+    stream.write(frame(message))
     stream.flush()
 
 
 def receive(stream):
     """Read one message written by send; EOFError when the other side has gone."""
-    head = stream.read(8)
-    if len(head) < 8:
+    head = stream.read(HEAD.size)
+    if len(head) < HEAD.size:
         raise EOFError
-    (size,) = struct.unpack("<Q", head)
+    (size,) = HEAD.unpack(head)
     data = stream.read(size)
     if len(data) < size:
         raise EOFError

@@ -75,26 +75,49 @@ class QueryShape:
         return self.form in ("CONSTRUCT", "DESCRIBE")
 
 
+def _scan(text: str) -> tuple[str | None, bool, bool]:
+    """One pass over a request's text: (its first keyword after the prologue, FROM, SERVICE).
+
+    Every analyst query goes through this, so it makes no Token objects.
+    """
+    first, names_dataset, uses_service, depth = None, False, False, 0
+    prologue = True
+    for match in _TOKEN.finditer(text):
+        kind = match.lastgroup
+        if kind == "word":
+            word = match.group().upper()
+            if prologue and word not in ("PREFIX", "BASE"):
+                first, prologue = word, False
+            if word == "FROM" and depth == 0:
+                names_dataset = True
+            elif word == "SERVICE":
+                uses_service = True
+        elif kind == "open":
+            depth += 1
+        elif kind == "close":
+            depth -= 1
+        elif prologue and kind not in ("space", "comment", "iri", "pname"):
+            prologue = False
+    return first, names_dataset, uses_service
+
+
 def query_shape(text: str) -> QueryShape:
     """The form of a query, whether it names its dataset and whether it uses SERVICE."""
-    toks = tokens(text)
-    form = next((t.keyword for t in toks if t.depth == 0 and t.keyword in QUERY_FORMS), None)
-    if form is None:
+    first, names_dataset, uses_service = _scan(text)
+    if first not in QUERY_FORMS:
+        if first is not None:
+            raise QueryError(
+                "the text reads as an update, not a query: send updates by POST, as the "
+                "'update' form parameter or as application/sparql-update"
+            )
         raise QueryError("SPARQL syntax error: expected SELECT, ASK, CONSTRUCT or DESCRIBE")
-    return QueryShape(
-        form=form,
-        names_dataset=any(t.depth == 0 and t.keyword == "FROM" for t in toks),
-        uses_service=any(t.keyword == "SERVICE" for t in toks),
-    )
+    return QueryShape(form=first, names_dataset=names_dataset, uses_service=uses_service)
 
 
 def is_update(text: str) -> bool:
     """True when the text reads as an update (its first keyword is no query form)."""
-    for t in tokens(text):
-        if t.keyword in ("PREFIX", "BASE") or t.kind in ("iri", "pname"):
-            continue
-        return t.keyword not in QUERY_FORMS
-    return False
+    first = _scan(text)[0]
+    return first is not None and first not in QUERY_FORMS
 
 
 def without_trailing_semicolon(text: str) -> str:

@@ -1,8 +1,11 @@
 """The analyst engine on both kinds of embedded store: worker processes over snapshots."""
 
+import asyncio
+import os
+
 import pytest
 
-from app.errors import QueryError, TooManyRowsError
+from app.errors import BusyError, QueryError, QueryTimeoutError, TooManyRowsError
 from app.kg.analyst import LocalAnalyst, QueryJob
 from app.kg.store import EmbeddedStore
 
@@ -11,32 +14,91 @@ INSERT = (
     + " ".join(f"<urn:s:{i}> <urn:p> {i} ." for i in range(50))
     + " } }"
 )
+# Every triple against every other, six times over: far more work than any deadline here.
+ENDLESS = (
+    "SELECT (COUNT(*) AS ?n) WHERE { " + " . ".join(f"?s{i} ?p{i} ?o{i}" for i in range(6)) + " }"
+)
+COUNT = "SELECT (COUNT(*) AS ?n) WHERE { ?s <urn:p> ?o }"
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+def anyio_backend():
+    return "asyncio"
 
 
 @pytest.fixture(params=["memory", "disk"])
-def analyst(request, tmp_path):
+async def analyst(request, tmp_path):
     store = EmbeddedStore(None if request.param == "memory" else str(tmp_path / "kg"))
     store.update(INSERT)
     engine = LocalAnalyst(store, workers=1, folder=str(tmp_path / "analyst"))
     yield store, engine
-    engine.close()
+    await engine.close()
 
 
-def test_queries_see_every_write(analyst):
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(") ")[1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+async def test_queries_see_every_write(analyst):
     store, engine = analyst
-    count = QueryJob("SELECT (COUNT(*) AS ?n) WHERE { ?s <urn:p> ?o }", "tsv")
-    assert engine.run(count).body.split() == [b"?n", b"50"]
+    count = QueryJob(COUNT, "tsv")
+    assert (await engine.run(count)).body.split() == [b"?n", b"50"]
     store.update("INSERT DATA { <urn:s:new> <urn:p> 1 }")
-    assert engine.run(count).body.split() == [b"?n", b"51"]
+    assert (await engine.run(count)).body.split() == [b"?n", b"51"]
 
 
-def test_formats_limits_and_errors(analyst):
+async def test_formats_limits_and_errors(analyst):
     _, engine = analyst
-    rows = engine.run(QueryJob("SELECT ?s WHERE { ?s <urn:p> ?o }", "csv", max_rows=50))
+    rows = await engine.run(QueryJob("SELECT ?s WHERE { ?s <urn:p> ?o }", "csv", max_rows=50))
     assert rows.rows == 50 and rows.body.count(b"\r\n") == 51
     with pytest.raises(TooManyRowsError):
-        engine.run(QueryJob("SELECT ?s WHERE { ?s <urn:p> ?o }", "json", max_rows=49))
-    graph = engine.run(QueryJob("CONSTRUCT WHERE { ?s <urn:p> ?o }", "ntriples", form="CONSTRUCT"))
+        await engine.run(QueryJob("SELECT ?s WHERE { ?s <urn:p> ?o }", "json", max_rows=49))
+    graph = await engine.run(
+        QueryJob("CONSTRUCT WHERE { ?s <urn:p> ?o }", "ntriples", form="CONSTRUCT")
+    )
     assert graph.rows == 50 and graph.body.count(b"\n") == 50
     with pytest.raises(QueryError):
-        engine.run(QueryJob("SELECT ?s WHERE {", "json"))
+        await engine.run(QueryJob("SELECT ?s WHERE {", "json"))
+
+
+async def test_a_deadline_kills_the_worker_and_the_next_query_gets_a_new_one(analyst):
+    _, engine = analyst
+    await engine.run(QueryJob(COUNT, "tsv"))
+    (first,) = engine.worker_pids()
+    with pytest.raises(QueryTimeoutError):
+        await engine.run(QueryJob(ENDLESS, "json", timeout_s=0.3))
+    assert not _alive(first) and engine.worker_pids() == []
+    assert (await engine.run(QueryJob(COUNT, "tsv"))).body.split() == [b"?n", b"50"]
+    assert engine.worker_pids() != [first]
+
+
+async def test_queries_past_the_cap_wait_for_a_slot_until_their_deadline(analyst):
+    _, engine = analyst
+    slow = asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=1.0)))
+    await asyncio.sleep(0.2)
+    with pytest.raises(BusyError):
+        await engine.run(QueryJob(COUNT, "tsv", timeout_s=0.2))
+    # A query with time to wait gets the slot the killed worker leaves.
+    waiting = engine.run(QueryJob(COUNT, "tsv", timeout_s=10))
+    assert (await waiting).body.split() == [b"?n", b"50"]
+    with pytest.raises(QueryTimeoutError):
+        await slow
+
+
+async def test_a_cancelled_request_leaves_no_worker_with_a_stale_answer(analyst):
+    _, engine = analyst
+    task = asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=30)))
+    await asyncio.sleep(0.3)
+    (pid,) = engine.worker_pids()
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert not _alive(pid)
+    assert (await engine.run(QueryJob(COUNT, "tsv"))).body.split() == [b"?n", b"50"]
+    assert os.getpid() not in engine.worker_pids()
