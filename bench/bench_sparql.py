@@ -50,6 +50,10 @@ What is measured, and how:
 - Comparisons per size, query and concurrency: waitr p50 / oxigraph p50 (target <= 1.5); on
   aggregates and joins rdflib p50 / waitr p50 against rdflib p50 / oxigraph p50 (target: waitr's
   at least oxigraph's; lower bounds when rdflib hit its budget). Then one summary line.
+- Floor, on the first size: one client sends waitr's GET /healthz (a FastAPI route answering
+  from memory), the one-triple lookup to `oxigraph serve` and the same lookup to waitr, taking
+  turns in --rounds of 500 each; the line gives their p50s. It shows what the service's HTTP
+  stack costs before any SPARQL, against oxigraph's whole lookup.
 - Timeout, on the first size: a query that cannot finish is sent to /sparql with timeout=1. The
   line has the status (target 503) and message, the time to the answer, and the CPU time of the
   service's whole process tree (utime+stime+cutime+cstime of the server and its descendants,
@@ -1029,6 +1033,37 @@ def bench_timeout(size: str, server: Server) -> dict:
 # Run
 
 
+def bench_floor(size: str, waitr: Server, oxigraph: Server, rounds: int) -> dict:
+    """What waitr's HTTP stack costs alone: its /healthz next to the one-triple lookup on both.
+
+    /healthz is a FastAPI route that answers from memory: the floor under every request to the
+    service, before any SPARQL. One client, the three request kinds taking turns in rounds.
+    """
+    lookup = QUERIES[0]
+    health = waitr.health_url.rsplit("/", 1)[0] + "/healthz"
+    kinds = {
+        "waitr_healthz": lambda c: c.get(health),
+        "oxigraph_lookup": lambda c: oxigraph.ask(c, lookup),
+        "waitr_lookup": lambda c: waitr.ask(c, lookup),
+    }
+    times: dict[str, list[float]] = {k: [] for k in kinds}
+    with httpx.Client(timeout=60) as client:
+        for _ in range(rounds):
+            for name, send in kinds.items():
+                for _ in range(20):
+                    send(client)
+                for _ in range(500):
+                    start = time.perf_counter()
+                    send(client).raise_for_status()
+                    times[name].append(time.perf_counter() - start)
+    p50 = {k: round(float(np.percentile(np.array(v) * 1000, 50)), 3) for k, v in times.items()}
+    line = {"bench": "sparql_floor", "size": size, "concurrency": 1}
+    line.update({f"{k}_p50_ms": v for k, v in p50.items()})
+    line["healthz_over_oxigraph_lookup"] = round(p50["waitr_healthz"] / p50["oxigraph_lookup"], 2)
+    emit(line)
+    return line
+
+
 def settle(servers: list[Server], limit_s: float = 300.0) -> float:
     """Wait until no server's process tree uses CPU (RocksDB compacts a store it opens)."""
     start = time.monotonic()
@@ -1145,6 +1180,7 @@ def run_size(size: str, root: Path, args, run: Run) -> None:
         run.lines += compare(size, rows)
         if run.timeout is None:
             run.timeout = bench_timeout(size, waitr)
+            bench_floor(size, waitr, oxigraph, args.rounds)
 
 
 def summary(run: Run, start: float) -> None:

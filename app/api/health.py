@@ -9,8 +9,8 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz")
-def healthz() -> dict:
-    """The process is up."""
+async def healthz() -> dict:
+    """The process is up (answered on the event loop: no thread for a liveness probe)."""
     return {"status": "ok"}
 
 
