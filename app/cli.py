@@ -144,8 +144,15 @@ def cmd_evaluate(args, settings: Settings) -> int:
 def cmd_sparql(args, settings: Settings) -> int:
     """Run a SPARQL query against the store and print the results."""
     from app.kg.results import serialize
+    from app.kg.store import EmbeddedStore
 
-    store = _store(settings)
+    url = settings.store_url
+    if url.startswith("oxigraph:"):
+        # Read-only, so the query also runs while the service has the store open.
+        path = url.removeprefix("oxigraph:")
+        store = EmbeddedStore(path, base_iri=settings.base_iri, read_only=True)
+    else:
+        store = _store(settings)
     query = Path(args.query[1:]).read_text() if args.query.startswith("@") else args.query
     body, _media = serialize(store.query(query), args.format)
     text = body.decode()

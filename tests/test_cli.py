@@ -5,6 +5,8 @@ import json
 import pyoxigraph as ox
 import pytest
 
+from app.errors import StoreError
+from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, run_waitr
 
 
@@ -111,7 +113,8 @@ def test_bad_arguments(tmp_path, small_synth):
     assert wrong_variable.returncode == 2 and "chlorophyll" in wrong_variable.stderr
     bad_name = waitr("ingest", small_synth, "--dataset", "a b/c", store=store)
     assert bad_name.returncode == 2 and "dataset name" in bad_name.stderr
-    assert waitr("sparql", "SELECT WHERE {", store=store).returncode == 2
+    no_store = waitr("sparql", "SELECT * WHERE { ?s ?p ?o }", store=tmp_path / "none")
+    assert no_store.returncode == 2 and "no store at" in no_store.stderr
     missing = waitr("sparql", f"@{tmp_path / 'no-such.rq'}", store=store)
     assert missing.returncode == 2 and "no-such.rq" in missing.stderr
     assert waitr("serve", "--host", "0.0.0.0", store=store).returncode == 2
@@ -151,3 +154,21 @@ def test_synth_plan_and_sparql_commands(tmp_path):
     query = "SELECT (COUNT(*) AS ?n) WHERE { ?s a <https://w3id.org/waitr/ont#Reservation> }"
     counted = waitr("sparql", query, "--format", "csv", store=store)
     assert counted.returncode == 0 and counted.stdout.splitlines() == ["n", "6"]
+    bad = waitr("sparql", "SELECT WHERE {", store=store)
+    assert bad.returncode == 2 and "syntax error" in bad.stderr
+
+
+def test_sparql_reads_a_store_another_process_has_open(tmp_path):
+    path = tmp_path / "kg"
+    writer = EmbeddedStore(str(path))
+    writer.update("INSERT DATA { GRAPH <urn:g> { <urn:a> <urn:p> 1 } }")
+    # The service holds the store like this: no second writer can open it.
+    with pytest.raises(StoreError):
+        EmbeddedStore(str(path))
+    query = "SELECT ?o WHERE { <urn:a> <urn:p> ?o }"
+    read = waitr("sparql", query, "--format", "csv", store=path)
+    assert read.returncode == 0 and read.stdout.splitlines() == ["o", "1"], read.stderr
+    writer.update("INSERT DATA { GRAPH <urn:g> { <urn:a> <urn:p> 2 } }")
+    read = waitr("sparql", query, "--format", "csv", store=path)
+    assert sorted(read.stdout.splitlines()) == ["1", "2", "o"]
+    writer.close()

@@ -66,11 +66,20 @@ def _lexical(cell: str) -> str | None:
 class EmbeddedStore:
     """pyoxigraph's Store on disk (RocksDB) or in memory."""
 
-    def __init__(self, path: str | None = None, *, base_iri: str = BASE_IRI) -> None:
-        if path:
+    def __init__(
+        self, path: str | None = None, *, base_iri: str = BASE_IRI, read_only: bool = False
+    ) -> None:
+        if read_only:
+            # Takes no lock: it opens next to the process that writes the store.
+            if not path or not (Path(path) / "CURRENT").exists():
+                raise StoreError(f"no store at {path}")
+        elif path:
             Path(path).mkdir(parents=True, exist_ok=True)
         try:
-            self._store = ox.Store(path) if path else ox.Store()
+            if read_only:
+                self._store = ox.Store.read_only(path)
+            else:
+                self._store = ox.Store(path) if path else ox.Store()
         except OSError as exc:
             raise StoreError(f"cannot open the store at {path}: {exc}") from exc
         self.base_iri = base_iri
