@@ -9,7 +9,7 @@ from app.ingest.jobs import IngestReport, run_ingest
 from app.ingest.products import IngestOptions
 from app.ingest.synth import write_synthetic
 from app.kg.pathlets import list_datasets
-from app.kg.store import EmbeddedStore
+from app.kg.store import AnyStore
 
 log = logging.getLogger("waitr.demo")
 
@@ -18,7 +18,7 @@ DEMO_SEED = 7
 DEMO_STEPS = 8
 
 
-def ensure_demo_data(store: EmbeddedStore, settings: Settings) -> IngestReport | None:
+def ensure_demo_data(store: AnyStore, settings: Settings) -> IngestReport | None:
     """On an empty store, synthesise a week of Gulf data from today and ingest it."""
     if list_datasets(store):
         return None

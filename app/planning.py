@@ -28,7 +28,7 @@ from app.kg.pathlets import (
     to_planner_input,
     top_waypoints,
 )
-from app.kg.store import EmbeddedStore
+from app.kg.store import AnyStore
 from app.planner import run_planner
 from app.planner.models import Agent, Problem
 
@@ -42,7 +42,7 @@ class PlanningService:
     """What POST/GET/DELETE /v1/plans and `waitr plan` do, over one store and one database."""
 
     def __init__(
-        self, *, store: EmbeddedStore, sessions: sessionmaker[Session], settings: Settings
+        self, *, store: AnyStore, sessions: sessionmaker[Session], settings: Settings
     ) -> None:
         self.store = store
         self.sessions = sessions

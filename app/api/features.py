@@ -13,7 +13,7 @@ from app.errors import InvalidRequestError
 from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.kg.pathlets import list_datasets, resolve_dataset
-from app.kg.store import EmbeddedStore
+from app.kg.store import AnyStore
 
 GEOJSON = "application/geo+json"
 
@@ -112,7 +112,7 @@ def list_waypoints(
     return GeoJSONResponse(waypoint_collection(store, name, frame))
 
 
-def waypoint_collection(store: EmbeddedStore, dataset: str, frame: int | None) -> dict:
+def waypoint_collection(store: AnyStore, dataset: str, frame: int | None) -> dict:
     """The FeatureCollection of a data set's waypoints, from one SPARQL query."""
     static = graph_iri("static", dataset, base=store.base_iri)
     dataset_iri = iri("dataset", dataset, base=store.base_iri)
@@ -175,7 +175,7 @@ def _feature(row: dict) -> dict:
     }
 
 
-def _frame_range(store: EmbeddedStore, dataset: str) -> str:
+def _frame_range(store: AnyStore, dataset: str) -> str:
     """Which frame indices a data set has, for an error message."""
     count = next((d["frames"] for d in list_datasets(store) if d["label"] == dataset), 0)
     return f"its frames are 0..{count - 1}" if count else "it has no frames"

@@ -10,7 +10,7 @@ from app.ingest.hycom import open_hycom, resample
 from app.ingest.products import IngestOptions, build_products
 from app.kg.graph import IngestRunInfo, ingest_run_lines, products_to_graphs
 from app.kg.namespace import graph_iri
-from app.kg.store import EmbeddedStore
+from app.kg.store import AnyStore
 from app.kg.terms import check_name
 
 
@@ -47,7 +47,7 @@ def default_dataset_name(source: str) -> str:
 
 
 def run_ingest(
-    store: EmbeddedStore,
+    store: AnyStore,
     source: str,
     *,
     dataset: str | None = None,

@@ -12,7 +12,7 @@ import numpy as np
 from app.errors import NoDataError, NotFoundError
 from app.kg import queries
 from app.kg.namespace import graph_iri, iri
-from app.kg.store import EmbeddedStore
+from app.kg.store import AnyStore
 from app.kg.terms import check_name
 from app.planner.models import Frame, Node
 
@@ -71,12 +71,12 @@ class PathletCache:
                 self._items.popitem(last=False)
 
 
-def list_datasets(store: EmbeddedStore) -> list[dict]:
+def list_datasets(store: AnyStore) -> list[dict]:
     """Every data set in the graph with its frame count and time span."""
     return store.select(queries.DATASETS)
 
 
-def resolve_dataset(store: EmbeddedStore, name: str | None) -> str:
+def resolve_dataset(store: AnyStore, name: str | None) -> str:
     """The named data set, or when none is named the latest of those one can plan over."""
     datasets = list_datasets(store)
     if not datasets:
@@ -93,13 +93,13 @@ def resolve_dataset(store: EmbeddedStore, name: str | None) -> str:
     return name
 
 
-def top_waypoints(store: EmbeddedStore, dataset: str, count: int) -> list[dict]:
+def top_waypoints(store: AnyStore, dataset: str, count: int) -> list[dict]:
     """The count best-ranked waypoints of a data set: rank, lat, lon."""
     static = graph_iri("static", dataset, base=store.base_iri)
     return store.select(queries.top_waypoints(static, count))
 
 
-def list_frames(store: EmbeddedStore, dataset: str) -> list[FrameInfo]:
+def list_frames(store: AnyStore, dataset: str) -> list[FrameInfo]:
     """The frames of a data set, in time order."""
     rows = store.select(queries.frames(iri("dataset", dataset, base=store.base_iri)))
     return [
@@ -157,7 +157,7 @@ def merge_boxes(boxes: list[tuple[float, float, float, float]]) -> list[tuple]:
 
 
 def fetch_pathlet(
-    store: EmbeddedStore,
+    store: AnyStore,
     dataset: str,
     frames: list[FrameInfo],
     box: tuple[float, float, float, float],

@@ -19,19 +19,16 @@ import httpx
 import pyoxigraph as ox
 
 from app.errors import NotFoundError, QueryError, QueryTimeoutError, StoreError, WaitrError
-from app.kg.namespace import BASE_IRI, graph_iri, iri
+from app.kg.namespace import BASE_IRI, graph_iri
 from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.store import (
-    VERSION_INFO,
+    StoreWrites,
     _lexical,
-    _merge,
-    drop_graph_update,
     graph_node,
     graph_payload,
     graph_write_update,
     solution_rows,
 )
-from app.kg.terms import integer
 
 # SELECT and ASK answer in the first type, CONSTRUCT and DESCRIBE in the second.
 QUERY_ACCEPT = "application/sparql-results+json, application/n-triples;q=0.9"
@@ -76,7 +73,7 @@ class RemoteTriples:
         return ox.serialize(self._triples, output, format)
 
 
-class RemoteStore:
+class RemoteStore(StoreWrites):
     """A SPARQL server as the knowledge-graph store (the interface of EmbeddedStore)."""
 
     def __init__(
@@ -204,15 +201,6 @@ class RemoteStore:
         )
         return sorted(row["g"] for row in rows)
 
-    def version(self) -> int:
-        """The graph version: grows on every write that changes data sets or plans."""
-        rows = self.select(
-            f"SELECT (MAX(?v) AS ?version) WHERE {{ GRAPH <{self.meta_graph}> "
-            f"{{ ?s <{VERSION_INFO}> ?v }} }}",
-            union_default=False,
-        )
-        return int(rows[0].get("version", 0)) if rows else 0
-
     def __len__(self) -> int:
         rows = self.select(
             "SELECT (COUNT(*) AS ?n) WHERE { { ?s ?p ?o } UNION { GRAPH ?g { ?s ?p ?o } } }",
@@ -230,34 +218,9 @@ class RemoteStore:
             body = without_trailing_semicolon(sparql)
             self._update(body + "\n;\n" + self._version_update(), caller=True)
 
-    def replace_graphs(
-        self,
-        graphs: dict[str, Iterable[str]],
-        *,
-        drop: Iterable[str] = (),
-        append: dict[str, Iterable[str]] | None = None,
-        bump_version: bool = True,
-    ) -> int:
-        """Atomically replace named graphs with N-Triples lines, drop others, append to some.
-
-        One update request: readers see every graph old or every graph new, never a mix; a
-        failure writes nothing. bump_version is off for writes that cannot change planning.
-        Returns the number of quads written.
-        """
-        with self._write_lock:
-            existing = set(self.graphs())
-            replaced = (set(graphs) | set(drop)) & existing
-            if bump_version:
-                replaced.add(self.meta_graph)
-            lines = _merge(graphs, append or {})
-            written = sum(len(v) for v in lines.values())
-            if bump_version:
-                lines[self.meta_graph] = [self._version_line()]
-            if not replaced - {self.meta_graph}:
-                # Nothing to remove but old versions (MAX wins), as EmbeddedStore does.
-                replaced = set()
-            self._update(_replace_body(sorted(replaced), lines))
-            return written
+    def _replace(self, replaced: list[str], lines: dict[str, list[str]]) -> None:
+        """Drop the replaced graphs and write the lines: one update request."""
+        self._update(_replace_body(replaced, lines))
 
     def load_turtle(self, path: Path, graph: str) -> None:
         """Replace a graph with a Turtle file's content (the ontology into tbox)."""
@@ -294,22 +257,6 @@ class RemoteStore:
             if body is None:
                 raise StoreError(f"the graph store at {_safe(self.gsp_url)} answered in {media}")
         return body
-
-    def put_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
-        """Replace a graph with an RDF document in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=True)
-
-    def post_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
-        """Add an RDF document to a graph in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=False)
-
-    def delete_graph(self, graph: str | None) -> bool:
-        """Remove a graph (empty the default graph) and bump the version; False if absent."""
-        with self._write_lock:
-            if not self.graph_exists(graph):
-                return False
-            self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
-            return True
 
     def close(self) -> None:
         """Close the connections to the server."""
@@ -416,22 +363,6 @@ class RemoteStore:
             ) from exc
         except httpx.HTTPError as exc:
             raise StoreError(f"cannot reach the SPARQL server at {_safe(url)}: {exc}") from exc
-
-    def _next_version(self) -> int:
-        """A version above the current one; time-based so replicas rarely collide."""
-        return max(self.version() + 1, time.time_ns() // 1000)
-
-    def _version_line(self) -> str:
-        """The N-Triples line that records a new version in the meta graph."""
-        store = iri("store", base=self.base_iri)
-        return f"<{store}> <{VERSION_INFO}> {integer(self._next_version())} ."
-
-    def _version_update(self) -> str:
-        """SPARQL update operations that replace the version triple."""
-        return (
-            f"DROP SILENT GRAPH <{self.meta_graph}> ; "
-            f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
-        )
 
 
 def _dataset_params(union: bool, default_graphs, named_graphs) -> list[tuple[str, str]]:

@@ -4,7 +4,7 @@ import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeAlias
 
 import pyoxigraph as ox
 
@@ -15,6 +15,9 @@ from app.kg.terms import integer
 
 if TYPE_CHECKING:
     from app.kg.remote import RemoteStore
+
+# Either store: everything above the store layer works on both.
+AnyStore: TypeAlias = "EmbeddedStore | RemoteStore"
 
 ONTOLOGY_DIR = Path(__file__).resolve().parent.parent.parent / "ontology"
 XSD = "http://www.w3.org/2001/XMLSchema#"
@@ -63,7 +66,85 @@ def _lexical(cell: str) -> str | None:
     return cell
 
 
-class EmbeddedStore:
+class StoreWrites:
+    """What both stores do alike: the version, replacing graphs, the Graph Store writes.
+
+    Each store gives its own select(), graphs(), _update, _replace, _write_graph and
+    _write_lock.
+    """
+
+    def version(self) -> int:
+        """The graph version: grows on every write that changes data sets or plans."""
+        rows = self.select(
+            f"SELECT (MAX(?v) AS ?version) WHERE {{ GRAPH <{self.meta_graph}> "
+            f"{{ ?s <{VERSION_INFO}> ?v }} }}",
+            union_default=False,
+        )
+        return int(rows[0].get("version", 0)) if rows else 0
+
+    def replace_graphs(
+        self,
+        graphs: dict[str, Iterable[str]],
+        *,
+        drop: Iterable[str] = (),
+        append: dict[str, Iterable[str]] | None = None,
+        bump_version: bool = True,
+    ) -> int:
+        """Atomically replace named graphs with N-Triples lines, drop others, append to some.
+
+        Readers see every graph old or every graph new, never a mix; a failure writes nothing.
+        bump_version is off for writes that cannot change planning (plan records).
+        Returns the number of quads written.
+        """
+        with self._write_lock:
+            existing = set(self.graphs())
+            replaced = (set(graphs) | set(drop)) & existing
+            if bump_version:
+                replaced.add(self.meta_graph)
+            lines = _merge(graphs, append or {})
+            written = sum(len(v) for v in lines.values())
+            if bump_version:
+                lines[self.meta_graph] = [self._version_line()]
+            if not replaced - {self.meta_graph}:
+                # Nothing to remove but old versions: the highest version is the one read.
+                replaced = set()
+            self._replace(sorted(replaced), lines)
+            return written
+
+    def _next_version(self) -> int:
+        """A version above the current one; time-based so replicas rarely collide."""
+        return max(self.version() + 1, time.time_ns() // 1000)
+
+    def _version_line(self) -> str:
+        """The N-Triples line that records a new version in the meta graph."""
+        store = iri("store", base=self.base_iri)
+        return f"<{store}> <{VERSION_INFO}> {integer(self._next_version())} ."
+
+    def _version_update(self) -> str:
+        """SPARQL update operations that replace the version triple."""
+        return (
+            f"DROP SILENT GRAPH <{self.meta_graph}> ; "
+            f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
+        )
+
+    def put_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
+        """Replace a graph with an RDF document in one transaction; True if it was created."""
+        return self._write_graph(graph, data, format, replace=True)
+
+    def post_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
+        """Add an RDF document to a graph in one transaction; True if it was created."""
+        return self._write_graph(graph, data, format, replace=False)
+
+    def delete_graph(self, graph: str | None) -> bool:
+        """Remove a graph (empty the default graph) and bump the version; False if absent."""
+        with self._write_lock:
+            if not self.graph_exists(graph):
+                return False
+            self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
+            return True
+
+
+class EmbeddedStore(StoreWrites):
     """pyoxigraph's Store on disk (RocksDB) or in memory."""
 
     def __init__(
@@ -119,15 +200,6 @@ class EmbeddedStore:
         """IRIs of every named graph."""
         return sorted(g.value for g in self._store.named_graphs() if isinstance(g, ox.NamedNode))
 
-    def version(self) -> int:
-        """The graph version: grows on every write that changes data sets or plans."""
-        rows = self.select(
-            f"SELECT (MAX(?v) AS ?version) WHERE {{ GRAPH <{self.meta_graph}> "
-            f"{{ ?s <{VERSION_INFO}> ?v }} }}",
-            union_default=False,
-        )
-        return int(rows[0].get("version", 0)) if rows else 0
-
     def __len__(self) -> int:
         return len(self._store)
 
@@ -141,40 +213,17 @@ class EmbeddedStore:
             body = without_trailing_semicolon(sparql)
             self._update(body + "\n;\n" + self._version_update())
 
-    def replace_graphs(
-        self,
-        graphs: dict[str, Iterable[str]],
-        *,
-        drop: Iterable[str] = (),
-        append: dict[str, Iterable[str]] | None = None,
-        bump_version: bool = True,
-    ) -> int:
-        """Atomically replace named graphs with N-Triples lines, drop others, append to some.
-
-        Readers see every graph old or every graph new, never a mix; a failure writes nothing.
-        bump_version is off for writes that cannot change planning (plan records).
-        Returns the number of quads written.
-        """
-        with self._write_lock:
-            existing = set(self.graphs())
-            replaced = (set(graphs) | set(drop)) & existing
-            if bump_version:
-                replaced.add(self.meta_graph)
-            lines = _merge(graphs, append or {})
-            written = sum(len(v) for v in lines.values())
-            if bump_version:
-                lines[self.meta_graph] = [self._version_line()]
-            if not replaced - {self.meta_graph}:
-                # Nothing to remove but old versions (MAX wins): one transactional load.
-                try:
-                    self._store.load(_graph_blocks(lines), ox.RdfFormat.TRIG, lenient=True)
-                except (SyntaxError, OSError) as exc:
-                    raise StoreError(f"writing the graphs failed: {exc}") from exc
-                self.revision += 1
-                return written
-            drops = " ; ".join(f"DROP SILENT GRAPH <{g}>" for g in sorted(replaced))
-            self._update(f"{drops} ; INSERT DATA {{ {_graph_blocks(lines)} }}")
-            return written
+    def _replace(self, replaced: list[str], lines: dict[str, list[str]]) -> None:
+        """Drop the replaced graphs and write the lines, in one transaction."""
+        if not replaced:
+            try:
+                self._store.load(_graph_blocks(lines), ox.RdfFormat.TRIG, lenient=True)
+            except (SyntaxError, OSError) as exc:
+                raise StoreError(f"writing the graphs failed: {exc}") from exc
+            self.revision += 1
+            return
+        drops = " ; ".join(f"DROP SILENT GRAPH <{g}>" for g in replaced)
+        self._update(f"{drops} ; INSERT DATA {{ {_graph_blocks(lines)} }}")
 
     def load_turtle(self, path: Path, graph: str) -> None:
         """Replace a graph with a Turtle file's content (the ontology into tbox)."""
@@ -196,22 +245,6 @@ class EmbeddedStore:
             raise StoreError(f"update failed: {exc}") from exc
         self.revision += 1
 
-    def _next_version(self) -> int:
-        """A version above the current one; time-based so replicas rarely collide."""
-        return max(self.version() + 1, time.time_ns() // 1000)
-
-    def _version_line(self) -> str:
-        """The N-Triples line that records a new version in the meta graph."""
-        store = iri("store", base=self.base_iri)
-        return f"<{store}> <{VERSION_INFO}> {integer(self._next_version())} ."
-
-    def _version_update(self) -> str:
-        """SPARQL update operations that replace the version triple."""
-        return (
-            f"DROP SILENT GRAPH <{self.meta_graph}> ; "
-            f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
-        )
-
     # Graph Store Protocol
 
     def graph_exists(self, graph: str | None) -> bool:
@@ -232,22 +265,6 @@ class EmbeddedStore:
             return self._store.dump(format=format, from_graph=source)
         except OSError as exc:
             raise StoreError(f"reading graph {graph} failed: {exc}") from exc
-
-    def put_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
-        """Replace a graph with an RDF document in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=True)
-
-    def post_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
-        """Add an RDF document to a graph in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=False)
-
-    def delete_graph(self, graph: str | None) -> bool:
-        """Remove a graph (empty the default graph) and bump the version; False if absent."""
-        with self._write_lock:
-            if not self.graph_exists(graph):
-                return False
-            self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
-            return True
 
     def _write_graph(
         self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
