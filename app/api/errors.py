@@ -38,6 +38,12 @@ def domain_error(exc: errors.WaitrError):
     return error_response(STATUS.get(type(exc), 400), exc.code, exc.message, exc.details)
 
 
+def http_error(exc: StarletteHTTPException):
+    """A framework HTTP error (404, 405, a form over its limits) as the JSON error body."""
+    code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+    return error_response(exc.status_code, code, str(exc.detail), headers=exc.headers)
+
+
 def _field(loc) -> str:
     """A validation location as a dotted field path, without the 'body' prefix."""
     parts = [str(p) for p in loc if p not in ("body", "query", "path")]
@@ -62,8 +68,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
-        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
-        return error_response(exc.status_code, code, str(exc.detail), headers=exc.headers)
+        return http_error(exc)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):

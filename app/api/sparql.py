@@ -14,8 +14,9 @@ from fastapi import APIRouter, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, HTMLResponse
 from starlette.background import BackgroundTask
+from starlette.exceptions import HTTPException
 
-from app.api.errors import domain_error, error_response
+from app.api.errors import domain_error, error_response, http_error
 from app.api.schemas import ErrorOut
 from app.api.sparql_page import yasgui_page
 from app.errors import QueryError, WaitrError
@@ -384,4 +385,7 @@ class SparqlLane:
                 )
         except WaitrError as exc:
             response = domain_error(exc)
+        except HTTPException as exc:
+            # Starlette's own refusals, such as a form over its size or field limits.
+            response = http_error(exc)
         await response(scope, receive, send)

@@ -102,14 +102,21 @@ class _Worker:
 
     def _expire(self) -> None:
         self.expired = True
+        self.stop()
+
+    def stop(self) -> None:
+        """Kill the process now (SIGKILL), wherever it is."""
         with contextlib.suppress(ProcessLookupError):
             self.process.kill()
 
-    async def kill(self) -> None:
-        """Stop the process now (SIGKILL), wherever it is, and reap it."""
-        with contextlib.suppress(ProcessLookupError):
-            self.process.kill()
+    async def reap(self) -> None:
+        """Wait for the stopped process to be gone."""
         await self.process.wait()
+
+    @property
+    def alive(self) -> bool:
+        """False once the process has ended (killed, or died by itself)."""
+        return self.process.returncode is None
 
 
 class _Snapshots:
@@ -118,9 +125,10 @@ class _Snapshots:
     def __init__(self, store, folder: Path) -> None:
         self.store = store
         self.folder = folder
-        self.lock = asyncio.Lock()
         self.current: tuple[int, str, str] | None = None  # version, path, kind
+        self.making: asyncio.Task | None = None
         self.users: dict[str, int] = {}
+        self.closed = False
 
     def _version(self) -> int:
         # The embedded store counts every write; a store without the counter, by version.
@@ -128,20 +136,33 @@ class _Snapshots:
         return self.store.version() if version is None else version
 
     async def acquire(self) -> tuple[str, str]:
-        """The snapshot of the current version (made if needed): (path, kind)."""
-        if self.current is None or self.current[0] != self._version():
-            async with self.lock:
-                version = self._version()
-                if self.current is None or self.current[0] != version:
-                    path = self.folder / f"v{version}-{uuid.uuid4().hex[:8]}"
-                    # A checkpoint or a dump: off the event loop.
-                    kind = await asyncio.to_thread(self.store.snapshot, path)
-                    old, self.current = self.current, (version, str(path), kind)
-                    if old is not None and not self.users.get(old[1]):
-                        self._remove(old[1])
+        """A snapshot with every write made before this call: (path, kind)."""
+        version = self._version()
+        # A snapshot being made may have started before the latest write: then one more.
+        while self.current is None or self.current[0] < version:
+            if self.closed:
+                raise StoreError("the SPARQL endpoint is shutting down")
+            if self.making is None:
+                self.making = asyncio.ensure_future(self._make(self._version()))
+            # Shielded: a cancelled query leaves the snapshot to be finished and recorded.
+            await asyncio.shield(self.making)
         _, path, kind = self.current
         self.users[path] = self.users.get(path, 0) + 1
         return path, kind
+
+    async def _make(self, version: int) -> None:
+        path = self.folder / f"v{version}-{uuid.uuid4().hex[:8]}"
+        try:
+            # A checkpoint or a dump: off the event loop.
+            kind = await asyncio.to_thread(self.store.snapshot, path)
+        finally:
+            self.making = None
+        if self.closed:
+            self._remove(str(path))
+            return
+        old, self.current = self.current, (version, str(path), kind)
+        if old is not None and not self.users.get(old[1]):
+            self._remove(old[1])
 
     def release(self, path: str) -> None:
         """A query is done with the snapshot; remove it if it is stale and unused."""
@@ -158,7 +179,8 @@ class _Snapshots:
             target.unlink(missing_ok=True)
 
     def close(self) -> None:
-        """Remove every snapshot."""
+        """Remove every snapshot (one still being made is removed when it is done)."""
+        self.closed = True
         shutil.rmtree(self.folder, ignore_errors=True)
         self.current = None
 
@@ -166,7 +188,9 @@ class _Snapshots:
 class LocalAnalyst:
     """Runs analyst queries on an EmbeddedStore in at most `workers` processes at once.
 
-    Its methods run on the service's event loop (the workers' pipes belong to it).
+    Its methods run on the service's event loop (the workers' pipes belong to it). Slots are
+    handed out under a condition whose lock is never held across an await, so notifying it
+    never suspends, and cannot be cut short by a cancellation.
     """
 
     def __init__(self, store, *, workers: int, folder: str | None = None) -> None:
@@ -183,40 +207,55 @@ class LocalAnalyst:
         self.changed = asyncio.Condition()
         self.closed = False
 
+    def _shutting_down(self) -> StoreError:
+        return StoreError("the SPARQL endpoint is shutting down")
+
     async def _take(self, deadline: float) -> _Worker:
         async with self.changed:
             while True:
                 if self.closed:
-                    raise StoreError("the SPARQL endpoint is shutting down")
-                if self.idle:
-                    return self.idle.pop()
+                    raise self._shutting_down()
+                while self.idle:
+                    worker = self.idle.pop()
+                    if worker.alive:
+                        return worker
+                    # Died while idle (killed from outside, out of memory): not handed out.
+                    self.workers.discard(worker)
                 if len(self.workers) + self.starting < self.slots:
                     break
                 try:
                     async with asyncio.timeout(max(0.0, deadline - time.monotonic())):
                         await self.changed.wait()
-                except TimeoutError:
-                    # This waiter may have been woken just as it timed out: pass that on.
+                except BaseException as exc:
+                    # Woken just as it timed out or was cancelled: pass the wake-up on.
                     self.changed.notify()
-                    raise BusyError(
-                        f"all {self.slots} analyst query slots stayed busy until the deadline; "
-                        "try again later or lower the load"
-                    ) from None
+                    if isinstance(exc, TimeoutError):
+                        raise BusyError(
+                            f"all {self.slots} analyst query slots stayed busy until the "
+                            "deadline; try again later or lower the load"
+                        ) from None
+                    raise
             # Counted before the start, so that concurrent queries start no more than slots.
             self.starting += 1
         try:
             worker = await _Worker.start(str(self.spool))
         except BaseException:
             self.starting -= 1
-            await self._changed()
+            await self._notify()
             raise
         self.starting -= 1
         self.workers.add(worker)
+        if self.closed:
+            await self._drop(worker)
+            raise self._shutting_down()
         return worker
 
-    async def _changed(self) -> None:
+    async def _notify(self, everyone: bool = False) -> None:
         async with self.changed:
-            self.changed.notify()
+            if everyone:
+                self.changed.notify_all()
+            else:
+                self.changed.notify()
 
     async def _give_back(self, worker: _Worker) -> None:
         if self.closed or worker.expired:
@@ -228,9 +267,11 @@ class LocalAnalyst:
             self.changed.notify()
 
     async def _drop(self, worker: _Worker) -> None:
+        # Stopped and announced before the one await that can be cancelled: the reap.
         self.workers.discard(worker)
-        await worker.kill()
-        await self._changed()
+        worker.stop()
+        await self._notify()
+        await worker.reap()
 
     async def run(self, job: QueryJob) -> Answer:
         """Run one query; QueryTimeoutError past its deadline, BusyError if no slot frees."""
@@ -252,9 +293,13 @@ class LocalAnalyst:
             "snapshot_kind": kind,
         }
         try:
-            reply = await worker.ask(message, deadline - time.monotonic())
+            remaining = deadline - time.monotonic()
+            # Waiting and the snapshot took the whole deadline: the worker need not die for it.
+            reply = await worker.ask(message, remaining) if remaining > 0 else None
         except EOFError:
             await self._drop(worker)
+            if self.closed:
+                raise self._shutting_down() from None
             raise StoreError("the query worker stopped unexpectedly") from None
         except BaseException:
             # Cancelled mid-question: the worker's answer would come to the next query.
@@ -263,7 +308,10 @@ class LocalAnalyst:
         finally:
             self.snapshots.release(path)
         if reply is None:
-            await self._drop(worker)
+            if worker.expired:
+                await self._drop(worker)
+            else:
+                await self._give_back(worker)
             log.warning("analyst query stopped at its %.3g s deadline", job.timeout_s)
             raise QueryTimeoutError(
                 f"the query ran past its {job.timeout_s:g} s deadline and was stopped"
@@ -272,12 +320,14 @@ class LocalAnalyst:
         return _answer(reply)
 
     def worker_pids(self) -> list[int]:
-        """Process ids of the running workers (for monitoring and tests)."""
-        return [w.process.pid for w in self.workers]
+        """Process ids of the running workers (for monitoring and tests; any thread)."""
+        # list() copies the set in one step, so another thread may call this.
+        return [w.process.pid for w in list(self.workers)]
 
     async def close(self) -> None:
-        """Stop every worker and remove snapshots and spool files."""
+        """Stop every worker, wake every waiting query, remove snapshots and spool files."""
         self.closed = True
+        await self._notify(everyone=True)
         for worker in list(self.workers):
             await self._drop(worker)
         self.snapshots.close()

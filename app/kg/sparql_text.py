@@ -84,6 +84,8 @@ def _scan(text: str) -> tuple[str | None, bool, bool]:
     prologue = True
     for match in _TOKEN.finditer(text):
         kind = match.lastgroup
+        if kind in ("space", "comment"):
+            continue
         if kind == "word":
             word = match.group().upper()
             if prologue and word not in ("PREFIX", "BASE"):
@@ -92,12 +94,13 @@ def _scan(text: str) -> tuple[str | None, bool, bool]:
                 names_dataset = True
             elif word == "SERVICE":
                 uses_service = True
-        elif kind == "open":
+        elif prologue and kind not in ("iri", "pname"):
+            # Anything else before the first keyword (a brace, a variable): not a query.
+            prologue = False
+        if kind == "open":
             depth += 1
         elif kind == "close":
             depth -= 1
-        elif prologue and kind not in ("space", "comment", "iri", "pname"):
-            prologue = False
     return first, names_dataset, uses_service
 
 

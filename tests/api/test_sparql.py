@@ -215,6 +215,17 @@ def test_wrong_or_missing_media_type_is_415(url):
     _error(httpx.post(url, content=COUNT_FRAMES), 415, "unsupported_media_type")
 
 
+def test_forms_past_the_parser_limits_are_400_with_the_error_body(url):
+    graphs = [f"urn:g:{i}" for i in range(1000)]
+    many = httpx.post(url, data={"query": COUNT_FRAMES, "named-graph-uri": graphs})
+    assert "fields" in _error(many, 400, "http_error")
+    huge = COUNT_FRAMES + " #" + "x" * (1 << 20)
+    assert "size" in _error(httpx.post(url, data={"query": huge}), 400, "http_error")
+    # Sent directly, the same query has no form to parse and runs.
+    direct = httpx.post(url, content=huge, headers={"content-type": "application/sparql-query"})
+    assert _count(direct) == 6
+
+
 def test_federated_queries_and_bad_bytes_are_refused(url):
     service = "SELECT * WHERE { SERVICE <http://127.0.0.1:9/sparql> { ?s ?p ?o } }"
     assert "SERVICE" in _error(httpx.get(url, params={"query": service}), 400, "query_error")

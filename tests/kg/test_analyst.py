@@ -1,11 +1,12 @@
 """The analyst engine on both kinds of embedded store: worker processes over snapshots."""
 
 import asyncio
-import os
+import time
+from pathlib import Path
 
 import pytest
 
-from app.errors import BusyError, QueryError, QueryTimeoutError, TooManyRowsError
+from app.errors import BusyError, QueryError, QueryTimeoutError, StoreError, TooManyRowsError
 from app.kg.analyst import LocalAnalyst, QueryJob
 from app.kg.store import EmbeddedStore
 
@@ -82,8 +83,11 @@ async def test_queries_past_the_cap_wait_for_a_slot_until_their_deadline(analyst
     _, engine = analyst
     slow = asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=1.0)))
     await asyncio.sleep(0.2)
+    start = time.monotonic()
     with pytest.raises(BusyError):
-        await engine.run(QueryJob(COUNT, "tsv", timeout_s=0.2))
+        await engine.run(QueryJob(COUNT, "tsv", timeout_s=0.3))
+    # It waited for its deadline, not less (and the slow query still holds the slot).
+    assert time.monotonic() - start >= 0.29 and not slow.done()
     # A query with time to wait gets the slot the killed worker leaves.
     waiting = engine.run(QueryJob(COUNT, "tsv", timeout_s=10))
     assert (await waiting).body.split() == [b"?n", b"50"]
@@ -101,4 +105,44 @@ async def test_a_cancelled_request_leaves_no_worker_with_a_stale_answer(analyst)
         await task
     assert not _alive(pid)
     assert (await engine.run(QueryJob(COUNT, "tsv"))).body.split() == [b"?n", b"50"]
-    assert os.getpid() not in engine.worker_pids()
+    assert pid not in engine.worker_pids()
+
+
+async def test_closing_stops_running_queries_and_wakes_every_waiting_one(analyst):
+    _, engine = analyst
+    tasks = [
+        asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=30)))
+        for _ in range(4)
+    ]
+    await asyncio.sleep(0.5)
+    (pid,) = engine.worker_pids()
+    start = time.monotonic()
+    await engine.close()
+    outcomes = await asyncio.gather(*tasks, return_exceptions=True)
+    assert all(isinstance(o, StoreError) and "shutting down" in o.message for o in outcomes)
+    assert time.monotonic() - start < 5 and not _alive(pid)
+    with pytest.raises(StoreError, match="shutting down"):
+        await engine.run(QueryJob(COUNT, "tsv"))
+
+
+async def test_a_query_cancelled_while_its_snapshot_is_made_leaves_no_stray_copy(tmp_path):
+    # Big enough that its N-Quads snapshot takes a while to write.
+    store = EmbeddedStore(None)
+    rows = " ".join(f"<urn:s:{i}> <urn:p> {i} ." for i in range(200_000))
+    store.update(f"INSERT DATA {{ GRAPH <urn:g> {{ {rows} }} }}")
+    engine = LocalAnalyst(store, workers=1, folder=str(tmp_path / "analyst"))
+    try:
+        await engine.run(QueryJob(COUNT, "tsv"))
+        store.update("INSERT DATA { <urn:s:new> <urn:p> 1 }")
+        cancelled = asyncio.create_task(engine.run(QueryJob(COUNT, "tsv")))
+        await asyncio.sleep(0.02)
+        assert engine.snapshots.making is not None
+        cancelled.cancel()
+        answer = await engine.run(QueryJob(COUNT, "tsv"))
+        assert answer.body.split() == [b"?n", b"200001"]
+        # The cancelled query's snapshot was finished and used: one copy, the current one.
+        assert [p.name for p in (tmp_path / "analyst" / "snapshots").iterdir()] == [
+            Path(engine.snapshots.current[1]).name
+        ]
+    finally:
+        await engine.close()

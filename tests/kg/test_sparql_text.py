@@ -32,8 +32,12 @@ def test_query_shape(text, form, dataset, service):
 def test_updates_and_non_queries():
     assert is_update("PREFIX ex: <urn:ex:> INSERT DATA { ex:a ex:b ex:c }")
     assert is_update("CLEAR ALL")
-    with pytest.raises(QueryError):
+    with pytest.raises(QueryError, match="update"):
         query_shape("INSERT DATA { <urn:a> <urn:b> <urn:c> }")
+    # A query form inside braces is no query form: refused here, not sent to a worker.
+    for text in ("{ SELECT * { ?s ?p ?o } }", "} SELECT * { ?s ?p ?o }", "", "# nothing"):
+        with pytest.raises(QueryError, match="syntax"):
+            query_shape(text)
 
 
 def test_trailing_semicolon_removed_outside_strings_and_comments():
