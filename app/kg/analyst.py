@@ -9,6 +9,7 @@ store; a query past its deadline is stopped by killing its worker, which frees t
 import asyncio
 import contextlib
 import logging
+import os
 import pickle
 import shutil
 import sys
@@ -71,6 +72,7 @@ class _Worker:
             "-m",
             "app.kg.analyst_worker",
             folder,
+            str(os.getpid()),
             stdin=asyncio.subprocess.PIPE,
             stdout=asyncio.subprocess.PIPE,
             cwd=Path(__file__).resolve().parents[2],

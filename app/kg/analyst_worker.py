@@ -234,5 +234,24 @@ def serve(inbox, outbox, folder: str) -> None:
         send(outbox, answer)
 
 
+def die_with_parent(parent: int) -> None:
+    """Have Linux kill this worker as soon as the service that started it dies.
+
+    Without it a worker deep in a long query would run on, orphaned, until the query ended.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        # The service died before the request above took effect.
+        os._exit(1)
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 2:
+        die_with_parent(int(sys.argv[2]))
     serve(sys.stdin.buffer, sys.stdout.buffer, sys.argv[1])

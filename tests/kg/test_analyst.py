@@ -1,6 +1,8 @@
 """The analyst engine on both kinds of embedded store: worker processes over snapshots."""
 
 import asyncio
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -146,3 +148,43 @@ async def test_a_query_cancelled_while_its_snapshot_is_made_leaves_no_stray_copy
         ]
     finally:
         await engine.close()
+
+
+SERVICE = """
+import asyncio, sys
+from app.kg.analyst import LocalAnalyst, QueryJob
+from app.kg.store import EmbeddedStore
+
+async def main():
+    store = EmbeddedStore(None)
+    store.update(sys.argv[1])
+    engine = LocalAnalyst(store, workers=1, folder=sys.argv[2])
+    query = asyncio.create_task(engine.run(QueryJob(sys.argv[3], "json", timeout_s=600)))
+    while not engine.worker_pids():
+        await asyncio.sleep(0.05)
+    print(engine.worker_pids()[0], flush=True)
+    await query
+
+asyncio.run(main())
+"""
+
+
+def test_a_worker_dies_with_the_service_even_mid_query(tmp_path):
+    service = subprocess.Popen(
+        [sys.executable, "-c", SERVICE, INSERT, str(tmp_path / "analyst"), ENDLESS],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    try:
+        worker = int(service.stdout.readline())
+        time.sleep(0.5)
+        assert _alive(worker), "the worker should be running the endless query"
+        service.kill()
+        service.wait(timeout=10)
+        deadline = time.monotonic() + 5
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(worker), "the worker outlived the service"
+    finally:
+        service.kill()
