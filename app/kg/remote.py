@@ -25,7 +25,6 @@ from app.kg.store import (
     StoreWrites,
     _lexical,
     graph_node,
-    graph_payload,
     graph_write_update,
     solution_rows,
 )
@@ -263,17 +262,6 @@ class RemoteStore(StoreWrites):
         self._client.close()
 
     # Internals
-
-    def _write_graph(
-        self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
-    ) -> bool:
-        """Parse here first (bad RDF sends nothing), then one update with the version bump."""
-        ntriples = graph_payload(data, format, graph)
-        with self._write_lock:
-            created = not self.graph_exists(graph)
-            pieces = graph_write_update(graph, ntriples, replace=replace)
-            self._update([*pieces, b"\n;\n", self._version_update().encode()])
-            return created
 
     def _update(self, body: str | Iterable[bytes], *, caller: bool = False) -> None:
         """One SPARQL update request; caller marks text from outside this module."""

@@ -69,8 +69,8 @@ def _lexical(cell: str) -> str | None:
 class StoreWrites:
     """What both stores do alike: the version, replacing graphs, the Graph Store writes.
 
-    Each store gives its own select(), graphs(), _update, _replace, _write_graph and
-    _write_lock.
+    Each store gives its own select(), graphs(), graph_exists(), _update (of text or bytes),
+    _replace and _write_lock.
     """
 
     def version(self) -> int:
@@ -142,6 +142,17 @@ class StoreWrites:
                 return False
             self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
             return True
+
+    def _write_graph(
+        self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
+    ) -> bool:
+        """Parse first (bad RDF writes nothing), then one update with the version bump."""
+        ntriples = graph_payload(data, format, graph)
+        with self._write_lock:
+            created = not self.graph_exists(graph)
+            pieces = graph_write_update(graph, ntriples, replace=replace)
+            self._update([*pieces, b"\n;\n", self._version_update().encode()])
+            return created
 
 
 class EmbeddedStore(StoreWrites):
@@ -235,8 +246,9 @@ class EmbeddedStore(StoreWrites):
             body = _graph_blocks({graph: lines})
             self._update(f"DROP SILENT GRAPH <{graph}> ; INSERT DATA {{ {body} }}")
 
-    def _update(self, sparql: str) -> None:
+    def _update(self, body: str | Iterable[bytes]) -> None:
         """One SPARQL update through Oxigraph, errors mapped to domain errors."""
+        sparql = body if isinstance(body, str) else b"".join(body).decode()
         try:
             self._store.update(sparql)
         except SyntaxError as exc:
@@ -265,17 +277,6 @@ class EmbeddedStore(StoreWrites):
             return self._store.dump(format=format, from_graph=source)
         except OSError as exc:
             raise StoreError(f"reading graph {graph} failed: {exc}") from exc
-
-    def _write_graph(
-        self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
-    ) -> bool:
-        """Parse first (bad RDF writes nothing), then one update with the version bump."""
-        ntriples = graph_payload(data, format, graph)
-        with self._write_lock:
-            created = not self.graph_exists(graph)
-            body = b"".join(graph_write_update(graph, ntriples, replace=replace)).decode()
-            self._update(body + "\n;\n" + self._version_update())
-            return created
 
     def snapshot(self, target: Path) -> str:
         """A read-only copy of the store at target, for other processes; returns its kind.
