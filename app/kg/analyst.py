@@ -420,10 +420,6 @@ class RemoteAnalyst:
         finally:
             received.discard()
 
-    def worker_pids(self) -> list[int]:
-        """No local workers: the server runs the queries."""
-        return []
-
     async def close(self) -> None:
         """Remove spool files."""
         shutil.rmtree(self.root, ignore_errors=True)

@@ -22,11 +22,10 @@ from app.errors import NotFoundError, QueryError, QueryTimeoutError, StoreError,
 from app.kg.namespace import BASE_IRI, graph_iri
 from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.store import (
-    StoreWrites,
+    SharedStore,
     _lexical,
     graph_node,
     graph_write_update,
-    solution_rows,
 )
 
 # SELECT and ASK answer in the first type, CONSTRUCT and DESCRIBE in the second.
@@ -72,7 +71,7 @@ class RemoteTriples:
         return ox.serialize(self._triples, output, format)
 
 
-class RemoteStore(StoreWrites):
+class RemoteStore(SharedStore):
     """A SPARQL server as the knowledge-graph store (the interface of EmbeddedStore)."""
 
     def __init__(
@@ -126,10 +125,6 @@ class RemoteStore(StoreWrites):
             return ox.parse_query_results(body, results_format)
         except SyntaxError as exc:
             raise StoreError(f"unreadable results from {_safe(self.query_url)}: {exc}") from exc
-
-    def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
-        """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
-        return solution_rows(self.query(sparql, **kwargs))
 
     def select_lexical(
         self,

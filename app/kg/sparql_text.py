@@ -117,12 +117,6 @@ def query_shape(text: str) -> QueryShape:
     return QueryShape(form=first, names_dataset=names_dataset, uses_service=uses_service)
 
 
-def is_update(text: str) -> bool:
-    """True when the text reads as an update (its first keyword is no query form)."""
-    first = _scan(text)[0]
-    return first is not None and first not in QUERY_FORMS
-
-
 def without_trailing_semicolon(text: str) -> str:
     """The update with a final ';' removed, so further operations can follow it."""
     toks = tokens(text)

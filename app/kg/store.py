@@ -66,12 +66,16 @@ def _lexical(cell: str) -> str | None:
     return cell
 
 
-class StoreWrites:
-    """What both stores do alike: the version, replacing graphs, the Graph Store writes.
+class SharedStore:
+    """What both stores do alike: SELECT rows, the version, graph replacement and writes.
 
-    Each store gives its own select(), graphs(), graph_exists(), _update (of text or bytes),
+    Each store gives its own query(), graphs(), graph_exists(), _update (of text or bytes),
     _replace and _write_lock.
     """
+
+    def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
+        """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
+        return solution_rows(self.query(sparql, **kwargs))
 
     def version(self) -> int:
         """The graph version: grows on every write that changes data sets or plans."""
@@ -155,7 +159,7 @@ class StoreWrites:
             return created
 
 
-class EmbeddedStore(StoreWrites):
+class EmbeddedStore(SharedStore):
     """pyoxigraph's Store on disk (RocksDB) or in memory."""
 
     def __init__(
@@ -192,10 +196,6 @@ class EmbeddedStore(StoreWrites):
             raise QueryError(f"SPARQL syntax error: {exc}") from exc
         except OSError as exc:
             raise StoreError(f"query failed: {exc}") from exc
-
-    def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
-        """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
-        return solution_rows(self.query(sparql, **kwargs))
 
     def select_lexical(self, sparql: str, **kwargs) -> Iterator[list[str | None]]:
         """A SELECT's rows as lexical forms, for queries that bind only IRIs and numbers.

@@ -4,7 +4,7 @@ import pyoxigraph as ox
 import pytest
 
 from app.errors import QueryError
-from app.kg.sparql_text import is_update, query_shape, with_using, without_trailing_semicolon
+from app.kg.sparql_text import query_shape, with_using, without_trailing_semicolon
 
 
 @pytest.mark.parametrize(
@@ -26,14 +26,16 @@ def test_query_shape(text, form, dataset, service):
     shape = query_shape(text)
     assert (shape.form, shape.names_dataset, shape.uses_service) == (form, dataset, service)
     assert shape.is_graph == (form in ("CONSTRUCT", "DESCRIBE"))
-    assert not is_update(text)
 
 
 def test_updates_and_non_queries():
-    assert is_update("PREFIX ex: <urn:ex:> INSERT DATA { ex:a ex:b ex:c }")
-    assert is_update("CLEAR ALL")
-    with pytest.raises(QueryError, match="update"):
-        query_shape("INSERT DATA { <urn:a> <urn:b> <urn:c> }")
+    for update in (
+        "PREFIX ex: <urn:ex:> INSERT DATA { ex:a ex:b ex:c }",
+        "CLEAR ALL",
+        "INSERT DATA { <urn:a> <urn:b> <urn:c> }",
+    ):
+        with pytest.raises(QueryError, match="reads as an update"):
+            query_shape(update)
     # A query form inside braces is no query form: refused here, not sent to a worker.
     for text in ("{ SELECT * { ?s ?p ?o } }", "} SELECT * { ?s ?p ?o }", "", "# nothing"):
         with pytest.raises(QueryError, match="syntax"):
