@@ -60,6 +60,18 @@ def open_hycom(
         return _read(path, ds, event_variable, depth_index, max_load_bytes)
 
 
+def read_dataset(
+    ds: xr.Dataset,
+    source: str,
+    *,
+    event_variable: str | None = None,
+    depth_index: int = 0,
+    max_load_bytes: int = 8 * 1024**3,
+) -> HycomData:
+    """Validate and load a data set opened elsewhere (merged files, OPeNDAP); source names it."""
+    return _read(source, ds, event_variable, depth_index, max_load_bytes)
+
+
 def available_event_variables(data: HycomData) -> list[str]:
     """Names usable as event variable: the time-varying fields plus current_speed."""
     return [name for name, values in data.fields.items() if values.ndim == 3] + [CURRENT_SPEED]
@@ -80,7 +92,7 @@ def event_field(data: HycomData, name: str) -> np.ndarray:
     return data.fields[name]
 
 
-def _fail(path: Path, problem: str) -> NoReturn:
+def _fail(path: str | Path, problem: str) -> NoReturn:
     """Raise the one error type of this module, naming the file and the problem."""
     raise InvalidSourceError(f"{path}: {problem}", details={"source": str(path)})
 
@@ -119,7 +131,7 @@ def _check_file(path: Path) -> bool:
     return False
 
 
-def _check_classic_size(path: Path, ds: xr.Dataset) -> None:
+def _check_classic_size(path: str | Path, ds: xr.Dataset) -> None:
     """Reject a netCDF-3 file smaller than its variables (the library would read zeros)."""
     # A lower bound: the header and padding come on top of the data.
     data = 0
@@ -164,7 +176,11 @@ def _hdf5_end_of_file(head: bytes) -> int | None:
 
 
 def _read(
-    path: Path, ds: xr.Dataset, event_variable: str | None, depth_index: int, max_load_bytes: int
+    path: str | Path,
+    ds: xr.Dataset,
+    event_variable: str | None,
+    depth_index: int,
+    max_load_bytes: int,
 ) -> HycomData:
     """Validate an open data set and load the chosen depth level of its fields."""
     found = sorted(str(name) for name in ds.variables)
@@ -249,7 +265,7 @@ def _usable(var: xr.DataArray) -> bool:
     return var.dims in (DIMS_3D, DIMS_2D)
 
 
-def _times(path: Path, ds: xr.Dataset) -> np.ndarray:
+def _times(path: str | Path, ds: xr.Dataset) -> np.ndarray:
     """Decoded times as datetime64[s] (rounded to the second), checked strictly increasing."""
     if "time" not in ds.variables or ds["time"].dims != ("time",):
         _fail(path, "has no 1-D time coordinate")
@@ -276,7 +292,9 @@ def _times(path: Path, ds: xr.Dataset) -> np.ndarray:
     return times
 
 
-def _axis(path: Path, ds: xr.Dataset, name: str, lo: float, hi: float) -> tuple[np.ndarray, slice]:
+def _axis(
+    path: str | Path, ds: xr.Dataset, name: str, lo: float, hi: float
+) -> tuple[np.ndarray, slice]:
     """A 1-D coordinate as float64, ascending, with the slice that orders the data the same way."""
     if name not in ds.variables or ds[name].dims != (name,):
         _fail(path, f"has no 1-D {name} coordinate")
@@ -300,7 +318,7 @@ def _axis(path: Path, ds: xr.Dataset, name: str, lo: float, hi: float) -> tuple[
     return values, order
 
 
-def _depth(path: Path, ds: xr.Dataset, depth_index: int) -> float:
+def _depth(path: str | Path, ds: xr.Dataset, depth_index: int) -> float:
     """Depth (m) of the selected level; files without a depth axis are surface fields."""
     levels = ds.sizes.get("depth")
     if levels is None:

@@ -2,12 +2,14 @@
 
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from app.ingest.hycom import open_hycom, resample
+from app.ingest.hycom import resample
 from app.ingest.products import IngestOptions, build_products
+from app.ingest.sources import open_source
 from app.kg.graph import IngestRunInfo, ingest_run_lines, products_to_graphs
 from app.kg.namespace import graph_iri
 from app.kg.store import AnyStore
@@ -52,25 +54,34 @@ def run_ingest(
     *,
     dataset: str | None = None,
     options: IngestOptions | None = None,
+    progress: Callable[[float, str], None] | None = None,
 ) -> IngestReport:
-    """Ingest one HYCOM source into the store; on any failure the store is left as it was."""
+    """Ingest one HYCOM source into the store; on any failure the store is left as it was.
+
+    progress, when given, is called with the fraction done (0..1) and the stage now starting.
+    """
     started = datetime.now(UTC)
     clock = [time.perf_counter()]
     seconds: dict[str, float] = {}
 
-    def lap(name: str) -> None:
+    def lap(name: str, done: float, next_stage: str) -> None:
         now = time.perf_counter()
         seconds[name] = round(now - clock[0], 3)
         clock[0] = now
+        if progress is not None:
+            progress(done, next_stage)
+
+    if progress is not None:
+        progress(0.0, "open")
 
     options = options or IngestOptions()
     dataset = check_name(dataset or default_dataset_name(str(source)))
-    data = open_hycom(source, event_variable=options.event_variable)
+    data = open_source(str(source), event_variable=options.event_variable)
     if options.frame_hours:
         data = resample(data, options.frame_hours)
-    lap("open")
+    lap("open", 0.2, "compute")
     products = build_products(data, dataset=dataset, options=options)
-    lap("compute")
+    lap("compute", 0.6, "graph")
     base = store.base_iri
     graphs = products_to_graphs(products, base=base)
     stale = [
@@ -89,9 +100,9 @@ def run_ingest(
     }
     run = IngestRunInfo(str(uuid.uuid4()), str(source), started, datetime.now(UTC))
     prov = ingest_run_lines(products, run, list(graphs), counts, base=base)
-    lap("graph")
+    lap("graph", 0.8, "write")
     store.replace_graphs(graphs, drop=stale, append={graph_iri("prov", base=base): prov})
-    lap("write")
+    lap("write", 1.0, "done")
     return IngestReport(
         run_id=run.run_id,
         dataset=dataset,
