@@ -49,7 +49,7 @@ def open_hycom(
 ) -> HycomData:
     """Open a local HYCOM netCDF file at one depth level, validated, as HycomData."""
     path = Path(source)
-    classic = _check_file(path)
+    classic = check_file(path)
     try:
         ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, mask_and_scale=True)
     except (OSError, ValueError, RuntimeError, KeyError) as exc:
@@ -104,7 +104,7 @@ def _short(exc: BaseException) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
-def _check_file(path: Path) -> bool:
+def check_file(path: Path) -> bool:
     """Reject what is not a complete netCDF/HDF5 file; True for classic (netCDF-3) files."""
     if not path.exists():
         _fail(path, "file not found")
