@@ -23,7 +23,7 @@ def _store(settings: Settings, *, tbox: bool = True):
 
 
 def cmd_synth(args, settings: Settings) -> int:
-    """Write a synthetic HYCOM GOMu0.04 file."""
+    """Write a synthetic HYCOM file (GOMu0.04, GOMl0.04 or GLBy0.08 layout)."""
     from app.ingest.synth import write_synthetic
 
     path = write_synthetic(
@@ -32,14 +32,40 @@ def cmd_synth(args, settings: Settings) -> int:
         frames=args.frames,
         hours_per_frame=args.hours_per_frame,
         region=args.region,
+        flavour=args.flavour,
         **({"start": args.start} if args.start else {}),
     )
     print(path)
     return 0
 
 
+class _ProgressBar:
+    """A one-line bar on a terminal, redrawn in place: [######------]  50% graph."""
+
+    width = 30
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+        self.drawn = False
+
+    def __call__(self, fraction: float, stage: str) -> None:
+        """Draw the bar at fraction (0..1) with the name of the stage now running."""
+        filled = round(self.width * min(max(fraction, 0.0), 1.0))
+        bar = "#" * filled + "-" * (self.width - filled)
+        # Back to the line's start and erase it: a shorter stage name must not leave a tail.
+        self.stream.write(f"\r\x1b[K[{bar}] {fraction:4.0%} {stage}")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self, *, keep: bool) -> None:
+        """End the bar's line (keep), or erase it so that an error line stands alone."""
+        if self.drawn:
+            self.stream.write("\n" if keep else "\r\x1b[K")
+            self.stream.flush()
+
+
 def cmd_ingest(args, settings: Settings) -> int:
-    """Ingest a HYCOM source into the store."""
+    """Ingest a HYCOM source into the store (with a progress bar when stderr is a terminal)."""
     from app.demo import ingest_options
     from app.ingest.jobs import run_ingest
     from app.kg.ontology import ensure_tbox
@@ -54,7 +80,38 @@ def cmd_ingest(args, settings: Settings) -> int:
         waypoints=args.waypoints,
         frame_hours=args.frame_hours,
     )
-    report = run_ingest(store, args.source, dataset=args.dataset, options=options)
+    source_options = {"max_load_bytes": settings.max_load_bytes} | {
+        name: value
+        for name, value in (
+            ("lat_range", tuple(args.lat) if args.lat else None),
+            ("lon_range", tuple(args.lon) if args.lon else None),
+            ("start", args.start),
+            ("end", args.end),
+        )
+        if value is not None
+    }
+    if args.max_download_mb is not None:
+        if not args.max_download_mb > 0:
+            raise InvalidRequestError(f"--max-download-mb must be > 0, got {args.max_download_mb}")
+        source_options["max_download_bytes"] = int(args.max_download_mb * 1024**2)
+    # Only for people watching: scripts and tests read stderr, which stays empty on success.
+    bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
+    try:
+        report = run_ingest(
+            store,
+            args.source,
+            dataset=args.dataset,
+            options=options,
+            progress=bar,
+            replace=args.replace,
+            source_options=source_options,
+        )
+    except BaseException:
+        if bar is not None:
+            bar.close(keep=False)
+        raise
+    if bar is not None:
+        bar.close(keep=True)
     ensure_tbox(store)
     store.close()
     if args.json:
@@ -66,6 +123,15 @@ def cmd_ingest(args, settings: Settings) -> int:
         f"(event variable {report.event_variable}): {c['frames']} frames, {c['events']} events, "
         f"{c['hazards']} hazards, {c['waypoints']} waypoints, {c['quads']} quads"
     )
+    for finding in report.findings:
+        print(f"note: {finding}")
+    if report.mode == "continued":
+        print(
+            f"continued data set {report.dataset}: {len(report.appended)} frames appended, "
+            f"{len(report.replaced)} replaced, {c['unchanged_frames']} unchanged; its waypoints "
+            "are the first ingest's"
+        )
+        return 0
     print("top-k waypoints cover (% of all events):")
     for k, pct in report.coverage_topk.items():
         print(f"  top-{k:>2}: {pct:6.2f}%")
@@ -224,13 +290,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser("synth", help="write a synthetic HYCOM GOMu0.04 netCDF file")
+    p = sub.add_parser("synth", help="write a synthetic HYCOM netCDF file")
     p.add_argument("out")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=8, help="number of time steps")
     p.add_argument("--hours-per-frame", type=float, default=24.0)
     p.add_argument("--region", default="gulf", choices=["gulf"])
     p.add_argument("--start", help="time of the first step, ISO 8601 (UTC)")
+    p.add_argument(
+        "--flavour",
+        default="GOMu0.04",
+        choices=["GOMu0.04", "GOMl0.04", "GLBy0.08"],
+        help="the HYCOM product whose file layout to write",
+    )
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("ingest", help="ingest HYCOM netCDF into the knowledge graph")
@@ -240,6 +312,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--waypoints", type=int, help="number of PR/WPR waypoints (default 20)")
     p.add_argument(
         "--frame-hours", type=float, help="resample to frames this many hours apart (e.g. 24)"
+    )
+    p.add_argument(
+        "--replace",
+        action="store_true",
+        help="ingest the data set afresh (by default a source continues a data set it extends)",
+    )
+    p.add_argument("--lat", nargs=2, type=float, metavar=("MIN", "MAX"), help="read a subset")
+    p.add_argument("--lon", nargs=2, type=float, metavar=("MIN", "MAX"), help="read a subset")
+    p.add_argument("--start", help="first time step to read, ISO 8601 (UTC)")
+    p.add_argument("--end", help="last time step to read, ISO 8601 (UTC)")
+    p.add_argument(
+        "--max-download-mb", type=float, help="cap on an http(s) download (default 2048)"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_ingest)

@@ -51,6 +51,13 @@ class Settings(BaseSettings):
     nominal_speed_mps: float = Field(1.0, gt=0, description="AUV speed for stored travel times")
     max_load_bytes: int = Field(8 * 1024**3, gt=0)
 
+    # Ingest jobs of POST /v1/ingest.
+    ingest_upload_dir: str = Field("./var/uploads", description="where uploads wait for their job")
+    ingest_max_upload_mb: float = Field(1024.0, gt=0, description="largest upload, in MiB")
+    ingest_stale_after_s: float = Field(
+        60.0, gt=0, description="a job whose heartbeat is this old has lost its process"
+    )
+
 
 @lru_cache
 def get_settings() -> Settings:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Collection
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ from sqlalchemy import (
     create_engine,
     event,
     literal_column,
+    select,
+    update,
 )
 from sqlalchemy.dialects.postgresql import JSONB, ExcludeConstraint
 from sqlalchemy.engine import make_url
@@ -346,3 +349,50 @@ def current_revision(engine: Engine) -> str | None:
     """The Alembic revision the database is at, or None if it has never been migrated."""
     with engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
+
+
+# --- ingest jobs (create, get, update and fail-interrupted live in app.reservations) ---------
+
+
+def list_jobs(*, session: Session, limit: int = 20) -> list[IngestJob]:
+    """The most recent ingest jobs, newest first."""
+    query = select(IngestJob).order_by(IngestJob.created_at.desc(), IngestJob.id).limit(limit)
+    return list(session.scalars(query))
+
+
+def claim_job(*, session: Session, job_id: str, now: datetime | None = None) -> bool:
+    """Move a queued job to running; False if it is no longer queued (failed as interrupted)."""
+    claimed = _update_jobs(
+        session,
+        update(IngestJob)
+        .where(IngestJob.id == job_id, IngestJob.status == "queued")
+        .values(status="running", progress=0.0, updated_at=now or utcnow()),
+    )
+    return claimed == 1
+
+
+def touch_jobs(*, session: Session, job_ids: Collection[str], now: datetime | None = None) -> int:
+    """Refresh the heartbeat (updated_at) of those jobs still queued or running; return how many."""
+    if not job_ids:
+        return 0
+    return _update_jobs(
+        session,
+        update(IngestJob)
+        .where(IngestJob.id.in_(list(job_ids)), IngestJob.status.in_(("queued", "running")))
+        .values(updated_at=now or utcnow()),
+    )
+
+
+def _update_jobs(session: Session, statement: Any) -> int:
+    """Run one UPDATE of ingest_job in a write transaction of its own; return the row count."""
+    if session.in_transaction():
+        session.commit()
+    # Taking SQLite's write lock at BEGIN, as every write of the service does.
+    session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
+    try:
+        result = session.execute(statement, execution_options={"synchronize_session": False})
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return result.rowcount

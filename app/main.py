@@ -1,5 +1,6 @@
 """The FastAPI application: create_app(settings) opens the store and the database."""
 
+import asyncio
 import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -9,7 +10,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from app.api import errors as api_errors
-from app.api import features, graph_store, health, plans, sparql
+from app.api import features, graph_store, health, ingest, plans, sparql
 from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
@@ -51,10 +52,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.planning = PlanningService(
             store=store, sessions=session_factory(engine), settings=settings
         )
+        app.state.ingest = ingest.IngestWorker(
+            store=store, sessions=session_factory(engine), settings=settings
+        )
+        app.state.ingest.start()
         log.info("store %s, database %s", settings.store_url, settings.database_url)
         try:
             yield
         finally:
+            # First: the running ingest still writes the store and the database.
+            await asyncio.to_thread(app.state.ingest.stop)
             await app.state.analyst.close()
             engine.dispose()
             store.close()
@@ -81,6 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/static", StaticFiles(directory=STATIC, check_dir=False), name="static")
     app.include_router(health.router)
     app.include_router(plans.router)
+    app.include_router(ingest.router)
     app.include_router(sparql.router)
     app.include_router(graph_store.router)
     app.include_router(features.router)

@@ -9,10 +9,18 @@ from global_land_mask import globe
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import reservations as rsv
-from app.api.schemas import AgentPlanOut, PlanOut, PlanRequest, ReservationOut, StepOut
+from app.api.schemas import (
+    AgentPlanOut,
+    PlanOut,
+    PlanRequest,
+    ReservationOut,
+    StaleStep,
+    StepOut,
+)
 from app.config import Settings
 from app.errors import InvalidRequestError, NoDataError, StoreError
 from app.ingest.geo import haversine_km
+from app.kg.dataset_state import DatasetState, read_state
 from app.kg.graph import plan_lines
 from app.kg.namespace import graph_iri
 from app.kg.pathlets import (
@@ -29,6 +37,7 @@ from app.kg.pathlets import (
     top_waypoints,
 )
 from app.kg.store import AnyStore
+from app.kg.terms import stamp as frame_stamp
 from app.planner import run_planner
 from app.planner.models import Agent, Problem
 
@@ -49,8 +58,14 @@ class PlanningService:
         self.settings = settings
         self.cache = PathletCache()
 
-    def create_plan(self, request: PlanRequest, *, now: datetime | None = None) -> PlanOut:
-        """Plan for the request's agents around others' holds, then hold the plan's steps."""
+    def create_plan(
+        self, request: PlanRequest, *, now: datetime | None = None, replaces: str | None = None
+    ) -> PlanOut:
+        """Plan for the request's agents around others' holds, then hold the plan's steps.
+
+        replaces: the id of a plan this one re-plans; its holds do not count against the new
+        plan, and they are released in the transaction that takes the new ones.
+        """
         now = now or datetime.now(UTC)
         s = self.settings
         dataset = resolve_dataset(self.store, request.dataset)
@@ -72,7 +87,11 @@ class PlanningService:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
         with self.sessions() as session:
             holds = rsv.active_holds(
-                session=session, start=window[0].start, end=window[-1].end, now=now
+                session=session,
+                start=window[0].start,
+                end=window[-1].end,
+                now=now,
+                exclude_plan_id=replaces,
             )
             others = rsv.get_agents(session=session, agent_ids={h.agent_id for h in holds})
         other_radius = {i: a.observation_radius_km for i, a in others.items()}
@@ -97,7 +116,26 @@ class PlanningService:
         options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
         result = run_planner(problem, request.planner, **options)
         plan = _plan_out(request, dataset, window, version, problem, result, significant, now)
-        return self._commit(request, window, plan, now)
+        state = read_state(self.store, dataset, with_values=False)
+        for agent in plan.agents:
+            for step in agent.steps:
+                step.node_events = _node_events(state, step.time, step.waypoint)
+        plan.replaces = replaces
+        return self._commit(request, window, plan, now, replaces)
+
+    def replan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
+        """Plan again what a plan asked for, over the graph as it is now; its holds pass on."""
+        with self.sessions() as session:
+            row = rsv.get_plan(session=session, plan_id=plan_id)
+            status, request = row.status, PlanRequest.model_validate(row.request)
+        if status != "active":
+            raise InvalidRequestError(
+                f"plan {plan_id} is {status}: only an active plan can be re-planned; "
+                "POST /v1/plans to plan afresh"
+            )
+        plan = self.create_plan(request, now=now, replaces=plan_id)
+        self._write_plan_graph(self.get_plan(plan_id))
+        return plan
 
     def _planner_input(self, dataset, window, before, request, version):
         """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
@@ -134,7 +172,7 @@ class PlanningService:
             self.cache.put(key, cached)
         return cached
 
-    def _commit(self, request, window, plan: PlanOut, now) -> PlanOut:
+    def _commit(self, request, window, plan: PlanOut, now, replaces=None) -> PlanOut:
         """Record the plan and hold its steps in one transaction; copy it to the graph."""
         lease_s = self.settings.reservation_ttl_s
         steps, holds = [], []
@@ -185,6 +223,7 @@ class PlanningService:
                 steps=steps,
                 holds=holds,
                 ttl_s=ttl,
+                replaces_plan_id=replaces,
                 now=now,
             )
         stored = self.get_plan(plan.id, now=now)
@@ -202,7 +241,37 @@ class PlanningService:
                 _reservation_out(r, now)
                 for r in rsv.list_reservations(session=session, plan_id=plan_id)
             ]
-        return PlanOut.model_validate(body)
+        plan = PlanOut.model_validate(body)
+        plan.stale_steps = self._stale_steps(plan)
+        plan.stale = bool(plan.stale_steps)
+        return plan
+
+    def _stale_steps(self, plan: PlanOut) -> list[StaleStep]:
+        """The plan's steps whose node gained or lost events since it was made."""
+        recorded = [
+            (agent, step)
+            for agent in plan.agents
+            for step in agent.steps
+            if step.node_events is not None
+        ]
+        if not recorded:
+            return []
+        state = read_state(self.store, plan.dataset, with_values=False)
+        stale = []
+        for agent, step in recorded:
+            now = _node_events(state, step.time, step.waypoint)
+            if now != step.node_events:
+                stale.append(
+                    StaleStep(
+                        agent_id=agent.agent_id,
+                        frame=step.frame,
+                        time=step.time,
+                        waypoint=step.waypoint,
+                        events_then=step.node_events,
+                        events_now=now,
+                    )
+                )
+        return stale
 
     def delete_plan(self, plan_id: str) -> None:
         """Release a plan and its reservations."""
@@ -295,6 +364,14 @@ def _plan_out(request, dataset, window, version, problem, result, significant, n
         if result.stats
         else None,
     )
+
+
+def _node_events(state: DatasetState | None, time: datetime, node: str) -> int | None:
+    """Events near a node (by IRI) in the frame starting at time, from a data set's state."""
+    if state is None:
+        return None
+    kind, _, cell = node.rsplit("/", 3)[1:]  # .../id/{kind}/{dataset}/{cell}
+    return state.node_density(frame_stamp(time), f"{kind}/{cell}")
 
 
 def _expiry(request: PlanRequest, frame: FrameInfo, now: datetime, lease_s: int) -> datetime:

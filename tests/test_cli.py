@@ -172,3 +172,68 @@ def test_sparql_reads_a_store_another_process_has_open(tmp_path):
     read = waitr("sparql", query, "--format", "csv", store=path)
     assert sorted(read.stdout.splitlines()) == ["1", "2", "o"]
     writer.close()
+
+
+def test_ingest_continues_a_data_set_or_replaces_it(tmp_path):
+    store, head, tail = tmp_path / "kg", tmp_path / "head.nc", tmp_path / "tail.nc"
+    box = ["--lat", "24", "26", "--lon", "-88", "-86"]
+    assert (
+        waitr("synth", head, "--frames", "4", "--start", "2024-03-01", store=store).returncode == 0
+    )
+    assert (
+        waitr("synth", tail, "--frames", "3", "--start", "2024-03-05", store=store).returncode == 0
+    )
+    first = waitr("ingest", head, "--dataset", "g", *box, "--json", store=store)
+    assert first.returncode == 0, first.stderr
+    assert json.loads(first.stdout)["mode"] == "first"
+    done = waitr("ingest", tail, "--dataset", "g", *box, store=store)
+    assert done.returncode == 0, done.stderr
+    assert "continued data set g: 3 frames appended, 0 replaced, 0 unchanged" in done.stdout
+    again = json.loads(waitr("ingest", tail, "--dataset", "g", *box, "--json", store=store).stdout)
+    assert again["counts"]["frames"] == 0 and again["counts"]["unchanged_frames"] == 2
+    fresh = json.loads(
+        waitr("ingest", tail, "--dataset", "g", *box, "--replace", "--json", store=store).stdout
+    )
+    assert fresh["mode"] == "first" and fresh["counts"]["frames"] == 3
+    # Outside the box asked for nothing is read: the subset is all the graph holds.
+    rows = json.loads(
+        waitr(
+            "sparql",
+            "PREFIX w: <https://w3id.org/waitr/ont#> SELECT (MAX(?lat) AS ?top) "
+            "WHERE { ?p a w:PointOfInterest ; w:lat ?lat }",
+            store=store,
+        ).stdout
+    )
+    assert float(rows["results"]["bindings"][0]["top"]["value"]) <= 26.0
+
+
+def test_synth_writes_each_flavour_and_ingest_reads_it(tmp_path):
+    for flavour in ("GOMl0.04", "GLBy0.08"):
+        path = tmp_path / f"{flavour}.nc"
+        made = waitr("synth", path, "--frames", "3", "--flavour", flavour, store=tmp_path / "kg")
+        assert made.returncode == 0, made.stderr
+        done = waitr(
+            "ingest",
+            path,
+            "--dataset",
+            flavour.replace(".", ""),
+            "--lat",
+            "24",
+            "27",
+            "--lon",
+            "-90",
+            "-86",
+            "--json",
+            store=tmp_path / "kg",
+        )
+        assert done.returncode == 0, done.stderr
+        assert json.loads(done.stdout)["counts"]["frames"] == 3
+
+
+def test_a_load_over_the_configured_limit_is_refused(tmp_path, hycom_dir):
+    done = run_waitr(
+        "ingest",
+        REAL_SERIES,
+        env={"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": "100000"},
+    )
+    assert done.returncode == 2 and "max_load_bytes" in done.stderr

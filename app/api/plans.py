@@ -28,6 +28,14 @@ def get_plan(plan_id: str, planning: PlanningDep) -> PlanOut:
     return planning.get_plan(plan_id)
 
 
+@router.post("/plans/{plan_id}/replan", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
+def replan(plan_id: str, response: Response, planning: PlanningDep) -> PlanOut:
+    """Plan again over the graph as it is now; the old plan's holds are released atomically."""
+    plan = planning.replan(plan_id)
+    response.headers["Location"] = f"/v1/plans/{plan.id}"
+    return plan
+
+
 @router.delete("/plans/{plan_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_plan(plan_id: str, planning: PlanningDep) -> Response:
     """Release a plan and its reservations."""

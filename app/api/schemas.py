@@ -82,6 +82,11 @@ class StepOut(BaseModel):
     significant: bool = Field(
         False, description="TED flagged this waypoint as dynamically significant in this frame"
     )
+    node_events: int | None = Field(
+        None,
+        description="events within the data set's observation radius of this node in this "
+        "frame, when the plan was made (what GET compares to tell a stale plan)",
+    )
 
 
 class AgentPlanOut(BaseModel):
@@ -109,6 +114,17 @@ class ReservationOut(BaseModel):
     expires_at: datetime
 
 
+class StaleStep(BaseModel):
+    """A step whose node has gained or lost events since the plan was made."""
+
+    agent_id: str
+    frame: int
+    time: datetime
+    waypoint: str
+    events_then: int
+    events_now: int | None = Field(description="null: the frame or node is no longer in the graph")
+
+
 class PlanOut(BaseModel):
     """A plan as POST /v1/plans and GET /v1/plans/{id} return it."""
 
@@ -126,6 +142,13 @@ class PlanOut(BaseModel):
     solver: dict | None = Field(
         None, description="oracle only: status, objective, bound, gap and seconds of the MILP"
     )
+    stale: bool = Field(
+        False,
+        description="an ingest since the plan was made changed the events at some of its steps "
+        "(POST /v1/plans/{id}/replan plans again)",
+    )
+    stale_steps: list[StaleStep] = Field(default_factory=list)
+    replaces: str | None = Field(None, description="the plan this one re-planned")
 
 
 class ErrorBody(BaseModel):

@@ -49,12 +49,20 @@ def compute_events(
     *,
     percentile: float = 95.0,
     theta: float | None = None,
+    previous: np.ndarray | None = None,
 ) -> EventSet:
-    """Events of ALGORITHMS.md: D_t = |X_{t+1} - X_t| >= theta over ocean cells."""
-    n_steps = values.shape[0]
+    """Events of ALGORITHMS.md: D_t = |X_{t+1} - X_t| >= theta over ocean cells.
+
+    previous, when given, is X at the step before values[0] (a data set being continued), so
+    step 0 gets events too; otherwise step 0 has none (nothing came before it).
+    """
     empty = StepEvents(np.zeros(0, int), np.zeros(0, int), np.zeros(0))
-    if n_steps < 2:
-        return EventSet(theta=None, steps=[empty])
+    if previous is not None:
+        # In the source's own precision: a float32 field must give float32 differences, as
+        # one ingest of all the steps would.
+        values = np.concatenate([previous[None].astype(values.dtype), values])
+    if values.shape[0] < 2:
+        return EventSet(theta=theta, steps=[empty])
     diffs = np.abs(np.diff(values, axis=0))
     diffs[:, ~ocean] = np.nan
     if theta is None:
@@ -65,7 +73,7 @@ def compute_events(
         theta = float(np.percentile(finite, percentile))
         # A constant field would make every cell an event at theta = 0.
         theta = max(theta, float(np.finfo(np.float32).eps))
-    steps = [empty]
+    steps = [] if previous is not None else [empty]
     for d in diffs:
         rows, cols = np.nonzero(np.nan_to_num(d, nan=-1.0) >= theta)
         steps.append(StepEvents(rows, cols, d[rows, cols].astype(float)))

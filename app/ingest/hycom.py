@@ -1,5 +1,15 @@
-"""Open and validate HYCOM netCDF output into plain arrays (HycomData)."""
+"""Open and validate HYCOM netCDF output of any supported flavour into plain arrays (HycomData).
 
+Flavours, told apart by their variable names, all come out with the same names and units:
+- GOMu0.04 (the NCSS extracts in /work/shared/data/hycom): `time`, `depth`, `lat`, `lon`,
+  int16 packed `water_u`, `water_v`, `water_temp`, `salinity`, `surf_el`.
+- GOMl0.04 (experiment 32.5): `MT`, `Depth`, `Latitude` (Mercator-spaced), `Longitude`, float32
+  `u`, `v`, `temperature`, `salinity`, `ssh` with fill 1.2676506e30.
+- GLBy0.08 (global): GOMu0.04's names, longitudes 0..360 and a `tau` variable whose units
+  ("hours since analysis") no calendar decodes.
+"""
+
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,13 +20,28 @@ import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
 
+FLAVOURS = ("GOMu0.04", "GOMl0.04", "GLBy0.08")
+
+# Counts HycomData.quality always holds (zero when nothing was found).
+QUALITY_KEYS = (
+    "masked_out_of_bounds",
+    "masked_infinite",
+    "land_mask_changes",
+    "time_gaps",
+    "transposed_variables",
+    "converted_units",
+)
+
 
 @dataclass
 class HycomData:
     """One HYCOM data set at one depth level, as float arrays with NaN for fill and land.
 
-    Arrays of fields are shaped (time, lat, lon); lat and lon are 1-D, ascending, lon in
-    -180..180; times are numpy datetime64[s] (UTC), strictly increasing.
+    Arrays of fields are shaped (time, lat, lon); lat and lon are 1-D, ascending (not
+    necessarily evenly spaced), lon in -180..180; times are numpy datetime64[s] (UTC), strictly
+    increasing. Currents are in m/s, temperature in degC, whatever the file used. Infinite and
+    out-of-bounds values are NaN too (see findings); where that hits a current, or a current is
+    fill in only some steps, the cell is land in every step.
     """
 
     lat: np.ndarray
@@ -24,9 +49,12 @@ class HycomData:
     times: np.ndarray
     depth_m: float
     fields: dict[str, np.ndarray]  # "water_u", "water_v" always; "water_temp" etc. when present
-    ocean: np.ndarray  # bool (lat, lon): True where no time step is fill
+    ocean: np.ndarray  # bool (lat, lon): True where water_u and water_v are valid in every step
     source: str
     attrs: dict[str, object] = field(default_factory=dict)  # the file's global attributes
+    flavour: str = "GOMu0.04"
+    findings: list[str] = field(default_factory=list)  # what validation noted but let through
+    quality: dict[str, int] = field(default_factory=dict)  # counts of QUALITY_KEYS
 
 
 FIELD_NAMES = ("water_u", "water_v", "water_temp", "salinity", "surf_el")
@@ -34,10 +62,49 @@ CURRENT_SPEED = "current_speed"
 DIMS_3D = ("time", "depth", "lat", "lon")
 DIMS_2D = ("time", "lat", "lon")
 
+# normalised name: (what it is, the names tried for it, in order)
+_ALIASES = {
+    "time": ("time axis", ("time", "MT")),
+    "depth": ("depth axis", ("depth", "Depth")),
+    "lat": ("latitude", ("lat", "Latitude")),
+    "lon": ("longitude", ("lon", "Longitude")),
+    "water_u": ("eastward current", ("water_u", "u")),
+    "water_v": ("northward current", ("water_v", "v")),
+    "water_temp": ("temperature", ("water_temp", "temperature")),
+    "salinity": ("salinity", ("salinity",)),
+    "surf_el": ("surface elevation", ("surf_el", "ssh")),
+}
+_REQUIRED = ("time", "lat", "lon", "water_u", "water_v")
+_GOML_NAMES = {"MT", "Depth", "Latitude", "Longitude", "u", "v", "temperature", "ssh"}
+
+# Units spellings seen in HYCOM and CF files, with the (scale, offset) to the normalised units.
+_METRES = ("m/s", "m s-1", "m s**-1", "m s^-1", "m.s-1", "m/sec", "meter/sec", "meters/second")
+_CENTIMETRES = ("cm/s", "cm s-1", "cm s**-1", "cm s^-1", "cm.s-1", "cm/sec", "centimeters/second")
+_CELSIUS = ("degc", "deg_c", "deg c", "degrees_c", "degree_c", "degrees c", "celsius", "c")
+_KELVIN = ("k", "kelvin", "degk", "deg_k", "degrees_k")
+_SPEED = {**dict.fromkeys(_METRES, (1.0, 0.0)), **dict.fromkeys(_CENTIMETRES, (0.01, 0.0))}
+_TEMPERATURE = {**dict.fromkeys(_CELSIUS, (1.0, 0.0)), **dict.fromkeys(_KELVIN, (1.0, -273.15))}
+_UNITS = {  # field: (normalised units, the units to suggest, known spellings)
+    "water_u": ("m/s", "m/s or cm/s", _SPEED),
+    "water_v": ("m/s", "m/s or cm/s", _SPEED),
+    "water_temp": ("degC", "degC or K", _TEMPERATURE),
+}
+
+# Physical bounds (normalised units); values outside are masked and reported.
+_BOUNDS = {
+    "water_u": (-3.0, 3.0, "m/s"),
+    "water_v": (-3.0, 3.0, "m/s"),
+    "water_temp": (0.0, 36.0, "degC"),
+    "salinity": (0.0, 45.0, "psu"),
+}
+# int16 packing rounds to 0.001: a value stored at a bound may decode a hair beyond it.
+_BOUND_SLACK = 1e-3
+_GAP_FACTOR = 1.5  # a time step longer than this times the median step is a gap
+_MAX_GAP_LINES = 5
+
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _NETCDF3_MAGICS = (b"CDF\x01", b"CDF\x02", b"CDF\x05")
 _LFS_POINTER = b"version https://git-lfs.github.com/spec/v1"
-_OLD_HYCOM_NAMES = {"u", "v", "MT", "Latitude", "Longitude", "ssh"}
 
 
 def open_hycom(
@@ -51,13 +118,16 @@ def open_hycom(
     path = Path(source)
     classic = check_file(path)
     try:
-        ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, mask_and_scale=True)
+        # Times are decoded one variable at a time: GLBy0.08's `tau` breaks whole-file decoding.
+        ds = xr.open_dataset(
+            path, engine="netcdf4", decode_times=False, decode_timedelta=False, mask_and_scale=True
+        )
     except (OSError, ValueError, RuntimeError, KeyError) as exc:
         _fail(path, f"cannot be read as netCDF, corrupt? ({_short(exc)})")
     with ds:
         if classic:
-            _check_classic_size(path, ds)
-        return _read(path, ds, event_variable, depth_index, max_load_bytes)
+            check_classic_size(path, ds)
+        return _read(path, ds, event_variable, depth_index, max_load_bytes, flavour_of(ds))
 
 
 def read_dataset(
@@ -67,9 +137,44 @@ def read_dataset(
     event_variable: str | None = None,
     depth_index: int = 0,
     max_load_bytes: int = 8 * 1024**3,
+    flavour: str | None = None,
 ) -> HycomData:
-    """Validate and load a data set opened elsewhere (merged files, OPeNDAP); source names it."""
-    return _read(source, ds, event_variable, depth_index, max_load_bytes)
+    """Validate and load a data set opened elsewhere (merged files, OPeNDAP); source names it.
+
+    ds may be in any flavour's names or already normalised (normalise_names). Normalised
+    names no longer tell GOMl0.04 from GOMu0.04, so pass the flavour_of the data set as it was
+    opened; None means find it from ds's names.
+    """
+    if flavour is not None and flavour not in FLAVOURS:
+        raise InvalidRequestError(f"unknown flavour {flavour!r}; valid: {', '.join(FLAVOURS)}")
+    found = flavour_of(ds) if flavour is None else flavour
+    return _read(source, ds, event_variable, depth_index, max_load_bytes, found)
+
+
+def normalise_names(ds: xr.Dataset, source: str | os.PathLike[str]) -> xr.Dataset:
+    """Rename any flavour's variables and dimensions to GOMu0.04's, lazily; source names ds."""
+    renames = _renames(source, ds)
+    ds = ds.rename(renames) if renames else ds
+    # A coordinate on a dimension of another name (Latitude(Y)): the dimension takes its name.
+    for name in ("time", "depth", "lat", "lon"):
+        if name in ds.variables and ds[name].ndim == 1 and name not in ds.dims:
+            ds = ds.swap_dims({ds[name].dims[0]: name})
+    for name in ("lat", "lon"):
+        if ds[name].ndim != 1:
+            dims = ", ".join(map(str, ds[name].dims))
+            _fail(
+                source,
+                f"{name} has dims ({dims}); expected a 1-D {name} axis (a rectilinear grid)",
+            )
+    return ds
+
+
+def flavour_of(ds: xr.Dataset) -> str:
+    """Which HYCOM flavour a data set's own names say (ask before normalise_names renames them)."""
+    renamed = {present for present, name in _aliases_found(ds).items() if present != name}
+    if renamed & _GOML_NAMES:
+        return "GOMl0.04"
+    return "GLBy0.08" if "tau" in ds.variables else "GOMu0.04"
 
 
 def available_event_variables(data: HycomData) -> list[str]:
@@ -92,7 +197,7 @@ def event_field(data: HycomData, name: str) -> np.ndarray:
     return data.fields[name]
 
 
-def _fail(path: str | Path, problem: str) -> NoReturn:
+def _fail(path: str | os.PathLike[str], problem: str) -> NoReturn:
     """Raise the one error type of this module, naming the file and the problem."""
     raise InvalidSourceError(f"{path}: {problem}", details={"source": str(path)})
 
@@ -131,14 +236,14 @@ def check_file(path: Path) -> bool:
     return False
 
 
-def _check_classic_size(path: str | Path, ds: xr.Dataset) -> None:
+def check_classic_size(path: str | os.PathLike[str], ds: xr.Dataset) -> None:
     """Reject a netCDF-3 file smaller than its variables (the library would read zeros)."""
     # A lower bound: the header and padding come on top of the data.
     data = 0
     for var in ds.variables.values():
         itemsize = np.dtype(var.encoding.get("dtype", var.dtype)).itemsize
         data += int(np.prod(var.shape, dtype=np.int64)) * itemsize
-    size = path.stat().st_size
+    size = Path(path).stat().st_size
     if size < data:
         _fail(path, f"is truncated: {size} bytes, but its variables need at least {data}")
 
@@ -175,72 +280,65 @@ def _hdf5_end_of_file(head: bytes) -> int | None:
     return base + eof
 
 
+@dataclass
+class _Report:
+    """Findings (one readable line each) and their counts, gathered while reading."""
+
+    findings: list[str] = field(default_factory=list)
+    quality: dict[str, int] = field(default_factory=lambda: dict.fromkeys(QUALITY_KEYS, 0))
+
+    def add(self, line: str, key: str | None = None, count: int = 0) -> None:
+        """Note a finding, adding count to quality[key] when a key is given."""
+        if key is not None:
+            self.quality[key] += count
+        self.findings.append(line)
+
+
 def _read(
     path: str | Path,
     ds: xr.Dataset,
     event_variable: str | None,
     depth_index: int,
     max_load_bytes: int,
+    flavour: str,
 ) -> HycomData:
-    """Validate an open data set and load the chosen depth level of its fields."""
-    found = sorted(str(name) for name in ds.variables)
-    missing = [name for name in ("water_u", "water_v") if name not in ds.variables]
-    if missing:
-        hint = ""
-        if _OLD_HYCOM_NAMES & set(found):
-            hint = " (this looks like an older GOMl0.04 file, whose names are not supported)"
-        _fail(path, f"has no {' or '.join(missing)}; variables found: {', '.join(found)}{hint}")
+    """Validate an open data set of a flavour and load the chosen depth level of its fields."""
+    report = _Report()
+    # A data set opened elsewhere may still be packed (mask_and_scale=False); unpack it here.
+    ds = xr.decode_cf(ds, decode_times=False, decode_timedelta=False)
+    ds = normalise_names(ds, path)
 
-    wanted = [name for name in FIELD_NAMES if name in ds.variables]
-    if event_variable is not None and event_variable != CURRENT_SPEED:
-        if event_variable not in ds.variables:
-            available = [n for n in ds.data_vars if _usable(ds[n])] + [CURRENT_SPEED]
-            _fail(
-                path,
-                f"event variable {event_variable!r} is not in the file; "
-                f"available: {', '.join(str(n) for n in available)}",
-            )
-        if event_variable not in wanted:
-            wanted.append(event_variable)
-    required = {"water_u", "water_v"} | ({event_variable} if event_variable else set())
-    for name in list(wanted):
-        if not _usable(ds[name]):
-            if name in required:
-                _fail(
-                    path,
-                    f"{name} has dims ({', '.join(map(str, ds[name].dims))}); "
-                    f"expected ({', '.join(DIMS_3D)}) or ({', '.join(DIMS_2D)})",
-                )
-            wanted.remove(name)  # an optional field of another shape: leave it out
-
-    times = _times(path, ds)
+    variables = _select_fields(path, ds, event_variable, report)
+    conversions = {name: _conversion(path, name, var, report) for name, var in variables.items()}
+    times = _times(path, ds, report)
     lat, lat_order = _axis(path, ds, "lat", -90.0, 90.0)
     lon, lon_order = _axis(path, ds, "lon", -180.0, 360.0)
     depth_m = _depth(path, ds, depth_index)
 
     cells = times.size * lat.size * lon.size
-    needed = sum(cells * np.dtype(ds[name].dtype).itemsize for name in wanted)
+    needed = sum(cells * np.dtype(var.dtype).itemsize for var in variables.values())
     if needed > max_load_bytes:
         _fail(
             path,
-            f"loading {', '.join(wanted)} at one depth needs {needed / 1024**3:.2f} GiB, more than "
-            f"max_load_bytes ({max_load_bytes / 1024**3:.2f} GiB); use a smaller extract",
+            f"loading {', '.join(variables)} at one depth needs {needed / 1024**3:.2f} GiB, more "
+            f"than max_load_bytes ({max_load_bytes / 1024**3:.2f} GiB); use a smaller extract",
         )
 
     fields: dict[str, np.ndarray] = {}
-    for name in wanted:
-        var = ds[name]
-        if "depth" in var.dims:
-            var = var.isel(depth=depth_index)
-        try:
-            values = np.asarray(var.values)
-        except (OSError, ValueError, RuntimeError, KeyError) as exc:
-            _fail(path, f"cannot read {name} (truncated or corrupt file?): {_short(exc)}")
-        if not np.issubdtype(values.dtype, np.floating):
-            values = values.astype(np.float64)
-        values = np.ascontiguousarray(values[:, lat_order][:, :, lon_order])
-        values[~np.isfinite(values)] = np.nan
+    for name, var in variables.items():
+        values = _load(path, name, var, depth_index, (lat_order, lon_order))
+        scale, offset = conversions[name]
+        if scale != 1.0:
+            values *= scale
+        if offset != 0.0:
+            values += offset
         fields[name] = values
+
+    _check_fill(path, fields, times, report)
+    for name, values in fields.items():
+        _mask_infinite(name, values, report)
+        if name in _BOUNDS:
+            _mask_out_of_bounds(name, values, report)
 
     ocean = np.isfinite(fields["water_u"]).all(axis=0) & np.isfinite(fields["water_v"]).all(axis=0)
     if not ocean.any():
@@ -257,18 +355,224 @@ def _read(
         ocean=ocean,
         source=str(path),
         attrs={str(k): _plain(v) for k, v in ds.attrs.items()},
+        flavour=flavour,
+        findings=report.findings,
+        quality=report.quality,
     )
 
 
-def _usable(var: xr.DataArray) -> bool:
-    """True for a (time, depth, lat, lon) or (time, lat, lon) variable."""
-    return var.dims in (DIMS_3D, DIMS_2D)
+def _aliases_found(ds: xr.Dataset) -> dict[str, str]:
+    """{name in ds: normalised name} for each alias ds holds, the first tried winning."""
+    found = {}
+    for name, (_, aliases) in _ALIASES.items():
+        present = next((alias for alias in aliases if alias in ds.variables), None)
+        if present is not None:
+            found[present] = name
+    return found
 
 
-def _times(path: str | Path, ds: xr.Dataset) -> np.ndarray:
-    """Decoded times as datetime64[s] (rounded to the second), checked strictly increasing."""
-    if "time" not in ds.variables or ds["time"].dims != ("time",):
-        _fail(path, "has no 1-D time coordinate")
+def _renames(path: str | os.PathLike[str], ds: xr.Dataset) -> dict[str, str]:
+    """The renames that normalise ds's names; fails naming every required name it lacks."""
+    found = _aliases_found(ds)
+    missing = [
+        f"no {_ALIASES[name][0]}: tried {', '.join(_ALIASES[name][1])}"
+        for name in _REQUIRED
+        if name not in found.values()
+    ]
+    if missing:
+        names = ", ".join(sorted(str(name) for name in ds.variables))
+        _fail(path, f"has {'; '.join(missing)}; variables found: {names}")
+    return {present: name for present, name in found.items() if present != name}
+
+
+def _standard_dims(dims: tuple) -> tuple[str, ...] | None:
+    """The standard order of a field's dims when they are one, in any order; else None."""
+    for standard in (DIMS_3D, DIMS_2D):
+        if sorted(map(str, dims)) == sorted(standard):
+            return standard
+    return None
+
+
+def _describe_dims(name: str, dims: tuple) -> str:
+    """Why a field's dims are refused, as one line."""
+    listed = ", ".join(map(str, dims))
+    if len(dims) not in (3, 4):
+        return (
+            f"{name} has dims ({listed}), {len(dims)} of them; expected 4 "
+            f"({', '.join(DIMS_3D)}) or 3 ({', '.join(DIMS_2D)})"
+        )
+    return (
+        f"{name} has dims ({listed}); expected ({', '.join(DIMS_3D)}) or "
+        f"({', '.join(DIMS_2D)}), in any order"
+    )
+
+
+def _select_fields(
+    path: str | Path, ds: xr.Dataset, event_variable: str | None, report: _Report
+) -> dict[str, xr.DataArray]:
+    """The fields to load, lazily, in standard dimension order, checked for dims and packing."""
+    wanted = [name for name in FIELD_NAMES if name in ds.variables]
+    if event_variable is not None and event_variable != CURRENT_SPEED:
+        if event_variable not in ds.variables:
+            usable = [str(n) for n in ds.data_vars if _standard_dims(ds[n].dims)]
+            _fail(
+                path,
+                f"event variable {event_variable!r} is not in the file; "
+                f"available: {', '.join(usable + [CURRENT_SPEED])}",
+            )
+        if event_variable not in wanted:
+            wanted.append(event_variable)
+    required = {"water_u", "water_v"} | ({event_variable} if event_variable else set())
+
+    variables = {}
+    for name in wanted:
+        var = ds[name]
+        standard = _standard_dims(var.dims)
+        if standard is None:
+            if name in required:
+                _fail(path, _describe_dims(name, var.dims))
+            report.add(f"left out {name}: {_describe_dims(name, var.dims)}")
+            continue
+        _check_packing(path, name, var)
+        if var.dims != standard:
+            dims = ", ".join(map(str, var.dims))
+            report.add(f"transposed {name} from ({dims})", "transposed_variables", 1)
+            var = var.transpose(*standard)
+        variables[name] = var
+    return variables
+
+
+def _check_packing(path: str | Path, name: str, var: xr.DataArray) -> None:
+    """Refuse integers stored without scale_factor/add_offset: their units cannot be known."""
+    stored = np.dtype(var.encoding.get("dtype", var.dtype))
+    packed = "scale_factor" in var.encoding or "add_offset" in var.encoding
+    if stored.kind in "iu" and not packed:
+        _fail(
+            path,
+            f"{name} is stored as {stored} without scale_factor or add_offset, so the units of "
+            "its values cannot be known; add the packing attributes or store floats",
+        )
+
+
+def _conversion(
+    path: str | Path, name: str, var: xr.DataArray, report: _Report
+) -> tuple[float, float]:
+    """(scale, offset) that bring a field to m/s or degC, from its units attribute."""
+    if name not in _UNITS:
+        return 1.0, 0.0
+    target, accepted, spellings = _UNITS[name]
+    units = var.attrs.get("units")
+    if units is None or not str(units).strip():
+        report.add(f"{name} has no units attribute; read as {target}")
+        return 1.0, 0.0
+    key = " ".join(str(units).split()).lower().replace("°", "deg")
+    if key not in spellings:
+        _fail(
+            path,
+            f"{name} has units {units!r}, which cannot be converted to {target}; "
+            f"use {accepted} (any usual spelling)",
+        )
+    scale, offset = spellings[key]
+    if (scale, offset) != (1.0, 0.0):
+        report.add(f"converted {name} from {units} to {target}", "converted_units", 1)
+    return scale, offset
+
+
+def _load(
+    path: str | Path,
+    name: str,
+    var: xr.DataArray,
+    depth_index: int,
+    orders: tuple[slice | np.ndarray, slice | np.ndarray],
+) -> np.ndarray:
+    """One field at one depth, (time, lat, lon) on the ascending grid, NaN for fill."""
+    if "depth" in var.dims:
+        var = var.isel(depth=depth_index)
+    try:
+        values = np.asarray(var.values)
+    except (OSError, ValueError, RuntimeError, KeyError) as exc:
+        _fail(path, f"cannot read {name} (truncated or corrupt file?): {_short(exc)}")
+    if not np.issubdtype(values.dtype, np.floating):
+        values = values.astype(np.float64)
+    lat_order, lon_order = orders
+    return np.ascontiguousarray(values[:, lat_order][:, :, lon_order])
+
+
+def _check_fill(
+    path: str | Path, fields: dict[str, np.ndarray], times: np.ndarray, report: _Report
+) -> None:
+    """Refuse time steps with no current anywhere; report cells that are fill only sometimes."""
+    fill_u, fill_v = np.isnan(fields["water_u"]), np.isnan(fields["water_v"])
+    fill = fill_u | fill_v
+    empty = fill.all(axis=(1, 2))
+    if empty.all():
+        _fail(path, "has no ocean cell: water_u/water_v are fill somewhere in every cell")
+    if empty.any():
+        step = int(np.flatnonzero(empty)[0])
+        names = [n for n, f in (("water_u", fill_u), ("water_v", fill_v)) if f[step].all()]
+        if names:
+            verb = "has" if len(names) == 1 else "have"
+            what = f"{' and '.join(names)} {verb} no value in any cell"
+        else:
+            what = "no cell has both water_u and water_v"
+        _fail(
+            path,
+            f"time step {step} ({_iso(times[step])}) is all fill: {what}; "
+            "drop that step or repair the file",
+        )
+    changes = int((fill.any(axis=0) & ~fill.all(axis=0)).sum())
+    if changes:
+        report.add(
+            f"land mask changes over time in {_count(changes, 'cell')} (fill in some steps, "
+            "not all): treated as land in every step",
+            "land_mask_changes",
+            changes,
+        )
+
+
+def _mask_infinite(name: str, values: np.ndarray, report: _Report) -> None:
+    """Set infinite values to NaN, reporting how many (they are not fill: counted apart)."""
+    infinite = np.isinf(values)
+    count = int(infinite.sum())
+    if count:
+        values[infinite] = np.nan
+        report.add(f"{_count(count, name + ' value')} infinite, masked", "masked_infinite", count)
+
+
+def _mask_out_of_bounds(name: str, values: np.ndarray, report: _Report) -> None:
+    """Set values outside the field's physical bounds to NaN, reporting how many."""
+    lo, hi, units = _BOUNDS[name]
+    for side, limit, outside in (
+        ("above", hi, values > hi + _BOUND_SLACK),
+        ("below", lo, values < lo - _BOUND_SLACK),
+    ):
+        count = int(outside.sum())
+        if count:
+            values[outside] = np.nan
+            line = f"{_count(count, name + ' value')} {side} {limit:g} {units} masked"
+            report.add(line, "masked_out_of_bounds", count)
+
+
+def _count(count: int, noun: str) -> str:
+    """A count with its noun, plural when it is not 1: "1 value", "3 values"."""
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
+
+
+def _iso(t: np.datetime64) -> str:
+    """A UTC time as ISO 8601 to the minute (to the second when it has seconds)."""
+    minute = t.astype("datetime64[m]")
+    return f"{minute if minute == t else t.astype('datetime64[s]')}Z"
+
+
+def _hours(seconds: float) -> str:
+    """A duration in hours, without trailing zeros."""
+    return f"{seconds / 3600.0:.6g} h"
+
+
+def _times(path: str | Path, ds: xr.Dataset, report: _Report) -> np.ndarray:
+    """Decoded times as datetime64[s] (rounded to the second), strictly increasing; gaps noted."""
+    if ds["time"].dims != ("time",):
+        _fail(path, f"time has dims ({', '.join(map(str, ds['time'].dims))}); expected (time)")
     raw = ds["time"].variable
     if raw.size == 0:
         _fail(path, "has no time steps")
@@ -284,37 +588,73 @@ def _times(path: str | Path, ds: xr.Dataset) -> np.ndarray:
         _fail(path, "has missing (NaT) times")
     # HYCOM's float hours are off by ~1e-10 h; round half up to whole seconds.
     times = ((ns + 500_000_000) // 1_000_000_000).astype("datetime64[s]")
-    steps = np.diff(times)
-    if (steps <= np.timedelta64(0, "s")).any():
-        bad = int(np.flatnonzero(steps <= np.timedelta64(0, "s"))[0])
-        kind = "duplicate" if steps[bad] == np.timedelta64(0, "s") else "decreasing"
-        _fail(path, f"has {kind} times: step {bad + 1} ({times[bad + 1]}) after {times[bad]}")
+    steps = np.diff(times).astype(np.int64)
+    if (steps <= 0).any():
+        bad = int(np.flatnonzero(steps <= 0)[0])
+        kind = "duplicate" if steps[bad] == 0 else "decreasing"
+        _fail(
+            path,
+            f"has {kind} times: step {bad + 1} ({_iso(times[bad + 1])}) after {_iso(times[bad])}",
+        )
+    if steps.size:
+        median = float(np.median(steps))
+        gaps = np.flatnonzero(steps > _GAP_FACTOR * median)
+        report.quality["time_gaps"] += int(gaps.size)
+        for at in gaps[:_MAX_GAP_LINES]:
+            report.add(
+                f"gap of {_hours(steps[at])} before {_iso(times[at + 1])} "
+                f"(median step {_hours(median)})"
+            )
+        if gaps.size > _MAX_GAP_LINES:
+            report.add(f"and {_count(int(gaps.size) - _MAX_GAP_LINES, 'more time gap')}")
     return times
 
 
 def _axis(
     path: str | Path, ds: xr.Dataset, name: str, lo: float, hi: float
-) -> tuple[np.ndarray, slice]:
-    """A 1-D coordinate as float64, ascending, with the slice that orders the data the same way."""
-    if name not in ds.variables or ds[name].dims != (name,):
-        _fail(path, f"has no 1-D {name} coordinate")
+) -> tuple[np.ndarray, slice | np.ndarray]:
+    """A 1-D coordinate as float64, ascending, with the index that orders the data the same way.
+
+    Longitudes 0..360 come back in -180..180, reordered to ascend. The spacing may vary
+    (GOMl0.04 latitudes are Mercator-spaced): only strict monotony is required.
+    """
     values = np.asarray(ds[name].values, dtype=np.float64)
     if values.size == 0:
         _fail(path, f"has an empty {name} axis")
-    if not np.isfinite(values).all() or values.min() < lo or values.max() > hi:
-        _fail(path, f"{name} values are missing or outside {lo:g}..{hi:g}")
+    if not np.isfinite(values).all():
+        _fail(path, f"{name} values are missing (NaN or infinite)")
+    if values.min() < lo or values.max() > hi:
+        _fail(
+            path,
+            f"{name} values outside {lo:g}..{hi:g} (found {values.min():g}..{values.max():g})",
+        )
     steps = np.diff(values)
+    order: slice | np.ndarray
     if (steps > 0).all():
         order = slice(None)
     elif (steps < 0).all():
         order = slice(None, None, -1)
     else:
-        _fail(path, f"{name} is not strictly monotonic")
+        wrong = steps <= 0 if steps[0] > 0 else steps >= 0
+        at = int(np.flatnonzero(wrong)[0]) + 1
+        _fail(
+            path,
+            f"{name} is not strictly monotonic: {values[at - 1]:g} then {values[at]:g} "
+            f"at index {at}",
+        )
     values = values[order]
     if name == "lon" and values.max() > 180.0:
-        values = np.where(values > 180.0, values - 360.0, values)
-        if not (np.diff(values) > 0).all():
-            _fail(path, "lon crosses 180 degrees east, which is not supported")
+        wrapped = np.where(values > 180.0, values - 360.0, values)
+        wrap_order = np.argsort(wrapped, kind="stable")
+        wrapped = wrapped[wrap_order]
+        new_steps = np.diff(wrapped)
+        if (new_steps <= 0).any():
+            _fail(path, "lon repeats a longitude once 0..360 is read as -180..180 (0 and 360?)")
+        # A box across 180 E leaves a hole in -180..180; a global axis does not.
+        if new_steps.size and new_steps.max() > 2.0 * np.abs(steps).max():
+            _fail(path, "lon crosses 180 degrees east without going round the globe; unsupported")
+        order = np.arange(values.size)[order][wrap_order]
+        values = wrapped
     return values, order
 
 
@@ -345,20 +685,18 @@ def resample(data: HycomData, hours: float) -> HycomData:
     """Every step nearest to start + n * hours (n = 0, 1, ...): coarser frames, same values.
 
     HYCOM archives come hourly or every few hours; the planners want frames long enough for an
-    AUV to move between nodes (ALGORITHMS.md: 24 h by default).
+    AUV to move between nodes (ALGORITHMS.md: 24 h by default). Findings and quality counts
+    are those of the full data set.
     """
     if not hours > 0:
         raise InvalidRequestError(f"frame hours must be > 0, got {hours!r}")
     elapsed = (data.times - data.times[0]).astype("timedelta64[s]").astype(float) / 3600.0
     targets = np.arange(0.0, elapsed[-1] + 1e-9, hours)
     picked = np.unique(np.abs(elapsed[None, :] - targets[:, None]).argmin(axis=1))
-    return HycomData(
-        lat=data.lat,
-        lon=data.lon,
+    return dataclasses.replace(
+        data,
         times=data.times[picked],
-        depth_m=data.depth_m,
         fields={name: values[picked] for name, values in data.fields.items()},
-        ocean=data.ocean,
-        source=data.source,
-        attrs=data.attrs,
+        findings=list(data.findings),
+        quality=dict(data.quality),
     )

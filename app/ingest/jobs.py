@@ -1,5 +1,7 @@
 """Ingest runs: HYCOM source -> products -> named graphs, written in one transaction."""
 
+import dataclasses
+import hashlib
 import time
 import uuid
 from collections.abc import Callable
@@ -7,13 +9,25 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from app.ingest.hycom import resample
-from app.ingest.products import IngestOptions, build_products
-from app.ingest.sources import open_source
-from app.kg.graph import IngestRunInfo, ingest_run_lines, products_to_graphs
-from app.kg.namespace import graph_iri
+import numpy as np
+
+from app.errors import InvalidSourceError
+from app.ingest.hycom import HycomData, default_event_variable, resample
+from app.ingest.products import IngestOptions, build_products, step_durations
+from app.ingest.sources import netcdf_files, open_source
+from app.kg.dataset_state import DatasetState, plan_continuation, read_state
+from app.kg.graph import (
+    DatasetWrite,
+    IngestRunInfo,
+    SourceFile,
+    dataset_graphs,
+    frame_iri,
+    ingest_run_lines,
+)
+from app.kg.namespace import WAITR, graph_iri
 from app.kg.store import AnyStore
-from app.kg.terms import check_name
+from app.kg.terms import check_name, date_time, double, u
+from app.kg.terms import stamp as frame_stamp
 
 
 @dataclass
@@ -27,18 +41,30 @@ class IngestReport:
     counts: dict[str, int]
     coverage_topk: dict[str, float]
     seconds: dict[str, float] = field(default_factory=dict)
+    mode: str = "first"  # "first": a new (or replaced) data set; "continued": added to one
+    appended: list[str] = field(default_factory=list)  # stamps of frames new to the data set
+    replaced: list[str] = field(default_factory=list)  # stamps of frames whose data changed
+    findings: list[str] = field(default_factory=list)  # what validation noted but let through
 
     def as_dict(self) -> dict:
         """The report as JSON-ready data."""
-        return {
-            "run_id": self.run_id,
-            "dataset": self.dataset,
-            "source": self.source,
-            "event_variable": self.event_variable,
-            "counts": self.counts,
-            "coverage_topk": self.coverage_topk,
-            "seconds": self.seconds,
-        }
+        return dataclasses.asdict(self)
+
+
+def source_files(source: str) -> list[SourceFile]:
+    """Size and SHA-256 of each local file a source reads (none for URLs)."""
+    if "://" in source:
+        return []
+    path = Path(source)
+    paths = [path] if path.is_file() else netcdf_files(source)
+    files = []
+    for p in paths:
+        digest = hashlib.sha256()
+        with p.open("rb") as f:
+            for block in iter(lambda f=f: f.read(1 << 20), b""):
+                digest.update(block)
+        files.append(SourceFile(str(p), p.stat().st_size, digest.hexdigest()))
+    return files
 
 
 def default_dataset_name(source: str) -> str:
@@ -55,10 +81,15 @@ def run_ingest(
     dataset: str | None = None,
     options: IngestOptions | None = None,
     progress: Callable[[float, str], None] | None = None,
+    replace: bool = False,
+    source_options: dict | None = None,
 ) -> IngestReport:
     """Ingest one HYCOM source into the store; on any failure the store is left as it was.
 
-    progress, when given, is called with the fraction done (0..1) and the stage now starting.
+    A source for a data set already in the store continues it (new frames appended, changed
+    ones replaced, the same data again changes nothing) unless replace is set, which
+    ingests it afresh. progress, when given, is called with the fraction done (0..1) and the
+    stage now starting. source_options go to open_source (a subset, the download cap).
     """
     started = datetime.now(UTC)
     clock = [time.perf_counter()]
@@ -74,36 +105,65 @@ def run_ingest(
     if progress is not None:
         progress(0.0, "open")
 
-    options = options or IngestOptions()
     dataset = check_name(dataset or default_dataset_name(str(source)))
-    data = open_source(str(source), event_variable=options.event_variable)
+    base = store.base_iri
+    previous = None if replace else read_state(store, dataset)
+    asked = options.event_variable if options else None
+    options = previous.ingest_options() if previous else (options or IngestOptions())
+    data = open_source(
+        str(source), event_variable=asked or options.event_variable, **(source_options or {})
+    )
     if options.frame_hours:
         data = resample(data, options.frame_hours)
     lap("open", 0.2, "compute")
-    products = build_products(data, dataset=dataset, options=options)
+    continuation = None
+    if previous is not None:
+        variable = asked or options.event_variable or default_event_variable(data)
+        continuation = plan_continuation(previous, data, variable)
+    products = build_products(
+        data,
+        dataset=dataset,
+        options=options,
+        continued=continuation.continuation if continuation else None,
+        durations_s=_continued_durations(previous, data) if previous else None,
+    )
     lap("compute", 0.6, "graph")
-    base = store.base_iri
-    graphs = products_to_graphs(products, base=base)
-    stale = [
-        g
-        for g in store.graphs()
-        if g.startswith(graph_iri("frame", dataset, base=base) + "/") and g not in graphs
-    ]
+    write = dataset_graphs(products, base=base, previous=previous)
+    graphs = write.graphs
+    stale, append, patches = [], {}, []
+    if previous is None:
+        stale = [
+            g
+            for g in store.graphs()
+            if g.startswith(graph_iri("frame", dataset, base=base) + "/") and g not in graphs
+        ]
+    else:
+        _check_chain(previous, write, data)
+        if write.written and continuation.appends:
+            end_lines, patch = _boundary_end(previous, data, base)
+            append.update(end_lines)
+            patches.append(patch)
+    written = set(write.written)
+    steps = [s for s, t in enumerate(data.times) if frame_stamp(t) in written]
     counts = {
-        "frames": products.n_steps,
-        "events": products.events.total,
-        "hazards": sum(len(h) for h in products.hazards),
+        "frames": len(steps),
+        "unchanged_frames": len(write.unchanged),
+        "events": sum(len(products.events.steps[s].rows) for s in steps),
+        "hazards": sum(len(products.hazards[s]) for s in steps),
         "waypoints": len(products.clustering.waypoints),
         "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
         "edges": int(products.segments.a.size),
-        "quads": sum(len(lines) for lines in graphs.values()),
+        "quads": sum(len(lines) for lines in [*graphs.values(), *append.values()]),
     }
-    run = IngestRunInfo(str(uuid.uuid4()), str(source), started, datetime.now(UTC))
-    prov = ingest_run_lines(products, run, list(graphs), counts, base=base)
-    lap("graph", 0.8, "write")
-    store.replace_graphs(graphs, drop=stale, append={graph_iri("prov", base=base): prov})
-    lap("write", 1.0, "done")
-    return IngestReport(
+    run = IngestRunInfo(
+        run_id=str(uuid.uuid4()),
+        source=str(source),
+        started=started,
+        ended=datetime.now(UTC),
+        files=source_files(str(source)),
+        parameters={"replace": replace, **dataclasses.asdict(options)},
+    )
+    report = IngestReport(
         run_id=run.run_id,
         dataset=dataset,
         source=str(source),
@@ -111,4 +171,67 @@ def run_ingest(
         counts=counts,
         coverage_topk=products.clustering.coverage_topk,
         seconds=seconds,
+        mode="first" if previous is None else "continued",
+        appended=[t for t in write.written if previous and t not in previous.stamps],
+        replaced=[t for t in write.written if previous and t in previous.stamps],
+        findings=list(getattr(data, "findings", [])),
     )
+    if previous is not None and not write.written:
+        # The same data again: nothing to write, so the graph and its version stay as they are.
+        lap("graph", 1.0, "done")
+        return report
+    prov = ingest_run_lines(products, run, list(graphs), counts, base=base)
+    append[graph_iri("prov", base=base)] = prov
+    lap("graph", 0.8, "write")
+    store.replace_graphs(graphs, drop=stale, append=append, patches=patches)
+    lap("write", 1.0, "done")
+    return report
+
+
+def _continued_durations(previous: DatasetState, data: HycomData) -> np.ndarray:
+    """Frame durations of a continuing source, its first gap measured from the data set."""
+    last = np.datetime64(previous.last_time, "s")
+    times = data.times
+    if times[0] > last:
+        times = np.concatenate([[last], times])
+        return step_durations(times)[1:]
+    return step_durations(times)
+
+
+def _check_chain(previous: DatasetState, write: DatasetWrite, data: HycomData) -> None:
+    """Refuse a source that would change frames but end before the data set does.
+
+    The frame after its last step is measured against a step it has changed, so it would no
+    longer agree with its neighbour.
+    """
+    end = frame_stamp(data.times[-1])
+    if write.written and end < previous.stamps[-1]:
+        raise InvalidSourceError(
+            f"{data.source}: it changes frames {', '.join(write.written[:3])}"
+            f"{'...' if len(write.written) > 3 else ''} but ends at {end}, before data set "
+            f"{previous.dataset!r} does ({previous.stamps[-1]}); give a source that reaches "
+            "its last step, or replace the data set"
+        )
+
+
+def _boundary_end(
+    previous: DatasetState, data: HycomData, base: str
+) -> tuple[dict[str, list[str]], str]:
+    """The data set's last frame's true end, now that the next step is known.
+
+    Lines to append to its graph, and the patch that removes the estimated end first.
+    """
+    stamp = previous.stamps[-1]
+    graph = graph_iri("frame", previous.dataset, stamp, base=base)
+    start = np.datetime64(previous.last_time, "s")
+    gap = float((data.times[0] - start).astype("timedelta64[s]").astype(float))
+    f = u(frame_iri(previous.dataset, stamp, base))
+    patch = (
+        f"DELETE WHERE {{ GRAPH <{graph}> {{ {f} <{WAITR.endTime}> ?end . "
+        f"{f} <{WAITR.durationS}> ?duration }} }}"
+    )
+    lines = [
+        f"{f} <{WAITR.endTime}> {date_time(data.times[0])} .",
+        f"{f} <{WAITR.durationS}> {double(gap)} .",
+    ]
+    return {graph: lines}, patch

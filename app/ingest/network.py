@@ -140,9 +140,10 @@ def node_densities(
     return density
 
 
-def significant_changes(density: np.ndarray, percentile: float = 90.0):
-    """TED: changes of density between steps and the flag change > delta (delta: p90 of rises)."""
+def significant_changes(density: np.ndarray, percentile: float = 90.0, delta: float | None = None):
+    """TED: changes of density between steps and the flag change > delta (default: p90 of rises)."""
     change = np.diff(density, axis=0)
-    rises = change[change > 0]
-    delta = float(np.percentile(rises, percentile)) if rises.size else 0.0
+    if delta is None:
+        rises = change[change > 0]
+        delta = float(np.percentile(rises, percentile)) if rises.size else 0.0
     return change, change > delta, delta

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.ingest.clustering import Clustering, select_waypoints
+from app.ingest.clustering import Clustering, WaypointPick, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
 from app.ingest.geo import EARTH_RADIUS_KM
 from app.ingest.hycom import HycomData, default_event_variable, event_field
@@ -37,6 +37,18 @@ class IngestOptions:
 
 
 @dataclass
+class Continuation:
+    """What a new source needs from the data set it continues (DatasetState, by step)."""
+
+    theta: float
+    ted_delta: float | None  # None: the data set had no rise of density to set it from
+    picks: list[WaypointPick]  # the data set's waypoints, kept as they are
+    previous_values: np.ndarray | None  # X before the source's first step; None: that step is
+    # already in the data set and serves only as the base of the differences
+    prior_density: np.ndarray  # (n_waypoints,) density at the step before the first written one
+
+
+@dataclass
 class IngestProducts:
     """Arrays and features of one data set, ready to be turned into quads."""
 
@@ -53,8 +65,9 @@ class IngestProducts:
     node_hazard: np.ndarray  # (S, n_nodes)
     segments: Segments
     density_change: np.ndarray  # (S-2, n_waypoints): row j is step j+1 -> j+2
-    significant: np.ndarray  # (S-2, n_waypoints) bool
+    significant: np.ndarray  # (S-2, n_waypoints) bool; continued: (written steps, n_waypoints)
     ted_delta: float
+    first_written: int = 0  # steps before it are only the base of a continuation
 
     @property
     def n_steps(self) -> int:
@@ -62,12 +75,27 @@ class IngestProducts:
         return int(self.data.times.size)
 
 
-def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> IngestProducts:
-    """Compute events, hazards, PR/WPR waypoints and the movement network of a data set."""
+def build_products(
+    data: HycomData,
+    *,
+    dataset: str,
+    options: IngestOptions,
+    continued: Continuation | None = None,
+    durations_s: np.ndarray | None = None,
+) -> IngestProducts:
+    """Compute events, hazards, PR/WPR waypoints and the movement network of a data set.
+
+    continued: the source continues an ingested data set, whose threshold, waypoints and TED
+    delta are kept, so its new frames mean what the earlier ones mean.
+    """
     variable = options.event_variable or default_event_variable(data)
     values = event_field(data, variable)
     events = compute_events(
-        values, data.ocean, percentile=options.event_percentile, theta=options.event_threshold
+        values,
+        data.ocean,
+        percentile=options.event_percentile,
+        theta=continued.theta if continued else options.event_threshold,
+        previous=continued.previous_values if continued else None,
     )
     u, v = data.fields["water_u"], data.fields["water_v"]
     speed = np.hypot(u, v)
@@ -76,16 +104,20 @@ def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> 
     hazards = [
         find_hazards(s, data.ocean, data.lat, data.lon, options.hazard_speed_mps) for s in speed
     ]
-    clustering = select_waypoints(
-        events,
-        data.ocean,
-        data.lat,
-        data.lon,
-        k=options.waypoints,
-        radius_km=options.radius_km,
-        mean_severity=severity.mean(axis=0),
-        alpha=options.alpha,
-        beta=options.beta,
+    clustering = (
+        continued_clustering(continued)
+        if continued
+        else select_waypoints(
+            events,
+            data.ocean,
+            data.lat,
+            data.lon,
+            k=options.waypoints,
+            radius_km=options.radius_km,
+            mean_severity=severity.mean(axis=0),
+            alpha=options.alpha,
+            beta=options.beta,
+        )
     )
     nodes = build_nodes(
         clustering.waypoints,
@@ -109,14 +141,20 @@ def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> 
     density = node_densities(nodes, events, data.lat, data.lon, options.radius_km)
     node_hazard = severity[:, nodes.rows, nodes.cols]
     n_waypoints = len(clustering.waypoints)
-    # Step 0 has no events by construction (nothing came before it), so TED starts at step 1.
-    change, significant, delta = significant_changes(density[1:, :n_waypoints])
+    first_written = 0
+    if continued is None:
+        # Step 0 has no events by construction (nothing came before it), so TED starts at step 1.
+        change, significant, delta = significant_changes(density[1:, :n_waypoints])
+    else:
+        first_written = 0 if continued.previous_values is not None else 1
+        rows = np.vstack([continued.prior_density[None], density[first_written:, :n_waypoints]])
+        change, significant, delta = significant_changes(rows, delta=continued.ted_delta)
     return IngestProducts(
         dataset=dataset,
         data=data,
         options=options,
         event_variable=variable,
-        durations_s=step_durations(data.times),
+        durations_s=step_durations(data.times) if durations_s is None else durations_s,
         events=events,
         hazards=hazards,
         clustering=clustering,
@@ -127,7 +165,13 @@ def build_products(data: HycomData, *, dataset: str, options: IngestOptions) -> 
         density_change=change,
         significant=significant,
         ted_delta=delta,
+        first_written=first_written,
     )
+
+
+def continued_clustering(continued: Continuation) -> Clustering:
+    """The kept waypoints of a continued data set (their coverage is the first ingest's)."""
+    return Clustering(waypoints=continued.picks, total_events=0, coverage_topk={})
 
 
 def step_durations(times: np.ndarray) -> np.ndarray:

@@ -1,9 +1,13 @@
-"""Synthetic HYCOM GOMu0.04 surface output: Loop Current, shedding eddies, moving fronts, noise.
+"""Synthetic HYCOM surface output: Loop Current, shedding eddies, moving fronts, noise.
 
-The file has the schema of the real NCSS extracts (see /work/shared/data/hycom/README.md): int16
-packed variables on the real 0.04 degree grid, one depth level (0 m), land as fill. Sea surface
-height is built first and the currents are its geostrophic velocities, so currents, temperature,
-salinity and elevation stay consistent with each other.
+The default file has the schema of the real GOMu0.04 NCSS extracts (see
+/work/shared/data/hycom/README.md): int16 packed variables on the real 0.04 degree grid, one depth
+level (0 m), land as fill. Sea surface height is built first and the currents are its geostrophic
+velocities, so currents, temperature, salinity and elevation stay consistent with each other.
+
+The same scene can be written in the layout of two other flavours: GOMl0.04 (experiment 32.5:
+its own names, float32 with fill 1.2676506e30, Mercator-spaced latitudes) and GLBy0.08 (the
+global grid: every other longitude, as 0..360, and a `tau` variable).
 """
 
 import math
@@ -19,6 +23,7 @@ from global_land_mask import globe
 from scipy import ndimage
 
 from app.errors import InvalidRequestError
+from app.ingest.hycom import FLAVOURS
 
 # The full GOMu0.04 grid. HYCOM keeps lat/lon in float32 and serves them widened to float64; the
 # synthetic grid reproduces those exact values so that sub-boxes line up with real extracts.
@@ -44,6 +49,20 @@ REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 FILL = np.int16(-30000)
 SCALE = np.float32(0.001)
 HOURS_EPOCH = np.datetime64("2000-01-01T00:00:00", "s")
+GOML_FILL = np.float32(1.2676506e30)
+GOML_EPOCH = np.datetime64("1900-12-31T00:00:00", "s")
+# GOMl0.04's names of the normalised variables and coordinates.
+GOML_NAMES = {
+    "time": "MT",
+    "depth": "Depth",
+    "lat": "Latitude",
+    "lon": "Longitude",
+    "water_u": "u",
+    "water_v": "v",
+    "water_temp": "temperature",
+    "salinity": "salinity",
+    "surf_el": "ssh",
+}
 
 G = 9.81
 OMEGA = 7.2921e-5
@@ -93,8 +112,11 @@ def write_synthetic(
     start: str = "2024-01-01T00:00:00",
     lat_range: tuple[float, float] | None = None,
     lon_range: tuple[float, float] | None = None,
+    flavour: str = "GOMu0.04",
 ) -> Path:
-    """Write a synthetic HYCOM GOMu0.04 file with `frames` time steps and return its path."""
+    """Write a synthetic HYCOM file of a flavour's layout with `frames` steps; return its path."""
+    if not isinstance(flavour, str) or flavour not in FLAVOURS:
+        raise InvalidRequestError(f"unknown flavour {flavour!r}; valid: {', '.join(FLAVOURS)}")
     if not _is_int(seed) or seed < 0:
         raise InvalidRequestError(f"seed must be an integer >= 0, got {seed!r}")
     if not _is_int(frames) or frames < 1:
@@ -108,6 +130,7 @@ def write_synthetic(
     hours = (t0 - HOURS_EPOCH) / np.timedelta64(3600, "s") + hours_per_frame * np.arange(frames)
     days = (hours - hours[0]) / 24.0
     scene = _Scene(seed, t0, float(days[-1]), lat_idx, lon_idx)
+    grid = _Grid.of(flavour, scene, lon_idx)
 
     out = Path(path)
     if not out.parent.is_dir():
@@ -116,18 +139,82 @@ def write_synthetic(
     tmp = out.with_name(out.name + ".part")
     try:
         with netCDF4.Dataset(tmp, "w", format="NETCDF4") as nc:
-            _write_header(nc, scene, hours, seed, hours_per_frame, region)
+            _write_header(nc, flavour, grid, hours, seed, hours_per_frame, region)
             for i, day in enumerate(days):
                 for name, values in scene.step(float(day)).items():
-                    packed = _pack(values, _VARIABLES[name][4], scene.ocean)
-                    if _VARIABLES[name][0] == 4:
-                        nc[name][i, 0] = packed
+                    rank, offset = _VARIABLES[name][0], _VARIABLES[name][4]
+                    values = grid.sample(values)
+                    if flavour == "GOMl0.04":
+                        stored = np.where(grid.ocean, values, GOML_FILL).astype(np.float32)
                     else:
-                        nc[name][i] = packed
+                        stored = _pack(values, offset, grid.ocean)
+                    var = nc[GOML_NAMES[name] if flavour == "GOMl0.04" else name]
+                    if rank == 4:
+                        var[i, 0] = stored
+                    else:
+                        var[i] = stored
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
     return out
+
+
+def mercator_lat(lat_lo: float, lat_hi: float, lon_step: float = GRID_STEP) -> np.ndarray:
+    """Latitudes from lat_lo up to lat_hi in equal steps of Mercator y, as on GOMl0.04's grid.
+
+    A Mercator grid keeps cells square: each latitude step is lon_step times cos(latitude).
+    """
+    lo, hi = np.radians(lat_lo), np.radians(lat_hi)
+    y_lo, y_hi = np.log(np.tan(np.pi / 4 + lo / 2)), np.log(np.tan(np.pi / 4 + hi / 2))
+    step = np.radians(lon_step)
+    count = int(np.floor((y_hi - y_lo) / step + 1e-9)) + 1
+    y = y_lo + step * np.arange(count)
+    lat = np.degrees(2 * np.arctan(np.exp(y)) - np.pi / 2)
+    lat[0] = lat_lo  # exactly, not through the round trip
+    return lat
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The grid a flavour's file is written on, and how the scene's fields reach it."""
+
+    lat: np.ndarray
+    lon: np.ndarray
+    ocean: np.ndarray  # bool (lat, lon)
+    cols: np.ndarray  # the scene column of each written longitude
+    rows: np.ndarray | None = None  # for other latitudes: the scene row below each,
+    weights: np.ndarray | None = None  # and how far toward the row above it lies (0..1)
+
+    @classmethod
+    def of(cls, flavour: str, scene: "_Scene", lon_idx: slice) -> "_Grid":
+        """The flavour's grid over the scene's box."""
+        every = np.arange(scene.lon.size)
+        if flavour == "GOMu0.04":
+            return cls(scene.lat, scene.lon, scene.ocean, every)
+        if flavour == "GLBy0.08":
+            # GLBy0.08 has every other GOMu0.04 longitude (0.08 degree), counted from 98 W.
+            cols = every[(lon_idx.start + every) % 2 == 0]
+            if cols.size < 2:
+                raise InvalidRequestError(
+                    "lon_range holds fewer than 2 points of the GLBy0.08 grid (0.08 degree)"
+                )
+            lon = np.round(scene.lon[cols] + 360.0, 2)
+            return cls(np.round(scene.lat, 2), lon, scene.ocean[:, cols], cols)
+        lat = mercator_lat(float(scene.lat[0]), float(scene.lat[-1]))
+        rows = np.clip(np.searchsorted(scene.lat, lat, side="right") - 1, 0, scene.lat.size - 2)
+        below, above = scene.lat[rows], scene.lat[rows + 1]
+        weights = np.clip((lat - below) / (above - below), 0.0, 1.0)
+        # Interpolated cells are sea only where both scene rows are: no value comes from land.
+        ocean = scene.ocean[rows] & scene.ocean[rows + 1]
+        return cls(lat, scene.lon, ocean, every, rows, weights)
+
+    def sample(self, values: np.ndarray) -> np.ndarray:
+        """A scene field (scene lat, scene lon) on this grid (lat, lon)."""
+        values = values[:, self.cols]
+        if self.rows is None or self.weights is None:
+            return values
+        below, above = values[self.rows], values[self.rows + 1]
+        return below + self.weights[:, None] * (above - below)
 
 
 def _is_int(value: object) -> bool:
@@ -488,13 +575,14 @@ def _pack(values: np.ndarray, offset: float, ocean: np.ndarray) -> np.ndarray:
 
 def _write_header(
     nc: netCDF4.Dataset,
-    scene: _Scene,
+    flavour: str,
+    grid: _Grid,
     hours: np.ndarray,
     seed: int,
     hours_per_frame: float,
     region: str,
 ) -> None:
-    """Dimensions, coordinates, variables and attributes as in the real HYCOM extracts."""
+    """Dimensions, coordinates, variables and attributes as in the flavour's real files."""
     nc.setncatts(
         {
             "classification_level": "UNCLASSIFIED",
@@ -502,11 +590,11 @@ def _write_header(
             "downgrade_date": "not applicable",
             "classification_authority": "not applicable",
             "institution": "WAITR-KG synthetic data generator",
-            "source": "synthetic HYCOM GOMu0.04-like fields (app.ingest.synth)",
+            "source": f"synthetic HYCOM {flavour}-like fields (app.ingest.synth)",
             # No dates here: the same arguments must give the same bytes.
             "history": (
                 f"app.ingest.synth.write_synthetic seed={seed} time_steps={len(hours)} "
-                f"hours_per_frame={hours_per_frame:g} region={region}"
+                f"hours_per_frame={hours_per_frame:g} region={region} flavour={flavour}"
             ),
             "field_type": "instantaneous",
             "Conventions": "CF-1.6 NAVO_netcdf_v1.1",
@@ -517,19 +605,71 @@ def _write_header(
                 "winter cold fronts, travelling mesoscale noise; currents are geostrophic with "
                 "surf_el. Land from global-land-mask."
             ),
-            "geospatial_lat_min": float(scene.lat[0]),
-            "geospatial_lat_max": float(scene.lat[-1]),
-            "geospatial_lon_min": float(scene.lon[0]),
-            "geospatial_lon_max": float(scene.lon[-1]),
+            "geospatial_lat_min": float(grid.lat[0]),
+            "geospatial_lat_max": float(grid.lat[-1]),
+            "geospatial_lon_min": float(grid.lon[0]),
+            "geospatial_lon_max": float(grid.lon[-1]),
         }
     )
-    ny, nx = scene.lat.size, scene.lon.size
-    nc.createDimension("time", len(hours))
-    nc.createDimension("depth", 1)
-    nc.createDimension("lat", ny)
-    nc.createDimension("lon", nx)
+    goml = flavour == "GOMl0.04"
+    coords = _goml_coordinates(grid, hours) if goml else _navo_coordinates(grid, hours)
+    for name, (values, _) in coords.items():
+        nc.createDimension(name, len(values))
+    for name, (values, attrs) in coords.items():
+        var = nc.createVariable(name, "f8", (name,))
+        var.setncatts(attrs)
+        var[:] = values
+    if flavour == "GLBy0.08":
+        # Forecast hours since the analysis, here the first step; no calendar decodes its units.
+        analysis = HOURS_EPOCH + np.timedelta64(round(float(hours[0]) * 3600), "s")
+        tau = nc.createVariable("tau", "f8", ("time",))
+        tau.setncatts(
+            {
+                "long_name": "Tau",
+                "units": "hours since analysis",
+                "time_origin": str(analysis).replace("T", " "),
+                "NAVO_code": np.int32(56),
+            }
+        )
+        tau[:] = hours - hours[0]
 
-    coords = {
+    dims_4d = tuple(coords)  # (time, depth, lat, lon) by the flavour's names
+    ny, nx = grid.lat.size, grid.lon.size
+    for name, (rank, units, standard, long_name, offset, code) in _VARIABLES.items():
+        dims = dims_4d if rank == 4 else (dims_4d[0], *dims_4d[2:])
+        chunks = (1, 1, ny, nx) if rank == 4 else (1, ny, nx)
+        var = nc.createVariable(
+            GOML_NAMES[name] if goml else name,
+            "f4" if goml else "i2",
+            dims,
+            zlib=True,
+            complevel=5,
+            shuffle=True,
+            chunksizes=chunks,
+            fill_value=GOML_FILL if goml else FILL,
+        )
+        # Packing and fill are done by the writer: netCDF4 must store the values as given.
+        var.set_auto_maskandscale(False)
+        if goml:
+            var.setncatts({"long_name": long_name, "standard_name": standard, "units": units})
+            continue
+        var.setncatts(
+            {
+                "long_name": long_name,
+                "standard_name": standard,
+                "units": units,
+                "missing_value": FILL,
+                "scale_factor": SCALE,
+                "add_offset": np.float32(offset),
+                "NAVO_code": np.int32(code),
+                "coordinates": " ".join(dims) + " ",
+            }
+        )
+
+
+def _navo_coordinates(grid: _Grid, hours: np.ndarray) -> dict[str, tuple[np.ndarray, dict]]:
+    """time, depth, lat, lon as NAVO serves GOMu0.04 and GLBy0.08: values and attributes."""
+    return {
         "time": (hours, {
             "long_name": "Valid Time",
             "units": "hours since 2000-01-01 00:00:00",
@@ -549,7 +689,7 @@ def _write_header(
             "_CoordinateAxisType": "Height",
             "_CoordinateZisPositive": "down",
         }),
-        "lat": (scene.lat, {
+        "lat": (grid.lat, {
             "long_name": "Latitude",
             "standard_name": "latitude",
             "units": "degrees_north",
@@ -558,7 +698,7 @@ def _write_header(
             "NAVO_code": np.int32(1),
             "_CoordinateAxisType": "Lat",
         }),
-        "lon": (scene.lon, {
+        "lon": (grid.lon, {
             "long_name": "Longitude",
             "standard_name": "longitude",
             "units": "degrees_east",
@@ -568,35 +708,38 @@ def _write_header(
             "_CoordinateAxisType": "Lon",
         }),
     }  # fmt: skip
-    for name, (values, attrs) in coords.items():
-        var = nc.createVariable(name, "f8", (name,))
-        var.setncatts(attrs)
-        var[:] = values
 
-    for name, (rank, units, standard, long_name, offset, code) in _VARIABLES.items():
-        dims = ("time", "depth", "lat", "lon") if rank == 4 else ("time", "lat", "lon")
-        chunks = (1, 1, ny, nx) if rank == 4 else (1, ny, nx)
-        var = nc.createVariable(
-            name,
-            "i2",
-            dims,
-            zlib=True,
-            complevel=5,
-            shuffle=True,
-            chunksizes=chunks,
-            fill_value=FILL,
-        )
-        # Packing is done by _pack: netCDF4 must store the int16 values as given.
-        var.set_auto_maskandscale(False)
-        var.setncatts(
-            {
-                "long_name": long_name,
-                "standard_name": standard,
-                "units": units,
-                "missing_value": FILL,
-                "scale_factor": SCALE,
-                "add_offset": np.float32(offset),
-                "NAVO_code": np.int32(code),
-                "coordinates": " ".join(dims) + " ",
-            }
-        )
+
+def _goml_coordinates(grid: _Grid, hours: np.ndarray) -> dict[str, tuple[np.ndarray, dict]]:
+    """MT, Depth, Latitude, Longitude as in GOMl0.04 experiment 32.5: values and attributes."""
+    epoch_days = (HOURS_EPOCH - GOML_EPOCH) / np.timedelta64(86400, "s")
+    return {
+        "MT": (epoch_days + hours / 24.0, {
+            "long_name": "time",
+            "units": "days since 1900-12-31 00:00:00",
+            "calendar": "standard",
+            "axis": "T",
+        }),
+        "Depth": (np.zeros(1), {
+            "long_name": "Depth",
+            "standard_name": "depth",
+            "units": "m",
+            "positive": "down",
+            "axis": "Z",
+        }),
+        "Latitude": (grid.lat, {
+            "long_name": "Latitude",
+            "standard_name": "latitude",
+            "units": "degrees_north",
+            "point_spacing": "uneven",
+            "axis": "Y",
+        }),
+        "Longitude": (grid.lon, {
+            "long_name": "Longitude",
+            "standard_name": "longitude",
+            "units": "degrees_east",
+            "point_spacing": "even",
+            "modulo": "360 degrees",
+            "axis": "X",
+        }),
+    }  # fmt: skip

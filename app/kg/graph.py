@@ -1,15 +1,24 @@
 """Ingest products and plans as N-Triples, one text per named graph (DESIGN.md IRIs)."""
 
 import hashlib
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from datetime import datetime
+from importlib import metadata
 from urllib.parse import quote
 
 import numpy as np
 
 from app.ingest.clustering import WaypointPick
 from app.ingest.products import IngestProducts
-from app.kg.namespace import BASE_IRI, GEO, PROV, SOSA, WAITR, graph_iri, iri
+from app.kg.dataset_state import (
+    DatasetState,
+    frame_digest,
+    state_from_products,
+    state_graph,
+    state_lines,
+)
+from app.kg.namespace import BASE_IRI, DCAT, GEO, PROV, SOSA, WAITR, graph_iri, iri
 from app.kg.terms import (
     RDF_TYPE,
     boolean,
@@ -26,6 +35,8 @@ from app.kg.terms import stamp as frame_stamp
 RDFS_LABEL = "<http://www.w3.org/2000/01/rdf-schema#label>"
 DCAT_DATASET = "<http://www.w3.org/ns/dcat#Dataset>"
 TIME_INTERVAL = "<http://www.w3.org/2006/time#ProperInterval>"
+OWL_VERSION_INFO = "<http://www.w3.org/2002/07/owl#versionInfo>"
+SOFTWARE_VERSION = metadata.version("waitr-kg")
 
 
 def _p(term) -> str:
@@ -40,6 +51,15 @@ W = {name: _p(getattr(WAITR, name)) for name in WAITR.__annotations__}
 
 
 @dataclass
+class SourceFile:
+    """One local file an ingest read: its path, size in bytes and SHA-256."""
+
+    path: str
+    size: int
+    sha256: str
+
+
+@dataclass
 class IngestRunInfo:
     """What the provenance record of one ingest run says."""
 
@@ -47,6 +67,8 @@ class IngestRunInfo:
     source: str
     started: datetime
     ended: datetime
+    files: list[SourceFile] = field(default_factory=list)
+    parameters: dict = field(default_factory=dict)
 
 
 def node_local(kind: str, row: int, col: int) -> str:
@@ -64,23 +86,63 @@ def frame_iri(dataset: str, stamp: str, base: str = BASE_IRI) -> str:
     return iri("frame", dataset, stamp, base=base)
 
 
+@dataclass
+class DatasetWrite:
+    """The graphs one ingest writes, the data set's state after it, and what it left alone."""
+
+    graphs: dict[str, list[str]]
+    state: DatasetState
+    written: list[str]  # stamps of the frames written
+    unchanged: list[str]  # stamps of frames already in the graph exactly as computed
+
+
 def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[str, list[str]]:
-    """Every data-set graph of DESIGN.md as N-Triples lines, keyed by graph IRI."""
+    """Every graph of a first ingest as N-Triples lines, keyed by graph IRI."""
+    return dataset_graphs(products, base).graphs
+
+
+def dataset_graphs(
+    products: IngestProducts, base: str = BASE_IRI, previous: DatasetState | None = None
+) -> DatasetWrite:
+    """The graphs of a first ingest (previous None), or of a source continuing previous.
+
+    A continuation writes only the frames that are new or changed, then the temporal graph
+    and the state, rebuilt whole; when every frame is unchanged it writes nothing.
+    """
     ds = products.dataset
     stamps = [frame_stamp(t) for t in products.data.times]
+    merged = sorted(set(stamps) | set(previous.stamps if previous else ()))
     node_iris = [
         node_iri(ds, kind, r, c, base)
         for kind, r, c in zip(
             products.nodes.kind, products.nodes.rows, products.nodes.cols, strict=True
         )
     ]
-    graphs = {graph_iri("static", ds, base=base): _static_lines(products, node_iris, base)}
-    for s, stamp in enumerate(stamps):
-        graphs[graph_iri("frame", ds, stamp, base=base)] = _frame_lines(
-            products, s, stamp, node_iris, base
-        )
-    graphs[graph_iri("temporal", ds, base=base)] = _temporal_lines(products, stamps, base)
-    return graphs
+    graphs = {}
+    if previous is None:
+        graphs[graph_iri("static", ds, base=base)] = _static_lines(products, node_iris, base)
+    digests, written, unchanged = {}, [], []
+    for s in range(products.first_written, len(stamps)):
+        stamp = stamps[s]
+        lines = _frame_lines(products, s, stamp, node_iris, base, index=merged.index(stamp))
+        digests[stamp] = frame_digest(lines, set(frame_end_lines(lines, ds, stamp, base)))
+        if previous is not None and previous.digests.get(stamp) == digests[stamp]:
+            unchanged.append(stamp)
+            continue
+        graphs[graph_iri("frame", ds, stamp, base=base)] = lines
+        written.append(stamp)
+    state = state_from_products(products, digests, previous)
+    if written or previous is None:
+        graphs[graph_iri("temporal", ds, base=base)] = temporal_lines(state, base)
+        graphs[state_graph(ds, base=base)] = state_lines(state, base)
+    return DatasetWrite(graphs, state, written, unchanged)
+
+
+def frame_end_lines(lines: list[str], dataset: str, stamp: str, base: str = BASE_IRI) -> list[str]:
+    """The lines of a frame graph that say when the frame ends (its end time and duration)."""
+    f = u(frame_iri(dataset, stamp, base))
+    heads = (f"{f} {W['endTime']} ", f"{f} {W['durationS']} ")
+    return [line for line in lines if line.startswith(heads)]
 
 
 def _static_lines(products: IngestProducts, node_iris: list[str], base: str) -> list[str]:
@@ -153,7 +215,7 @@ def _cluster_lines(pick: WaypointPick, node: str) -> list[str]:
 
 
 def _frame_lines(
-    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str
+    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str, index: int
 ) -> list[str]:
     """One time step: the frame, node states, POIs, hazards and traversal edges."""
     ds = products.dataset
@@ -165,7 +227,7 @@ def _frame_lines(
         f"{f} {A} {W['TimeFrame']} .",
         f"{f} {A} {TIME_INTERVAL} .",
         f"{f} {W['dataset']} {u(iri('dataset', ds, base=base))} .",
-        f"{f} {W['frameIndex']} {integer(s)} .",
+        f"{f} {W['frameIndex']} {integer(index)} .",
         f"{f} {W['startTime']} {date_time(start)} .",
         f"{f} {W['endTime']} {date_time(end)} .",
         f"{f} {W['durationS']} {double(products.durations_s[s])} .",
@@ -264,21 +326,31 @@ def _edge_condition_lines(products: IngestProducts, s: int, base: str) -> list[s
     return lines
 
 
-def _temporal_lines(products: IngestProducts, stamps: list[str], base: str) -> list[str]:
-    """TED temporal edges between consecutive states of each waypoint."""
-    ds = products.dataset
-    nodes = products.nodes
+def temporal_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
+    """TED temporal edges between consecutive states of each waypoint, from a data set's state.
+
+    The first step has no events by construction (nothing came before it), so edges start at
+    the second.
+    """
+    ds = state.dataset
+    stamps = state.stamps
+    delta = state.ted_delta
     lines = []
     for s in range(1, len(stamps) - 1):
-        for i in range(len(nodes.picks)):
-            local = node_local("waypoint", nodes.rows[i], nodes.cols[i])
+        before, after = state.densities[stamps[s]], state.densities[stamps[s + 1]]
+        # The waypoints come first in the node order.
+        n = len(state.picks)
+        for pick, d0, d1 in zip(state.picks, before[:n], after[:n], strict=True):
+            local = node_local("waypoint", pick["row"], pick["col"])
             t = u(iri("temporal", ds, stamps[s], local, base=base))
+            change = d1 - d0
             lines += [
                 f"{t} {A} {W['TemporalEdge']} .",
                 f"{t} {W['source']} {u(iri('state', ds, stamps[s], local, base=base))} .",
                 f"{t} {W['target']} {u(iri('state', ds, stamps[s + 1], local, base=base))} .",
-                f"{t} {W['densityChange']} {integer(products.density_change[s - 1, i])} .",
-                f"{t} {W['dynamicallySignificant']} {boolean(products.significant[s - 1, i])} .",
+                f"{t} {W['densityChange']} {integer(change)} .",
+                f"{t} {W['dynamicallySignificant']} "
+                f"{boolean(delta is not None and change > delta)} .",
             ]
     return lines
 
@@ -294,7 +366,7 @@ def ingest_run_lines(
     r = u(iri("ingest", run.run_id, base=base))
     source_hash = hashlib.sha256(run.source.encode()).hexdigest()[:16]
     src = u(iri("source", source_hash, base=base))
-    software = u(iri("software", "waitr-kg", base=base))
+    software = u(iri("software", "waitr-kg", SOFTWARE_VERSION, base=base))
     lines = [
         f"{r} {A} {W['IngestRun']} .",
         f"{r} {A} {_p(PROV.Activity)} .",
@@ -307,7 +379,19 @@ def ingest_run_lines(
         f"{src} {W['sourceFile']} {string(run.source)} .",
         f"{software} {A} {_p(PROV.SoftwareAgent)} .",
         f"{software} {RDFS_LABEL} {string('WAITR-KG')} .",
+        f"{software} {OWL_VERSION_INFO} {string(SOFTWARE_VERSION)} .",
+        f"{r} {W['ingestParameters']} {string(json.dumps(run.parameters, sort_keys=True))} .",
     ]
+    for file in run.files:
+        # A file is named by its content: the same bytes are the same entity wherever they lie.
+        entity = u(iri("file", file.sha256, base=base))
+        lines += [
+            f"{src} {_p(PROV.hadMember)} {entity} .",
+            f"{entity} {A} {_p(PROV.Entity)} .",
+            f"{entity} {W['sourceFile']} {string(file.path)} .",
+            f"{entity} {_p(DCAT.byteSize)} {integer(file.size)} .",
+            f"{entity} {W['sha256']} {string(file.sha256)} .",
+        ]
     for name, key in (
         ("frameCount", "frames"),
         ("eventCount", "events"),

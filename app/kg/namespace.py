@@ -53,6 +53,10 @@ class WAITR(DefinedNamespace):
     dataset: URIRef
     eventVariable: URIRef
     eventThreshold: URIRef
+    ingestState: URIRef
+    lastStepValues: URIRef
+    ingestParameters: URIRef
+    sha256: URIRef
     hazardSpeedThreshold: URIRef
     observationRadiusKm: URIRef
     sourceFile: URIRef

@@ -24,6 +24,7 @@ from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.store import (
     SharedStore,
     _lexical,
+    clear_graph_update,
     graph_node,
     graph_write_update,
 )
@@ -212,9 +213,11 @@ class RemoteStore(SharedStore):
             body = without_trailing_semicolon(sparql)
             self._update(body + "\n;\n" + self._version_update(), caller=True)
 
-    def _replace(self, replaced: list[str], lines: dict[str, list[str]]) -> None:
-        """Drop the replaced graphs and write the lines: one update request."""
-        self._update(_replace_body(replaced, lines))
+    def _replace(
+        self, replaced: list[str], lines: dict[str, list[str]], patches: list[str]
+    ) -> None:
+        """Apply the patches, drop the replaced graphs and write the lines: one update request."""
+        self._update(_replace_body(replaced, lines, patches))
 
     def load_turtle(self, path: Path, graph: str) -> None:
         """Replace a graph with a Turtle file's content (the ontology into tbox)."""
@@ -374,9 +377,12 @@ def _iris(graphs) -> list[str]:
     return iris
 
 
-def _replace_body(drops: list[str], lines: dict[str, list[str]]) -> Iterator[bytes]:
-    """The DROPs and one INSERT DATA of replace_graphs, encoded a slice of lines at a time."""
-    yield "".join(f"DROP SILENT GRAPH <{g}> ;\n" for g in drops).encode()
+def _replace_body(
+    drops: list[str], lines: dict[str, list[str]], patches: list[str] = ()
+) -> Iterator[bytes]:
+    """Patches, DROPs and one INSERT DATA of replace_graphs, encoded a slice of lines at a time."""
+    yield "".join(f"{patch} ;\n" for patch in patches).encode()
+    yield "".join(f"{clear_graph_update(g, g in lines)} ;\n" for g in drops).encode()
     yield b"INSERT DATA {\n"
     for graph, graph_lines in lines.items():
         yield f"GRAPH <{graph}> {{\n".encode()

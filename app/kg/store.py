@@ -92,10 +92,13 @@ class SharedStore:
         *,
         drop: Iterable[str] = (),
         append: dict[str, Iterable[str]] | None = None,
+        patches: Iterable[str] = (),
         bump_version: bool = True,
     ) -> int:
         """Atomically replace named graphs with N-Triples lines, drop others, append to some.
 
+        patches: SPARQL update operations (DELETE WHERE and the like, built from checked
+        terms) run first in the same transaction, for small changes to graphs kept otherwise.
         Readers see every graph old or every graph new, never a mix; a failure writes nothing.
         bump_version is off for writes that cannot change planning (plan records).
         Returns the number of quads written.
@@ -109,10 +112,11 @@ class SharedStore:
             written = sum(len(v) for v in lines.values())
             if bump_version:
                 lines[self.meta_graph] = [self._version_line()]
-            if not replaced - {self.meta_graph}:
+            patches = list(patches)
+            if not replaced - {self.meta_graph} and not patches:
                 # Nothing to remove but old versions: the highest version is the one read.
                 replaced = set()
-            self._replace(sorted(replaced), lines)
+            self._replace(sorted(replaced), lines, patches)
             return written
 
     def _next_version(self) -> int:
@@ -180,6 +184,7 @@ class EmbeddedStore(SharedStore):
             raise StoreError(f"cannot open the store at {path}: {exc}") from exc
         self.base_iri = base_iri
         self.path = path or None
+        self.read_only = read_only
         # Counts this process's writes (every one, plan records included): what snapshots
         # for analyst queries are keyed by.
         self.revision = 0
@@ -224,17 +229,19 @@ class EmbeddedStore(SharedStore):
             body = without_trailing_semicolon(sparql)
             self._update(body + "\n;\n" + self._version_update())
 
-    def _replace(self, replaced: list[str], lines: dict[str, list[str]]) -> None:
-        """Drop the replaced graphs and write the lines, in one transaction."""
-        if not replaced:
+    def _replace(
+        self, replaced: list[str], lines: dict[str, list[str]], patches: list[str]
+    ) -> None:
+        """Apply the patches, drop the replaced graphs and write the lines, in one transaction."""
+        if not replaced and not patches:
             try:
                 self._store.load(_graph_blocks(lines), ox.RdfFormat.TRIG, lenient=True)
             except (SyntaxError, OSError) as exc:
                 raise StoreError(f"writing the graphs failed: {exc}") from exc
             self.revision += 1
             return
-        drops = " ; ".join(f"DROP SILENT GRAPH <{g}>" for g in replaced)
-        self._update(f"{drops} ; INSERT DATA {{ {_graph_blocks(lines)} }}")
+        operations = [*patches, *(clear_graph_update(g, g in lines) for g in replaced)]
+        self._update(f"{' ; '.join(operations)} ; INSERT DATA {{ {_graph_blocks(lines)} }}")
 
     def load_turtle(self, path: Path, graph: str) -> None:
         """Replace a graph with a Turtle file's content (the ontology into tbox)."""
@@ -294,7 +301,9 @@ class EmbeddedStore(SharedStore):
             raise StoreError(f"cannot snapshot the store to {target}: {exc}") from exc
 
     def close(self) -> None:
-        """Flush to disk."""
+        """Flush to disk (a read-only store has nothing to flush)."""
+        if self.read_only:
+            return
         try:
             self._store.flush()
         except OSError:
@@ -308,6 +317,18 @@ def _merge(*maps: dict[str, Iterable[str]]) -> dict[str, list[str]]:
         for graph, lines in mapping.items():
             merged.setdefault(graph, []).extend(lines)
     return merged
+
+
+def clear_graph_update(graph: str, refilled: bool) -> str:
+    """The update operation that empties a graph before it is written again, or drops it.
+
+    Oxigraph's DROP GRAPH makes the INSERT DATA that follows it in one update about twice as
+    slow (measured: 3.0 s against 1.5 s for 100k triples); DELETE WHERE empties the graph
+    without that cost, and the graph's new triples keep it in the store's list of graphs.
+    """
+    if refilled:
+        return f"DELETE WHERE {{ GRAPH <{graph}> {{ ?s ?p ?o }} }}"
+    return f"DROP SILENT GRAPH <{graph}>"
 
 
 def _graph_blocks(graphs: dict[str, list[str]]) -> str:

@@ -304,3 +304,22 @@ def test_a_horizon_beyond_the_data_is_a_422(served):
         served.url + "/v1/plans", json={"agents": agents(tops[:1]), "horizon": 9, "reserve": False}
     )
     assert r.status_code == 422 and "beyond the data" in r.json()["error"]["message"]
+
+
+def test_replan_over_http(served):
+    url = served.url
+    body = {"agents": agents(top_waypoints(url)[:2]), "horizon": 3}
+    first = httpx.post(url + "/v1/plans", json=body, timeout=120).json()
+    assert first["stale"] is False and first["stale_steps"] == []
+    r = httpx.post(url + f"/v1/plans/{first['id']}/replan", timeout=120)
+    assert r.status_code == 201, r.text
+    second = r.json()
+    assert r.headers["location"] == f"/v1/plans/{second['id']}"
+    assert second["replaces"] == first["id"] and second["id"] != first["id"]
+    # Nothing changed in the graph, so the same request gives the same steps.
+    assert [a["steps"] for a in second["agents"]] == [a["steps"] for a in first["agents"]]
+    assert httpx.get(url + f"/v1/plans/{first['id']}").json()["status"] == "released"
+    again = httpx.post(url + f"/v1/plans/{first['id']}/replan")
+    assert again.status_code == 422 and "only an active plan" in again.json()["error"]["message"]
+    missing = httpx.post(url + "/v1/plans/no-such-plan/replan")
+    assert missing.status_code == 404 and missing.json()["error"]["code"] == "not_found"

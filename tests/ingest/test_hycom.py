@@ -193,17 +193,28 @@ def test_corrupt_hdf5_body(tmp_path, hycom_dir):
     _expect(tmp_path / "corrupt.nc4", "cannot|truncated|corrupt")
 
 
-def test_missing_currents_names_what_was_found(tmp_path, series):
+def test_missing_currents_name_the_aliases_tried_and_what_was_found(tmp_path, series, hycom_dir):
     series.drop_vars("water_u").to_netcdf(tmp_path / "no_u.nc")
-    _expect(tmp_path / "no_u.nc", "has no water_u; variables found: depth, lat, lon, time, water_v")
-    old = series.rename({"water_u": "u", "water_v": "v"})
-    old.to_netcdf(tmp_path / "old.nc")
-    _expect(tmp_path / "old.nc", "no water_u or water_v.*GOMl0.04")
+    _expect(
+        tmp_path / "no_u.nc",
+        "has no eastward current: tried water_u, u; "
+        "variables found: depth, lat, lon, time, water_v",
+    )
+    # GOMl0.04's names are read (they were refused before the flavours were supported).
+    series.rename({"water_u": "u", "water_v": "v"}).to_netcdf(tmp_path / "old.nc")
+    data = open_hycom(tmp_path / "old.nc")
+    reference = open_hycom(hycom_dir / "gulf_of_mexico_2020-11-01-10_5h.nc4")
+    assert data.flavour == "GOMl0.04" and set(data.fields) == {"water_u", "water_v"}
+    assert np.array_equal(data.fields["water_u"], reference.fields["water_u"], equal_nan=True)
 
 
-def test_wrong_dims(tmp_path, series):
+def test_wrong_dims(tmp_path, series, hycom_dir):
+    # A permutation of the standard dims is transposed, and noted.
     series.transpose("time", "depth", "lon", "lat").to_netcdf(tmp_path / "swapped.nc")
-    _expect(tmp_path / "swapped.nc", r"water_u has dims \(time, depth, lon, lat\); expected")
+    data = open_hycom(tmp_path / "swapped.nc")
+    reference = open_hycom(hycom_dir / "gulf_of_mexico_2020-11-01-10_5h.nc4")
+    assert np.array_equal(data.fields["water_v"], reference.fields["water_v"], equal_nan=True)
+    assert "transposed water_u from (time, depth, lon, lat)" in data.findings
     series.isel(time=0).to_netcdf(tmp_path / "no_time.nc")
     _expect(tmp_path / "no_time.nc", r"water_u has dims \(depth, lat, lon\)")
 
@@ -267,7 +278,7 @@ def test_bad_lat_lon(tmp_path, series):
     holes[0] = np.nan
     _expect(_with_coord(tmp_path, series, "lat_nan.nc", "lat", holes), "lat values are missing")
     series.drop_vars("lat").to_netcdf(tmp_path / "no_lat.nc")
-    _expect(tmp_path / "no_lat.nc", "has no 1-D lat coordinate")
+    _expect(tmp_path / "no_lat.nc", "has no latitude: tried lat, Latitude")
 
 
 def test_all_land(tmp_path, series):

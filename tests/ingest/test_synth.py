@@ -135,6 +135,17 @@ def test_same_arguments_same_bytes(tmp_path):
     assert not (tmp_path / "a.nc.part").exists()
 
 
+@pytest.mark.parametrize("flavour", ["GOMl0.04", "GLBy0.08"])
+def test_every_flavour_is_deterministic(tmp_path, flavour):
+    box = {"lat_range": (24.0, 25.0), "lon_range": (-88.0, -87.0), "flavour": flavour}
+    first = write_synthetic(tmp_path / "a.nc", seed=5, frames=2, **box)
+    second = write_synthetic(tmp_path / "b.nc", seed=5, frames=2, **box)
+    assert first.read_bytes() == second.read_bytes()
+    with netCDF4.Dataset(first) as nc:
+        assert f"flavour={flavour}" in nc.getncattr("history")
+        assert nc.getncattr("source") == f"synthetic HYCOM {flavour}-like fields (app.ingest.synth)"
+
+
 def test_the_old_eddy_drifts_west(synth_west_gulf):
     with xr.open_dataset(synth_west_gulf) as ds:
         elevation = ds["surf_el"].values
@@ -166,9 +177,13 @@ def test_bad_arguments_are_refused(tmp_path):
         {"lon_range": (-80.0, -90.0)},
         {"seed": -1},
         {"frames": 2.5},
+        {"flavour": "GOMx0.04"},
     ]:
         with pytest.raises(InvalidRequestError):
             write_synthetic(target, **kwargs)
+    with pytest.raises(InvalidRequestError, match="fewer than 2 points of the GLBy0.08 grid"):
+        # Two GOMu0.04 longitudes, 97.96 W and 97.92 W, of which GLBy0.08 has only the second.
+        write_synthetic(target, flavour="GLBy0.08", lon_range=(-97.96, -97.92))
     with pytest.raises(InvalidRequestError, match="directory does not exist"):
         write_synthetic(tmp_path / "missing" / "x.nc")
     assert not target.exists()

@@ -1,5 +1,8 @@
 """Every graph the ingest and the planner write conforms to ontology/shapes.ttl."""
 
+import hashlib
+import json
+
 import pyoxigraph as ox
 import pytest
 from rdflib import Graph
@@ -70,3 +73,17 @@ def test_plan_graphs_conform(tmp_path, small_synth):
         f"{{ GRAPH <{name}> {{ ?r a waitr:Reservation ; waitr:status ?status }} }}"
     )
     assert released == [{"status": "released"}]
+
+
+def test_prov_names_each_source_file_by_its_size_and_sha256(store):
+    rows = store.select(
+        "PREFIX prov: <http://www.w3.org/ns/prov#> PREFIX w: <https://w3id.org/waitr/ont#> "
+        "SELECT ?path ?size ?sha ?params WHERE { ?run a w:IngestRun ; w:ingestParameters ?params ;"
+        " prov:used/prov:hadMember ?file . ?file w:sourceFile ?path ; "
+        "<http://www.w3.org/ns/dcat#byteSize> ?size ; w:sha256 ?sha }"
+    )
+    by_path = {str(r["path"]): r for r in rows}
+    row = by_path[str(REAL_SERIES)]
+    assert int(row["size"]) == REAL_SERIES.stat().st_size
+    assert str(row["sha"]) == hashlib.sha256(REAL_SERIES.read_bytes()).hexdigest()
+    assert json.loads(str(row["params"]))["event_percentile"] == 95.0

@@ -1,0 +1,137 @@
+"""A `waitr ingest` killed with SIGKILL at any stage leaves the store openable and as it was."""
+
+import os
+import pty
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+
+from app.kg.store import EmbeddedStore
+from tests.conftest import REPO, free_port, run_waitr
+
+
+@pytest.fixture(scope="module")
+def big_source(tmp_path_factory):
+    """Two days of the full Gulf: its write takes long enough to be killed in the middle."""
+    from app.ingest.synth import write_synthetic
+
+    return write_synthetic(tmp_path_factory.mktemp("gulf") / "gulf.nc", seed=5, frames=2)
+
+
+def all_quads(path) -> set[tuple[str, str, str, str]]:
+    """Every quad of an on-disk store, opened read-only."""
+    store = EmbeddedStore(str(path), read_only=True)
+    try:
+        return {
+            (str(q.subject), str(q.predicate), str(q.object), str(q.graph_name))
+            for q in store._store
+        }
+    finally:
+        store.close()
+
+
+def ingest_killed_at(stage: str, source, env: dict[str, str]) -> int:
+    """Run `waitr ingest` on a terminal and SIGKILL it as soon as its bar names stage."""
+    leader, follower = pty.openpty()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "ingest", str(source), "--dataset", "gulf"],
+        cwd=REPO,
+        env={**os.environ, **env},
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=follower,
+    )
+    os.close(follower)
+    seen = b""
+    try:
+        while f"% {stage}".encode() not in seen:
+            try:
+                data = os.read(leader, 4096)
+            except OSError:  # the child closed the terminal: it ended first
+                break
+            if not data:
+                break
+            seen += data
+        process.send_signal(signal.SIGKILL)
+        return process.wait(timeout=60)
+    finally:
+        os.close(leader)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", ["open", "compute", "graph", "write"])
+def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_source, stage):
+    store = tmp_path / "kg"
+    env = {"WAITR_STORE_URL": f"oxigraph:{store}"}
+    done = run_waitr("ingest", small_synth, "--dataset", "small", env=env)
+    assert done.returncode == 0, done.stderr
+    before = all_quads(store)
+    status = ingest_killed_at(stage, big_source, env)
+    assert status == -signal.SIGKILL, f"the ingest ended (status {status}) before the kill"
+    assert all_quads(store) == before
+    # And the store still takes writes.
+    done = run_waitr("ingest", small_synth, "--dataset", "again", env=env)
+    assert done.returncode == 0, done.stderr
+    assert len(all_quads(store)) > len(before)
+
+
+def serve(env: dict[str, str], port: int) -> subprocess.Popen:
+    """`waitr serve` in a process of its own, once it answers /healthz."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        cwd=REPO,
+        env={**os.environ, **env},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                return process
+        except httpx.TransportError:
+            time.sleep(0.1)
+    process.kill()
+    raise AssertionError("the service did not start")
+
+
+@pytest.mark.slow
+def test_a_service_killed_mid_ingest_keeps_its_store_and_fails_the_job(
+    tmp_path, small_synth, big_source
+):
+    store = tmp_path / "kg"
+    env = {
+        "WAITR_STORE_URL": f"oxigraph:{store}",
+        "WAITR_DATABASE_URL": f"sqlite:///{tmp_path / 'waitr.db'}",
+        "WAITR_INGEST_UPLOAD_DIR": str(tmp_path / "uploads"),
+        "WAITR_INGEST_STALE_AFTER_S": "1",
+    }
+    assert run_waitr("ingest", small_synth, "--dataset", "small", env=env).returncode == 0
+    before = all_quads(store)
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    service = serve(env, port)
+    try:
+        job = httpx.post(url + "/v1/ingest", json={"source": str(big_source)}).json()
+        # Killed once the job is past its computations, in the stage that writes the graph.
+        deadline = time.monotonic() + 120
+        while httpx.get(url + f"/v1/ingest/{job['id']}").json()["progress"] < 0.8:
+            assert time.monotonic() < deadline, "the job never reached its write stage"
+            time.sleep(0.02)
+        service.send_signal(signal.SIGKILL)
+        service.wait(timeout=30)
+    finally:
+        service.kill()
+    assert all_quads(store) == before
+    time.sleep(1.5)  # the dead job's heartbeat is now older than the 1 s the settings allow
+    service = serve(env, port)
+    try:
+        seen = httpx.get(url + f"/v1/ingest/{job['id']}").json()
+        assert seen["status"] == "failed" and seen["error"].startswith("interrupted")
+    finally:
+        service.kill()
+        service.wait(timeout=30)
