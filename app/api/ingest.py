@@ -36,6 +36,7 @@ from app.db import IngestJob, claim_job, list_jobs, touch_jobs
 from app.demo import ingest_options
 from app.errors import InvalidRequestError, NotFoundError, ProtocolError, WaitrError
 from app.ingest.jobs import default_dataset_name, run_ingest
+from app.ingest.sources import make_subset
 from app.kg.store import AnyStore
 from app.kg.terms import check_name
 from app.reservations import create_job, get_job, mark_interrupted_jobs_failed, update_job
@@ -57,7 +58,9 @@ MAX_JSON_BYTES = 64 * 1024
 MAX_FIELD_BYTES = 4096
 # Room for the multipart boundaries and the text fields around the file.
 FORM_OVERHEAD = 64 * 1024
-FORM_FIELDS = ("file", "source", "dataset", "event_variable", "replace")
+# No "source" here: any web page can make a browser post a form to a loopback service, while
+# JSON gets the browser's CORS check first, so a path or URL to read only comes as JSON.
+FORM_FIELDS = ("file", "dataset", "event_variable", "replace")
 VARIABLE_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]{0,63}$"
 
 JobStatus = Literal["queued", "running", "succeeded", "failed"]
@@ -311,6 +314,7 @@ class IngestWorker:
             report = run_ingest(
                 self.store,
                 task.source,
+                label=task.label,
                 dataset=task.dataset,
                 options=ingest_options(self.settings, event_variable=task.event_variable),
                 progress=self._progress,
@@ -463,8 +467,10 @@ class _UploadForm:
                 "on_headers_finished": self._headers_finished,
                 "on_part_data": self._part_data,
                 "on_part_end": self._part_end,
+                "on_end": self._end,
             },
         )
+        self.ended = False
 
     async def feed(self, chunk: bytes) -> None:
         """Parse one chunk of the body, writing the file's bytes outside the event loop."""
@@ -472,6 +478,9 @@ class _UploadForm:
         if self.pending and self._file is not None:
             data, self.pending = b"".join(self.pending), []
             await run_in_threadpool(self._file.write, data)
+
+    def _end(self) -> None:
+        self.ended = True
 
     def close(self) -> None:
         """Close the file being written (the caller decides whether to keep it)."""
@@ -497,9 +506,13 @@ class _UploadForm:
     def _headers_finished(self) -> None:
         _, options = parse_options_header(self._disposition)
         self._name = options.get(b"name", b"").decode("utf-8", "replace")
+        if self._name == "source":
+            raise InvalidRequestError(
+                'a form carries an upload only: send a path or URL as JSON {"source": ...}'
+            )
         if self._name not in FORM_FIELDS:
             raise InvalidRequestError(
-                f"unknown form field {self._name!r}: send file, source, dataset, event_variable"
+                f"unknown form field {self._name!r}: send {', '.join(FORM_FIELDS)}"
             )
         if self._name in self.fields or (self._name == "file" and self.filename is not None):
             raise InvalidRequestError(f"form field {self._name!r} is given twice: send it once")
@@ -585,9 +598,9 @@ async def _read_json(request: Request, chunks) -> IngestRequest:
 
 def _form_request(form: _UploadForm) -> IngestRequest:
     """The form's fields as an IngestRequest whose source, for an upload, is its file name."""
-    if (form.path is None) == ("source" not in form.fields):
+    if form.path is None:
         raise InvalidRequestError(
-            "give exactly one of a file (an upload) and a source (a path or URL)"
+            'the form has no file: upload one, or send a path or URL as JSON {"source": ...}'
         )
     values = dict(form.fields)
     if form.path is not None:
@@ -610,6 +623,9 @@ async def _receive_upload(request: Request, chunks, worker: IngestWorker, conten
         async for chunk in chunks:
             await form.feed(chunk)
         form.parser.finalize()
+        if not form.ended:
+            # Parts cut off here would be dropped without a word (a dataset or replace field).
+            raise ProtocolError("the multipart/form-data body ends before its closing boundary")
     except BaseException as exc:
         form.close()
         # Nothing of a refused upload stays on disk.
@@ -668,6 +684,9 @@ async def create_ingest_job(request: Request, response: Response):
         label = body.source.strip()
         if not label:
             raise InvalidRequestError("the source is empty: give a path or URL")
+        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in label):
+            raise InvalidRequestError("the source holds control characters: give a path or URL")
+        make_subset(**body.source_options())
         job = await run_in_threadpool(
             worker.submit,
             label=label,

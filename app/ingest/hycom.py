@@ -229,7 +229,8 @@ def check_file(path: Path) -> bool:
         return True
     if not head.startswith(_HDF5_MAGIC):
         kind = "text" if _looks_like_text(head) else "bytes"
-        _fail(path, f"is not a netCDF/HDF5 file (it starts with {kind} {head[:24]!r})")
+        # Its bytes are not quoted: the message reaches API users, and the file may be anything.
+        _fail(path, f"is not a netCDF/HDF5 file (it starts with {kind}, not a netCDF signature)")
     expected = _hdf5_end_of_file(head)
     if expected is not None and size < expected:
         _fail(path, f"is truncated: {size} bytes, but its HDF5 superblock says {expected}")

@@ -83,13 +83,16 @@ def run_ingest(
     progress: Callable[[float, str], None] | None = None,
     replace: bool = False,
     source_options: dict | None = None,
+    label: str | None = None,
 ) -> IngestReport:
     """Ingest one HYCOM source into the store; on any failure the store is left as it was.
 
     A source for a data set already in the store continues it (new frames appended, changed
     ones replaced, the same data again changes nothing) unless replace is set, which
     ingests it afresh. progress, when given, is called with the fraction done (0..1) and the
-    stage now starting. source_options go to open_source (a subset, the download cap).
+    stage now starting. source_options go to open_source (a subset, the load limit). label
+    names the source in the graph and the report when the path read is not the user's (an
+    upload's spool file).
     """
     started = datetime.now(UTC)
     clock = [time.perf_counter()]
@@ -108,11 +111,15 @@ def run_ingest(
     dataset = check_name(dataset or default_dataset_name(str(source)))
     base = store.base_iri
     previous = None if replace else read_state(store, dataset)
+    if previous is None and not replace:
+        _check_no_stateless_dataset(store, dataset)
     asked = options.event_variable if options else None
     options = previous.ingest_options() if previous else (options or IngestOptions())
     data = open_source(
         str(source), event_variable=asked or options.event_variable, **(source_options or {})
     )
+    shown = label or str(source)
+    data.source = shown
     if options.frame_hours:
         data = resample(data, options.frame_hours)
     lap("open", 0.2, "compute")
@@ -157,16 +164,19 @@ def run_ingest(
     }
     run = IngestRunInfo(
         run_id=str(uuid.uuid4()),
-        source=str(source),
+        source=shown,
         started=started,
         ended=datetime.now(UTC),
-        files=source_files(str(source)),
+        files=[
+            dataclasses.replace(f, path=shown if f.path == str(source) else f.path)
+            for f in source_files(str(source))
+        ],
         parameters={"replace": replace, **dataclasses.asdict(options)},
     )
     report = IngestReport(
         run_id=run.run_id,
         dataset=dataset,
-        source=str(source),
+        source=shown,
         event_variable=products.event_variable,
         counts=counts,
         coverage_topk=products.clustering.coverage_topk,
@@ -186,6 +196,15 @@ def run_ingest(
     store.replace_graphs(graphs, drop=stale, append=append, patches=patches)
     lap("write", 1.0, "done")
     return report
+
+
+def _check_no_stateless_dataset(store: AnyStore, dataset: str) -> None:
+    """Refuse to overwrite a data set whose graphs carry no state (from an older version)."""
+    if store.graph_exists(graph_iri("static", dataset, base=store.base_iri)):
+        raise InvalidSourceError(
+            f"data set {dataset!r} is in the graph without the state that continuing it needs "
+            "(it was ingested by an older version): ingest it again with replace"
+        )
 
 
 def _continued_durations(previous: DatasetState, data: HycomData) -> np.ndarray:

@@ -43,6 +43,7 @@ _DDS_START = re.compile(r"\s*Dataset\s*\{")
 _DEGREE_SLACK = 1e-4
 _PACKING_KEYS = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value")
 _CHUNK_BYTES = 1024 * 1024
+MAX_DDS_BYTES = 1 << 20  # a DDS is a few kilobytes; read no more than this of an answer
 
 
 @dataclass(frozen=True)
@@ -301,7 +302,8 @@ def netcdf_files(source: str) -> list[Path]:
             suffixes = ", ".join(f"*{s}" for s in FOLDER_SUFFIXES)
             _fail(source, f"the folder holds no netCDF file ({suffixes})")
         return found
-    found = sorted(Path(p) for p in glob.glob(source, recursive=True) if Path(p).is_file())
+    # Not recursive: "**" would follow symbolic links, into loops or across the filesystem.
+    found = sorted(Path(p) for p in glob.glob(source) if Path(p).is_file())
     if not found:
         _fail(source, "no file matches this pattern")
     return found
@@ -672,34 +674,45 @@ def _dds_url(url: str) -> str:
     return str(parsed.copy_with(path=parsed.path + ".dds", fragment=None))
 
 
+def _get_small(url: str, timeout_s: float) -> tuple[int, str]:
+    """(status, text) of a GET whose body is read up to MAX_DDS_BYTES only.
+
+    A DDS is a few kilobytes; whatever else a server sends must not fill the service's memory.
+    """
+    with httpx.stream("GET", url, timeout=timeout_s, follow_redirects=True) as response:
+        body = bytearray()
+        for chunk in response.iter_bytes():
+            body += chunk
+            if len(body) >= MAX_DDS_BYTES:
+                break
+        return response.status_code, bytes(body[:MAX_DDS_BYTES]).decode("utf-8", "replace")
+
+
 def _fetch_dds(source: str, url: str, timeout_s: float) -> str:
     """The data set's DDS; clear errors when the server is down or the URL is not DAP2."""
     dds_url = _dds_url(url)
     try:
-        response = httpx.get(dds_url, timeout=timeout_s, follow_redirects=True)
+        status, text = _get_small(dds_url, timeout_s)
     except httpx.TimeoutException:
         _fail(source, f"the OPeNDAP server gave no answer within {timeout_s:g} s (timeout)")
     except httpx.ConnectError as exc:
         _fail(source, f"cannot connect to the OPeNDAP server ({_one_line(exc)}); is it up?")
     except httpx.HTTPError as exc:
         _fail(source, f"cannot reach the OPeNDAP server ({_one_line(exc)})")
-    if response.status_code != 200:
-        _fail(
-            source,
-            f"is not an OPeNDAP (DAP2) data set: {dds_url} answered HTTP {response.status_code}",
-        )
-    if not _DDS_START.match(response.text):
+    if status != 200:
+        _fail(source, f"is not an OPeNDAP (DAP2) data set: {dds_url} answered HTTP {status}")
+    if not _DDS_START.match(text):
         _fail(source, f"is not an OPeNDAP (DAP2) data set: {dds_url} does not answer a DDS")
-    return response.text
+    return text
 
 
 def _answers_dds(url: str, timeout_s: float) -> bool:
     """True when URL + ".dds" answers a DAP2 DDS (the URL is an OPeNDAP data set)."""
     try:
-        response = httpx.get(_dds_url(url), timeout=timeout_s, follow_redirects=True)
+        status, text = _get_small(_dds_url(url), timeout_s)
     except httpx.HTTPError:
         return False
-    return response.status_code == 200 and bool(_DDS_START.match(response.text))
+    return status == 200 and bool(_DDS_START.match(text))
 
 
 # --- messages ----------------------------------------------------------------------------------

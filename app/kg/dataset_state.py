@@ -238,7 +238,7 @@ def plan_continuation(
         previous = state.last_field().reshape(data.ocean.shape)
         prior = state.stamps[-1]
         appends = True
-    elif first in state.densities or first in state.stamps:
+    elif first in state.stamps:
         # The source's first step is one of the data set's: it is the base of the differences.
         previous = None
         prior = first
@@ -247,6 +247,17 @@ def plan_continuation(
         raise InvalidSourceError(
             f"{data.source}: it starts at {first}, between two steps of {where}; a continuation "
             f"must start at one of its steps or after its last ({state.stamps[-1]})"
+        )
+    # Within the data set's span the steps must be the data set's own: a skipped or an extra
+    # step would measure a frame against another base than the data set's neighbour.
+    inside = [t for t in stamps if t <= state.stamps[-1]]
+    known = [t for t in state.stamps if first <= t <= stamps[-1]]
+    if inside != known:
+        odd = sorted(set(inside) ^ set(known))
+        raise InvalidSourceError(
+            f"{data.source}: its steps differ from {where}'s where they overlap (at "
+            f"{', '.join(odd[:3])}{'...' if len(odd) > 3 else ''}); give the data set's steps, "
+            "or replace it"
         )
     if not appends and len(stamps) < 2:
         raise InvalidSourceError(

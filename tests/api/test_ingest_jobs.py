@@ -38,6 +38,11 @@ def service(tmp_path, empty_db_url):
         yield start
 
 
+SOURCE_FILES = (
+    "PREFIX w: <https://w3id.org/waitr/ont#> SELECT DISTINCT ?path WHERE { ?s w:sourceFile ?path }"
+)
+
+
 def uploads_of(tmp_path: Path) -> list[str]:
     """What is left in the upload folder."""
     folder = tmp_path / "uploads"
@@ -115,6 +120,10 @@ def test_an_upload_is_ingested_and_reports_its_progress(live, empty_db_url, tmp_
     assert done["finished_at"].endswith("Z")
     assert when(done["created_at"]) <= when(done["finished_at"])
     assert "uploaded" in dataset_labels(server.url)
+    # The graph names the file the user sent, never the service's spool path.
+    files = httpx.get(server.url + "/sparql", params={"query": SOURCE_FILES}).json()
+    names = {b["path"]["value"] for b in files["results"]["bindings"]}
+    assert names == {"gulf week.nc"}
     # The upload is gone once its job has ended.
     assert uploads_of(tmp_path) == []
 
@@ -187,10 +196,29 @@ def test_malformed_requests_are_refused_before_any_job(service, tmp_path, small_
     server = service()
     url = server.url + "/v1/ingest"
     no_file = httpx.post(url, files={"dataset": (None, "x")})
-    assert "exactly one" in assert_error(no_file, 422, "invalid_request")
+    assert "the form has no file" in assert_error(no_file, 422, "invalid_request")
+    # A path or URL in a form: any web page can post a form, so sources come as JSON only.
     with small_synth.open("rb") as f:
         both = httpx.post(url, files={"file": ("a.nc", f)}, data={"source": str(REAL_SMALL)})
-    assert "exactly one" in assert_error(both, 422, "invalid_request")
+    assert "as JSON" in assert_error(both, 422, "invalid_request")
+    by_form = httpx.post(url, files={"source": (None, str(REAL_SMALL))})
+    assert "as JSON" in assert_error(by_form, 422, "invalid_request")
+    # A body cut off before its closing boundary (a dataset field would be lost).
+    cut = (
+        b'--xyz\r\nContent-Disposition: form-data; name="file"; filename="a.nc"\r\n\r\n'
+        + small_synth.read_bytes()[:1000]
+        + b'\r\n--xyz\r\nContent-Disposition: form-data; name="dataset"\r\n\r\nprod'
+    )
+    cut_off = httpx.post(
+        url, content=cut, headers={"content-type": "multipart/form-data; boundary=xyz"}
+    )
+    assert "closing boundary" in assert_error(cut_off, 400, "bad_request")
+    subset = httpx.post(url, json={"source": "a.nc", "lat_range": [30, 20]})
+    assert "lat" in assert_error(subset, 422, "invalid_request")
+    when_bad = httpx.post(url, json={"source": "a.nc", "start": "yesterday"})
+    assert "start" in assert_error(when_bad, 422, "invalid_request")
+    control = httpx.post(url, json={"source": "a.nc\u0000"})
+    assert "control characters" in assert_error(control, 422, "invalid_request")
     bad_name = upload(server.url, small_synth, dataset="no spaces")
     assert "invalid dataset name" in assert_error(bad_name, 422, "invalid_request")
     bad_name = httpx.post(url, json={"source": str(REAL_SMALL), "dataset": "a/b"})

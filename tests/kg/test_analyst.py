@@ -113,8 +113,7 @@ async def test_a_cancelled_request_leaves_no_worker_with_a_stale_answer(analyst)
 async def test_closing_stops_running_queries_and_wakes_every_waiting_one(analyst):
     _, engine = analyst
     tasks = [
-        asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=30)))
-        for _ in range(4)
+        asyncio.create_task(engine.run(QueryJob(ENDLESS, "json", timeout_s=30))) for _ in range(4)
     ]
     await asyncio.sleep(0.5)
     (pid,) = engine.worker_pids()

@@ -128,7 +128,8 @@ def test_ingest_run_lists_its_graphs_and_counts(planned):
     rows = _rows(store, _query("What ingest runs produced"))
     graphs = {r["graph"] for r in rows}
     # The static, temporal and state graphs and one graph per frame, each with its triples.
-    assert {g.split("/graph/")[1].split("/")[0] for g in graphs} == {"static", "temporal", "frame", "state"}
+    kinds = {g.split("/graph/")[1].split("/")[0] for g in graphs}
+    assert kinds == {"static", "temporal", "frame", "state"}
     frames = rows[0]["frames"]
     assert sum("/graph/frame/" in g for g in graphs) == frames
     assert all(r["triples"] > 0 for r in rows)

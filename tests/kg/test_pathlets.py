@@ -85,9 +85,7 @@ def test_ted_flags_come_with_the_pathlet(ingested):
     store, products = ingested
     frames = list_frames(store, "series")
     pathlet = fetch_pathlet(store, "series", frames, WHOLE, 55.6)
-    waypoints = [
-        iri for iri, (_, _, kind) in sorted(pathlet.nodes.items()) if kind == "waypoint"
-    ]
+    waypoints = [iri for iri, (_, _, kind) in sorted(pathlet.nodes.items()) if kind == "waypoint"]
     by_cell = {
         (p.row, p.col): f"https://w3id.org/waitr/id/waypoint/series/r{p.row}c{p.col}"
         for p in products.clustering.waypoints
