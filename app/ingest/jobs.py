@@ -118,8 +118,8 @@ def run_ingest(
     data = open_source(
         str(source), event_variable=asked or options.event_variable, **(source_options or {})
     )
-    shown = label or str(source)
-    data.source = shown
+    source_name = label or str(source)
+    data.source = source_name
     if options.frame_hours:
         data = resample(data, options.frame_hours)
     lap("open", 0.2, "compute")
@@ -164,11 +164,11 @@ def run_ingest(
     }
     run = IngestRunInfo(
         run_id=str(uuid.uuid4()),
-        source=shown,
+        source=source_name,
         started=started,
         ended=datetime.now(UTC),
         files=[
-            dataclasses.replace(f, path=shown if f.path == str(source) else f.path)
+            dataclasses.replace(f, path=source_name if f.path == str(source) else f.path)
             for f in source_files(str(source))
         ],
         parameters={"replace": replace, **dataclasses.asdict(options)},
@@ -176,7 +176,7 @@ def run_ingest(
     report = IngestReport(
         run_id=run.run_id,
         dataset=dataset,
-        source=shown,
+        source=source_name,
         event_variable=products.event_variable,
         counts=counts,
         coverage_topk=products.clustering.coverage_topk,
@@ -184,7 +184,7 @@ def run_ingest(
         mode="first" if previous is None else "continued",
         appended=[t for t in write.written if previous and t not in previous.stamps],
         replaced=[t for t in write.written if previous and t in previous.stamps],
-        findings=list(getattr(data, "findings", [])),
+        findings=list(data.findings),
     )
     if previous is not None and not write.written:
         # The same data again: nothing to write, so the graph and its version stay as they are.
