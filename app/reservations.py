@@ -350,8 +350,11 @@ def update_job(
             job.status = status
             if status in ("succeeded", "failed"):
                 job.finished_at = now
-            if status == "succeeded" and progress is None:
-                job.progress = 1.0
+            if status == "succeeded":
+                # A job swept as interrupted that then finished: its data is in the graph.
+                job.error = None
+                if progress is None:
+                    job.progress = 1.0
         if progress is not None:
             job.progress = progress
         if dataset is not None:

@@ -520,3 +520,13 @@ def test_mark_interrupted_jobs_failed(sessions):
     }
     with sessions() as s:
         assert "interrupted" in get_job(session=s, job_id=queued.id).error
+
+
+def test_a_job_swept_as_interrupted_that_then_succeeds_has_no_error(sessions):
+    with sessions() as s:
+        job = create_job(session=s, source="slow.nc", now=T0)
+        update_job(session=s, job_id=job.id, status="running", now=T0)
+        assert mark_interrupted_jobs_failed(session=s, stale_after_s=60, now=hours(1)) == 1
+        update_job(session=s, job_id=job.id, status="succeeded", now=hours(1.5))
+        done = get_job(session=s, job_id=job.id)
+        assert (done.status, done.error, done.progress) == ("succeeded", None, 1.0)
