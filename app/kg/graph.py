@@ -36,7 +36,10 @@ RDFS_LABEL = "<http://www.w3.org/2000/01/rdf-schema#label>"
 DCAT_DATASET = "<http://www.w3.org/ns/dcat#Dataset>"
 TIME_INTERVAL = "<http://www.w3.org/2006/time#ProperInterval>"
 OWL_VERSION_INFO = "<http://www.w3.org/2002/07/owl#versionInfo>"
-SOFTWARE_VERSION = metadata.version("waitr-kg")
+try:
+    SOFTWARE_VERSION = metadata.version("waitr-kg")
+except metadata.PackageNotFoundError:  # a source tree that pip never installed
+    SOFTWARE_VERSION = "unknown"
 
 
 def _p(term) -> str:
