@@ -7,7 +7,8 @@ to end into an on-disk embedded store, in a process of its own so that its peak 
 own; the peer is pyoxigraph's bulk_load of the very quads that ingest wrote (as N-Quads) into a
 fresh store: the engine's raw loading rate. Then a live update: one new step appended to the
 largest data set. Lines: "ingest" (seconds, quads, quads/s, peak MB), "bulk_load" (the peer),
-"ratio" (end to end over raw), "update" (one frame on top of the others), "linearity".
+"ratio" (end to end over raw), "update" (one frame on top of the others; without_store_open_s
+is what a service, whose store is open already, takes), "linearity".
 """
 
 import argparse
@@ -34,10 +35,13 @@ if kind == "ingest":
     from app.kg.store import EmbeddedStore
     start = time.perf_counter()
     store = EmbeddedStore(store_dir)
+    opened = time.perf_counter()
     report = run_ingest(store, source, dataset="gulf", options=ingest_options(Settings()))
     seconds = time.perf_counter() - start
     quads = report.counts["quads"]
-    extra = {{"frames_written": report.counts["frames"], "stages": report.seconds}}
+    # What a running service, whose store is open already, would take.
+    extra = {{"frames_written": report.counts["frames"], "stages": report.seconds,
+              "without_store_open_s": time.perf_counter() - opened}}
     if len(sys.argv) > 4:
         store._store.dump(sys.argv[4], format=ox.RdfFormat.N_QUADS)
     store.close()

@@ -10,6 +10,7 @@ from app.ingest.jobs import run_ingest
 from app.kg.dataset_state import read_state
 from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_LARGE, REAL_SERIES
+from tests.kg.test_ingest_conforms import check_graphs
 
 KEPT_ENCODING = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value", "units")
 W = "https://w3id.org/waitr/ont#"
@@ -170,3 +171,16 @@ def test_replace_ingests_afresh(parts):
     report = run_ingest(store, parts["tail"], dataset="gulf", replace=True)
     assert report.mode == "first"
     assert len(frames(store, "gulf")) == 44 - SPLIT
+
+
+def test_the_graphs_a_continuation_writes_conform(continued):
+    store, _, _ = continued
+    state = read_state(store, "gulf")
+    base = "https://w3id.org/waitr/graph/"
+    names = [
+        f"{base}frame/gulf/{state.stamps[SPLIT - 1]}",  # the old last frame, with its true end
+        f"{base}frame/gulf/{state.stamps[SPLIT]}",  # the first new frame
+        f"{base}temporal/gulf",
+        f"{base}prov",
+    ]
+    check_graphs(store, names)
