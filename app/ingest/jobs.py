@@ -137,7 +137,7 @@ def run_ingest(
     lap("compute", 0.6, "graph")
     write = dataset_graphs(products, base=base, previous=previous)
     graphs = write.graphs
-    stale, append, patches = [], {}, []
+    stale, append, patches = [], dict(write.appended), []
     if previous is None:
         stale = [
             g

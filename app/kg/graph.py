@@ -97,6 +97,7 @@ class DatasetWrite:
     state: DatasetState
     written: list[str]  # stamps of the frames written
     unchanged: list[str]  # stamps of frames already in the graph exactly as computed
+    appended: dict[str, list[str]] = field(default_factory=dict)  # lines added to kept graphs
 
 
 def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[str, list[str]]:
@@ -135,10 +136,18 @@ def dataset_graphs(
         graphs[graph_iri("frame", ds, stamp, base=base)] = lines
         written.append(stamp)
     state = state_from_products(products, digests, previous)
+    appended = {}
     if written or previous is None:
-        graphs[graph_iri("temporal", ds, base=base)] = temporal_lines(state, base)
+        temporal = graph_iri("temporal", ds, base=base)
+        only_new = previous is not None and not set(written) & set(previous.stamps)
+        if only_new and state.ted_delta == previous.ted_delta:
+            # Every edge already written stays as it is: add the ones the new frames bring.
+            # Rebuilding the whole graph cost 0.2 s of a 2.3 s one-frame update (48 frames).
+            appended[temporal] = temporal_lines(state, base, since=previous.stamps[-1])
+        else:
+            graphs[temporal] = temporal_lines(state, base)
         graphs[state_graph(ds, base=base)] = state_lines(state, base)
-    return DatasetWrite(graphs, state, written, unchanged)
+    return DatasetWrite(graphs, state, written, unchanged, appended)
 
 
 def frame_end_lines(lines: list[str], dataset: str, stamp: str, base: str = BASE_IRI) -> list[str]:
@@ -329,17 +338,21 @@ def _edge_condition_lines(products: IngestProducts, s: int, base: str) -> list[s
     return lines
 
 
-def temporal_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
+def temporal_lines(
+    state: DatasetState, base: str = BASE_IRI, since: str | None = None
+) -> list[str]:
     """TED temporal edges between consecutive states of each waypoint, from a data set's state.
 
     The first step has no events by construction (nothing came before it), so edges start at
-    the second.
+    the second. since: only the edges from that step on.
     """
     ds = state.dataset
     stamps = state.stamps
     delta = state.ted_delta
     lines = []
     for s in range(1, len(stamps) - 1):
+        if since is not None and stamps[s] < since:
+            continue
         before, after = state.densities[stamps[s]], state.densities[stamps[s + 1]]
         # The waypoints come first in the node order.
         n = len(state.picks)
