@@ -79,6 +79,9 @@ class PlanningService:
         # The frame before the window, whose events give the TED predictor its trend.
         before = frames[window[0].index - 1] if window[0].index > 0 else None
         version = self.store.version()
+        # Read with the graph the plan is made on: an ingest that lands while it plans must
+        # make it stale, not be recorded as what it saw.
+        state = read_state(self.store, dataset, with_values=False)
         radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
         nodes, planner_frames, reach_cache, significant, previous = self._planner_input(
             dataset, window, before, request, version
@@ -116,7 +119,6 @@ class PlanningService:
         options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
         result = run_planner(problem, request.planner, **options)
         plan = _plan_out(request, dataset, window, version, problem, result, significant, now)
-        state = read_state(self.store, dataset, with_values=False)
         for agent in plan.agents:
             for step in agent.steps:
                 step.node_events = _node_events(state, step.time, step.waypoint)

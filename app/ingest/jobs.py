@@ -146,8 +146,11 @@ def run_ingest(
         ]
     else:
         _check_chain(previous, write, data)
-        if write.written and continuation.appends:
-            end_lines, patch = _boundary_end(previous, data, base)
+        last = np.datetime64(previous.last_time, "s")
+        later = data.times[data.times > last]
+        if write.written and later.size and previous.stamps[-1] not in write.written:
+            # The old last frame stays, but its end was only an estimate: now it is known.
+            end_lines, patch = _boundary_end(previous, later[0], base)
             append.update(end_lines)
             patches.append(patch)
     written = set(write.written)
@@ -234,23 +237,23 @@ def _check_chain(previous: DatasetState, write: DatasetWrite, data: HycomData) -
 
 
 def _boundary_end(
-    previous: DatasetState, data: HycomData, base: str
+    previous: DatasetState, next_time: np.datetime64, base: str
 ) -> tuple[dict[str, list[str]], str]:
-    """The data set's last frame's true end, now that the next step is known.
+    """The data set's last frame's true end, now that the next step (at next_time) is known.
 
     Lines to append to its graph, and the patch that removes the estimated end first.
     """
     stamp = previous.stamps[-1]
     graph = graph_iri("frame", previous.dataset, stamp, base=base)
     start = np.datetime64(previous.last_time, "s")
-    gap = float((data.times[0] - start).astype("timedelta64[s]").astype(float))
+    gap = float((next_time - start).astype("timedelta64[s]").astype(float))
     f = u(frame_iri(previous.dataset, stamp, base))
     patch = (
         f"DELETE WHERE {{ GRAPH <{graph}> {{ {f} <{WAITR.endTime}> ?end . "
         f"{f} <{WAITR.durationS}> ?duration }} }}"
     )
     lines = [
-        f"{f} <{WAITR.endTime}> {date_time(data.times[0])} .",
+        f"{f} <{WAITR.endTime}> {date_time(next_time)} .",
         f"{f} <{WAITR.durationS}> {double(gap)} .",
     ]
     return {graph: lines}, patch

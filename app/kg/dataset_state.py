@@ -13,7 +13,7 @@ import dataclasses
 import hashlib
 import json
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,6 +46,9 @@ class DatasetState:
     densities: dict[str, list[int]]  # stamp -> event density at each node (as node_ids)
     last_time: str  # ISO time of the last step
     last_values: str = ""  # X at the last step: float64, zlib, base64 (a triple of its own)
+    # stamp -> digest of X at that step: a step whose field changed where no event shows is
+    # still a change (the next frame is measured against it)
+    value_digests: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The state as compact JSON, without the last step's values (kept apart: they are big)."""
@@ -105,6 +108,11 @@ def frame_digest(lines: list[str], end_lines: set[str]) -> str:
     return h.hexdigest()
 
 
+def value_digest(values: np.ndarray) -> str:
+    """A digest of one step's field of the event variable (float64, NaN where no ocean)."""
+    return hashlib.sha256(np.ascontiguousarray(values, dtype="<f8").tobytes()).hexdigest()
+
+
 def _packed(values: np.ndarray) -> str:
     """A field as float64, zlib, base64 text.
 
@@ -118,9 +126,11 @@ def state_from_products(
     products: IngestProducts,
     digests: dict[str, str],
     previous: DatasetState | None = None,
+    value_digests: dict[str, str] | None = None,
 ) -> DatasetState:
     """The state after writing products: a first ingest, or previous continued by them."""
     data = products.data
+    value_digests = value_digests or {}
     stamps = [frame_stamp(t) for t in data.times]
     densities = {
         stamp: [int(x) for x in products.node_density[s]]
@@ -135,6 +145,7 @@ def state_from_products(
             ted_delta=products.ted_delta,
             stamps=merged_stamps,
             digests={**previous.digests, **digests},
+            value_digests={**previous.value_digests, **value_digests},
             densities={**previous.densities, **densities},
             last_values=_packed(last)
             if stamps[-1] >= previous.stamps[-1]
@@ -156,6 +167,7 @@ def state_from_products(
         stamps=stamps,
         digests=digests,
         densities=densities,
+        value_digests=value_digests,
         last_values=_packed(last),
         last_time=str(data.times[-1]),
     )
@@ -239,7 +251,15 @@ def plan_continuation(
         prior = state.stamps[-1]
         appends = True
     elif first in state.stamps:
-        # The source's first step is one of the data set's: it is the base of the differences.
+        # The source's first step is one of the data set's: it is the base of the differences,
+        # so it must be the data set's own (its frame is not rewritten).
+        stored = state.value_digests.get(first)
+        if stored is not None and stored != value_digest(event_field(data, event_variable)[0]):
+            raise InvalidSourceError(
+                f"{data.source}: its first step, {first}, differs from {where}'s; that step is "
+                "only the base of the next frame's differences, so start the source one step "
+                "earlier, or replace the data set"
+            )
         previous = None
         prior = first
         appends = False

@@ -10,6 +10,7 @@ from urllib.parse import quote
 import numpy as np
 
 from app.ingest.clustering import WaypointPick
+from app.ingest.hycom import event_field
 from app.ingest.products import IngestProducts
 from app.kg.dataset_state import (
     DatasetState,
@@ -17,6 +18,7 @@ from app.kg.dataset_state import (
     state_from_products,
     state_graph,
     state_lines,
+    value_digest,
 )
 from app.kg.namespace import BASE_IRI, DCAT, GEO, PROV, SOSA, WAITR, graph_iri, iri
 from app.kg.terms import (
@@ -125,17 +127,23 @@ def dataset_graphs(
     graphs = {}
     if previous is None:
         graphs[graph_iri("static", ds, base=base)] = _static_lines(products, node_iris, base)
-    digests, written, unchanged = {}, [], []
+    values = event_field(products.data, products.event_variable)
+    digests, value_digests, written, unchanged = {}, {}, [], []
     for s in range(products.first_written, len(stamps)):
         stamp = stamps[s]
         lines = _frame_lines(products, s, stamp, node_iris, base, index=merged.index(stamp))
         digests[stamp] = frame_digest(lines, set(frame_end_lines(lines, ds, stamp, base)))
-        if previous is not None and previous.digests.get(stamp) == digests[stamp]:
+        value_digests[stamp] = value_digest(values[s])
+        same = previous is not None and (
+            previous.digests.get(stamp) == digests[stamp]
+            and previous.value_digests.get(stamp) == value_digests[stamp]
+        )
+        if same:
             unchanged.append(stamp)
             continue
         graphs[graph_iri("frame", ds, stamp, base=base)] = lines
         written.append(stamp)
-    state = state_from_products(products, digests, previous)
+    state = state_from_products(products, digests, previous, value_digests)
     appended = {}
     if written or previous is None:
         temporal = graph_iri("temporal", ds, base=base)

@@ -32,6 +32,9 @@ def parts(tmp_path_factory):
     folder = tmp_path_factory.mktemp("parts")
     with xr.open_dataset(REAL_SERIES, decode_times=False) as ds:
         series = ds.load()
+    # A gap of 15 h instead of 5 h where the head ends: the head's last frame must learn its
+    # true end from what continues it (an estimate from the step before would say 5 h).
+    series["time"] = series["time"] + xr.where(np.arange(series.sizes["time"]) >= SPLIT, 10.0, 0)
     return {
         "head": write_steps(series, slice(0, SPLIT), folder / "head.nc"),
         "tail": write_steps(series, slice(SPLIT, None), folder / "tail.nc"),
@@ -90,7 +93,7 @@ def test_a_continuation_appends_frames_in_order(continued):
     # The head's last frame now ends where the tail begins, no longer at an estimate.
     starts = [np.datetime64(start.replace("Z", "")) for start, _, _ in listed]
     gap = (starts[SPLIT] - starts[SPLIT - 1]) / np.timedelta64(1, "s")
-    assert listed[SPLIT - 1][2] == pytest.approx(gap)
+    assert gap == 15 * 3600 and listed[SPLIT - 1][2] == pytest.approx(gap)
 
 
 def test_the_first_new_frame_is_measured_against_the_last_old_step(continued):
@@ -158,7 +161,7 @@ def test_a_source_that_cannot_continue_is_refused_and_changes_nothing(parts, tmp
     # Steps 5..15 with changed values: it would change frames but ends before the data set.
     with xr.open_dataset(parts["early"], decode_times=False) as ds:
         changed = ds.load()
-    changed["water_u"] = changed["water_u"] * 0.5
+    changed["water_u"][1:] = changed["water_u"][1:] * 0.5
     path = write_steps(changed, slice(None), tmp_path / "changed.nc")
     with pytest.raises(InvalidSourceError, match="before data set 'gulf' does"):
         run_ingest(store, path, dataset="gulf")
@@ -184,3 +187,42 @@ def test_the_graphs_a_continuation_writes_conform(continued):
         f"{base}prov",
     ]
     check_graphs(store, names)
+
+
+def test_a_changed_base_step_is_refused(parts, tmp_path):
+    store = EmbeddedStore(None)
+    run_ingest(store, parts["head"], dataset="gulf")
+    version = store.version()
+    with xr.open_dataset(parts["overlap"], decode_times=False) as ds:
+        changed = ds.load()
+    changed["water_u"][0] = changed["water_u"][0] * 0.5  # the step the head already has
+    path = write_steps(changed, slice(None), tmp_path / "changed.nc")
+    with pytest.raises(InvalidSourceError, match="its first step, .* differs from data set"):
+        run_ingest(store, path, dataset="gulf")
+    assert store.version() == version
+
+
+def test_a_last_step_changed_where_no_event_shows_is_still_written(parts, tmp_path):
+    store = EmbeddedStore(None)
+    run_ingest(store, parts["head"], dataset="gulf")
+    with xr.open_dataset(parts["head"], decode_times=False) as ds:
+        revised = ds.load()
+    ocean = np.isfinite(revised["water_u"].values[:, 0]).all(axis=0)
+    last = read_state(store, "gulf").stamps[-1]
+    events = store.select(
+        f"PREFIX w: <{W}> SELECT ?poi WHERE {{ GRAPH <https://w3id.org/waitr/graph/frame/gulf/"
+        f"{last}> {{ ?poi a w:PointOfInterest }} }}"
+    )
+    event_cells = {str(row["poi"]).rsplit("/", 1)[1] for row in events}
+    # A cell that holds no event in the last frame: its frame graph stays the same.
+    r, c = next((int(r), int(c)) for r, c in np.argwhere(ocean) if f"r{r}c{c}" not in event_cells)
+    revised["water_u"][-1, 0, r, c] = revised["water_u"][-1, 0, r, c] + 0.001  # one packed unit
+    report = run_ingest(
+        store, write_steps(revised, slice(None), tmp_path / "rev.nc"), dataset="gulf"
+    )
+    state = read_state(store, "gulf")
+    assert report.replaced == [state.stamps[SPLIT - 1]]
+    # The next source is measured against the revised step, as one ingest of it all would be.
+    u, v = revised["water_u"].values[-1, 0], revised["water_v"].values[-1, 0]
+    speed = np.hypot(u.astype("f4"), v.astype("f4"))
+    assert state.last_field().reshape(speed.shape)[r, c] == pytest.approx(float(speed[r, c]))
