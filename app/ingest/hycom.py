@@ -10,6 +10,7 @@ Flavours, told apart by their variable names, all come out with the same names a
 """
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -682,17 +683,25 @@ def _plain(value: object) -> object:
     return value
 
 
-def resample(data: HycomData, hours: float) -> HycomData:
-    """Every step nearest to start + n * hours (n = 0, 1, ...): coarser frames, same values.
+def resample(data: HycomData, hours: float, anchor: np.datetime64 | None = None) -> HycomData:
+    """Every step nearest to anchor + n * hours: coarser frames, same values.
 
     HYCOM archives come hourly or every few hours; the planners want frames long enough for an
-    AUV to move between nodes (ALGORITHMS.md: 24 h by default). Findings and quality counts
-    are those of the full data set.
+    AUV to move between nodes (ALGORITHMS.md: 24 h by default). anchor defaults to the first
+    step; a source that continues a data set gives one of its times, so that the new frames
+    keep the data set's spacing. Findings and quality counts are those of the full data set.
     """
     if not hours > 0:
         raise InvalidRequestError(f"frame hours must be > 0, got {hours!r}")
-    elapsed = (data.times - data.times[0]).astype("timedelta64[s]").astype(float) / 3600.0
-    targets = np.arange(0.0, elapsed[-1] + 1e-9, hours)
+    start = data.times[0] if anchor is None else anchor
+    elapsed = (data.times - start).astype("timedelta64[s]").astype(float) / 3600.0
+    first = math.ceil(elapsed[0] / hours - 1e-9) * hours
+    targets = np.arange(first, elapsed[-1] + 1e-9, hours)
+    if targets.size == 0:
+        raise InvalidSourceError(
+            f"{data.source}: no step lies on the data set's frames (every {hours:g} h from "
+            f"{str(start)[:16]}Z); give a source that reaches the next one"
+        )
     picked = np.unique(np.abs(elapsed[None, :] - targets[:, None]).argmin(axis=1))
     return dataclasses.replace(
         data,

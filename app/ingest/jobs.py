@@ -121,7 +121,8 @@ def run_ingest(
     source_name = label or str(source)
     data.source = source_name
     if options.frame_hours:
-        data = resample(data, options.frame_hours)
+        anchor = np.datetime64(previous.last_time, "s") if previous else None
+        data = resample(data, options.frame_hours, anchor)
     lap("open", 0.2, "compute")
     continuation = None
     if previous is not None:

@@ -7,6 +7,7 @@ import xarray as xr
 
 from app.errors import InvalidSourceError
 from app.ingest.jobs import run_ingest
+from app.ingest.products import IngestOptions
 from app.kg.dataset_state import read_state
 from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_LARGE, REAL_SERIES
@@ -226,3 +227,21 @@ def test_a_last_step_changed_where_no_event_shows_is_still_written(parts, tmp_pa
     u, v = revised["water_u"].values[-1, 0], revised["water_v"].values[-1, 0]
     speed = np.hypot(u.astype("f4"), v.astype("f4"))
     assert state.last_field().reshape(speed.shape)[r, c] == pytest.approx(float(speed[r, c]))
+
+
+def test_a_resampled_data_set_keeps_its_spacing_when_continued(tmp_path):
+    with xr.open_dataset(REAL_SERIES, decode_times=False) as ds:
+        series = ds.load()
+    head = write_steps(series, slice(0, SPLIT), tmp_path / "head.nc")
+    # Starts 15 h after the head's last 10-hourly frame: resampling from its own first step
+    # would put every new frame 5 h off the data set's spacing.
+    tail = write_steps(series, slice(SPLIT + 1, None), tmp_path / "tail.nc")
+    store = EmbeddedStore(None)
+    run_ingest(store, head, dataset="gulf", options=IngestOptions(frame_hours=10))
+    report = run_ingest(store, tail, dataset="gulf")
+    assert report.appended
+    starts = [np.datetime64(start.replace("Z", "")) for start, _, _ in frames(store, "gulf")]
+    hours = [(t - starts[0]) / np.timedelta64(1, "h") for t in starts]
+    assert all(h % 10 == 0 for h in hours), hours
+    # The head's frames end at 90 h; the tail's first step is at 105 h, so 110 h comes next.
+    assert hours[SPLIT // 2 - 1 : SPLIT // 2 + 1] == [90.0, 110.0]
