@@ -1,6 +1,7 @@
 """Shared fixtures: the real HYCOM extracts, small synthetic files, stores and live servers."""
 
 import os
+import pty
 import shutil
 import socket
 import subprocess
@@ -46,6 +47,35 @@ def small_synth(tmp_path_factory) -> Path:
 
     path = tmp_path_factory.mktemp("synth") / "small.nc"
     return write_synthetic(path, seed=3, frames=6, hours_per_frame=24.0, **SMALL_BOX)
+
+
+def waitr_on_a_terminal(*args, env: dict[str, str], stdout=subprocess.PIPE):
+    """Start `waitr ARGS` with stderr on a pseudo-terminal: (process, the terminal's fd)."""
+    leader, follower = pty.openpty()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", *map(str, args)],
+        cwd=REPO,
+        env={**os.environ, **env},
+        stdin=subprocess.DEVNULL,
+        stdout=stdout,
+        stderr=follower,
+    )
+    os.close(follower)
+    return process, leader
+
+
+def read_terminal(leader: int, until: bytes | None = None) -> bytes:
+    """What the child writes to its terminal, until it closes it (or until appears)."""
+    seen = b""
+    while until is None or until not in seen:
+        try:
+            data = os.read(leader, 4096)
+        except OSError:  # EIO: the child has closed the terminal
+            break
+        if not data:
+            break
+        seen += data
+    return seen
 
 
 def run_waitr(*args, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:

@@ -2,37 +2,17 @@
 
 import json
 import os
-import pty
 import re
-import subprocess
-import sys
 
-from tests.conftest import REAL_SMALL, REPO, run_waitr
+from tests.conftest import REAL_SMALL, read_terminal, run_waitr, waitr_on_a_terminal
 
 BAR = re.compile(r"\[([#-]{30})\] +(\d+)% (\w+)")
 
 
 def run_on_a_terminal(*args, env: dict[str, str]) -> tuple[int, str, str]:
     """Run `waitr ARGS` with stderr on a pseudo-terminal: (exit status, stdout, terminal)."""
-    leader, follower = pty.openpty()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", *map(str, args)],
-        cwd=REPO,
-        env={**os.environ, **env},
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=follower,
-    )
-    os.close(follower)
-    seen = bytearray()
-    while True:
-        try:
-            data = os.read(leader, 4096)
-        except OSError:  # EIO: the child has closed the terminal
-            break
-        if not data:
-            break
-        seen += data
+    process, leader = waitr_on_a_terminal(*args, env=env)
+    seen = read_terminal(leader)
     os.close(leader)
     stdout = process.stdout.read().decode()
     process.stdout.close()

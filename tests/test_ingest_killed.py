@@ -1,7 +1,6 @@
 """A `waitr ingest` killed with SIGKILL at any stage leaves the store openable and as it was."""
 
 import os
-import pty
 import signal
 import subprocess
 import sys
@@ -11,7 +10,7 @@ import httpx
 import pytest
 
 from app.kg.store import EmbeddedStore
-from tests.conftest import REPO, free_port, run_waitr
+from tests.conftest import REPO, free_port, read_terminal, run_waitr, waitr_on_a_terminal
 
 
 @pytest.fixture(scope="module")
@@ -36,26 +35,11 @@ def all_quads(path) -> set[tuple[str, str, str, str]]:
 
 def ingest_killed_at(stage: str, source, env: dict[str, str]) -> int:
     """Run `waitr ingest` on a terminal and SIGKILL it as soon as its bar names stage."""
-    leader, follower = pty.openpty()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "ingest", str(source), "--dataset", "gulf"],
-        cwd=REPO,
-        env={**os.environ, **env},
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=follower,
+    process, leader = waitr_on_a_terminal(
+        "ingest", source, "--dataset", "gulf", env=env, stdout=subprocess.DEVNULL
     )
-    os.close(follower)
-    seen = b""
     try:
-        while f"% {stage}".encode() not in seen:
-            try:
-                data = os.read(leader, 4096)
-            except OSError:  # the child closed the terminal: it ended first
-                break
-            if not data:
-                break
-            seen += data
+        read_terminal(leader, until=f"% {stage}".encode())
         process.send_signal(signal.SIGKILL)
         return process.wait(timeout=60)
     finally:
