@@ -13,10 +13,12 @@ from app.errors import InvalidRequestError, WaitrError
 
 def _store(settings: Settings, *, tbox: bool = True):
     """The configured store, with the ontology in its tbox graph unless told otherwise."""
+    from app.kg.dataset_state import link_committed_frames
     from app.kg.ontology import ensure_tbox
     from app.kg.store import open_configured_store
 
     store = open_configured_store(settings)
+    link_committed_frames(store)
     if tbox:
         ensure_tbox(store)
     return store
@@ -67,7 +69,8 @@ class _ProgressBar:
 def cmd_ingest(args, settings: Settings) -> int:
     """Ingest a HYCOM source into the store (with a progress bar when stderr is a terminal)."""
     from app.demo import ingest_options
-    from app.ingest.jobs import run_ingest
+    from app.ingest.jobs import default_dataset_name, failure_reason, run_ingest
+    from app.ingest.recorded import RecordedRun
     from app.kg.ontology import ensure_tbox
 
     # The ontology goes in only after a successful ingest: bad input changes nothing.
@@ -96,22 +99,37 @@ def cmd_ingest(args, settings: Settings) -> int:
         source_options["max_download_bytes"] = int(args.max_download_mb * 1024**2)
     # Only for people watching: scripts and tests read stderr, which stays empty on success.
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
+    record = RecordedRun(
+        settings, str(args.source), args.dataset or default_dataset_name(str(args.source))
+    )
+
+    def progress(fraction: float, stage: str) -> None:
+        record.progress(fraction, stage)
+        if bar is not None:
+            bar(fraction, stage)
+
     try:
         report = run_ingest(
             store,
             args.source,
             dataset=args.dataset,
             options=options,
-            progress=bar,
+            progress=progress,
             replace=args.replace,
             source_options=source_options,
         )
-    except BaseException:
+    except BaseException as exc:
         if bar is not None:
             bar.close(keep=False)
+        record.failed(
+            "interrupted: stopped by the user"
+            if isinstance(exc, KeyboardInterrupt)
+            else failure_reason(exc)
+        )
         raise
     if bar is not None:
         bar.close(keep=True)
+    record.succeeded(report.dataset, {**report.counts, "run_id": report.run_id})
     ensure_tbox(store)
     store.close()
     if args.json:

@@ -15,6 +15,7 @@ from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
 from app.kg.analyst import LocalAnalyst, RemoteAnalyst
+from app.kg.dataset_state import link_committed_frames
 from app.kg.ontology import ensure_tbox
 from app.kg.remote import RemoteStore
 from app.kg.store import open_configured_store
@@ -40,6 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         store = open_configured_store(settings)
+        link_committed_frames(store)
         ensure_tbox(store)
         if settings.demo:
             ensure_demo_data(store, settings)

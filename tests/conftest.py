@@ -49,13 +49,23 @@ def small_synth(tmp_path_factory) -> Path:
     return write_synthetic(path, seed=3, frames=6, hours_per_frame=24.0, **SMALL_BOX)
 
 
+# Where `waitr` run by the tests records its ingest jobs unless a test names a database:
+# never the developer's own ./var/waitr.db.
+CLI_DATABASE = Path(tempfile.mkdtemp(prefix="waitr-cli-jobs-")) / "jobs.db"
+
+
+def cli_env(env: dict[str, str] | None) -> dict[str, str]:
+    """The environment of a `waitr` child: this one's, the test's additions, a job database."""
+    return {"WAITR_DATABASE_URL": f"sqlite:///{CLI_DATABASE}", **os.environ, **(env or {})}
+
+
 def waitr_on_a_terminal(*args, env: dict[str, str], stdout=subprocess.PIPE):
     """Start `waitr ARGS` with stderr on a pseudo-terminal: (process, the terminal's fd)."""
     leader, follower = pty.openpty()
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", *map(str, args)],
         cwd=REPO,
-        env={**os.environ, **env},
+        env=cli_env(env),
         stdin=subprocess.DEVNULL,
         stdout=stdout,
         stderr=follower,
@@ -83,7 +93,7 @@ def run_waitr(*args, env: dict[str, str] | None = None) -> subprocess.CompletedP
     return subprocess.run(
         [sys.executable, "-m", "app.cli", *map(str, args)],
         cwd=REPO,
-        env={**os.environ, **(env or {})},
+        env=cli_env(env),
         capture_output=True,
         text=True,
     )

@@ -22,15 +22,17 @@ def big_source(tmp_path_factory):
 
 
 def all_quads(path) -> set[tuple[str, str, str, str]]:
-    """Every quad of an on-disk store, opened read-only."""
-    store = EmbeddedStore(str(path), read_only=True)
+    """Every quad of an on-disk store once opened for writing (which undoes unfinished runs)."""
+    store = EmbeddedStore(str(path))
     try:
+        assert not [g for g in store.graphs() if "/graph/journal/" in g]
         return {
             (str(q.subject), str(q.predicate), str(q.object), str(q.graph_name))
             for q in store._store
         }
     finally:
         store.close()
+        del store
 
 
 def ingest_killed_at(stage: str, source, env: dict[str, str]) -> int:
@@ -50,17 +52,43 @@ def ingest_killed_at(stage: str, source, env: dict[str, str]) -> int:
 @pytest.mark.parametrize("stage", ["open", "compute", "graph", "write"])
 def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_source, stage):
     store = tmp_path / "kg"
-    env = {"WAITR_STORE_URL": f"oxigraph:{store}"}
+    database = f"sqlite:///{tmp_path / 'jobs.db'}"
+    env = {
+        "WAITR_STORE_URL": f"oxigraph:{store}",
+        "WAITR_DATABASE_URL": database,
+        "WAITR_INGEST_STALE_AFTER_S": "1",
+    }
     done = run_waitr("ingest", small_synth, "--dataset", "small", env=env)
     assert done.returncode == 0, done.stderr
     before = all_quads(store)
     status = ingest_killed_at(stage, big_source, env)
     assert status == -signal.SIGKILL, f"the ingest ended (status {status}) before the kill"
     assert all_quads(store) == before
-    # And the store still takes writes.
+    # And the store still takes writes; that run also fails the killed run's job, whose
+    # heartbeat stopped more than the 1 s the settings allow ago.
+    time.sleep(1.2)
     done = run_waitr("ingest", small_synth, "--dataset", "again", env=env)
     assert done.returncode == 0, done.stderr
     assert len(all_quads(store)) > len(before)
+    jobs = sorted(recorded_jobs(database), key=lambda job: job.created_at)
+    assert [(job.dataset, job.status) for job in jobs] == [
+        ("small", "succeeded"),
+        ("gulf", "failed"),
+        ("again", "succeeded"),
+    ]
+    assert jobs[1].error.startswith("interrupted")
+
+
+def recorded_jobs(database: str) -> list:
+    """The ingest jobs of a database."""
+    from app.db import list_jobs, make_engine, session_factory
+
+    engine = make_engine(database)
+    try:
+        with session_factory(engine)() as session:
+            return list_jobs(session=session)
+    finally:
+        engine.dispose()
 
 
 def serve(env: dict[str, str], port: int) -> subprocess.Popen:

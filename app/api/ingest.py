@@ -35,7 +35,7 @@ from app.config import Settings
 from app.db import IngestJob, claim_job, list_jobs, touch_jobs
 from app.demo import ingest_options
 from app.errors import InvalidRequestError, NotFoundError, ProtocolError, WaitrError
-from app.ingest.jobs import default_dataset_name, run_ingest
+from app.ingest.jobs import default_dataset_name, failure_reason, run_ingest
 from app.ingest.sources import make_subset
 from app.kg.store import AnyStore
 from app.kg.terms import check_name
@@ -161,17 +161,6 @@ def job_out(job: IngestJob) -> IngestJobOut:
         updated_at=job.updated_at,
         finished_at=job.finished_at,
     )
-
-
-def failure_reason(exc: BaseException) -> str:
-    """The one-line reason a job failed, as its users read it (never a traceback)."""
-    if isinstance(exc, WaitrError):
-        text = exc.message
-    elif isinstance(exc, OSError) and exc.strerror:
-        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
-    else:
-        text = f"unexpected {type(exc).__name__}: {exc}"
-    return " ".join(text.split())[:1000]
 
 
 @dataclass(frozen=True)

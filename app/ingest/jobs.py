@@ -11,16 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from app.errors import InvalidSourceError
+from app.errors import InvalidSourceError, WaitrError
 from app.ingest.hycom import HycomData, default_event_variable, resample
 from app.ingest.products import IngestOptions, build_products, step_durations
 from app.ingest.sources import netcdf_files, open_source
 from app.kg.dataset_state import DatasetState, plan_continuation, read_state
 from app.kg.graph import (
     DatasetWrite,
+    DatasetWriter,
     IngestRunInfo,
     SourceFile,
-    dataset_graphs,
     frame_iri,
     ingest_run_lines,
 )
@@ -65,6 +65,17 @@ def source_files(source: str) -> list[SourceFile]:
                 digest.update(block)
         files.append(SourceFile(str(p), p.stat().st_size, digest.hexdigest()))
     return files
+
+
+def failure_reason(exc: BaseException) -> str:
+    """The one-line reason a job failed, as its users read it (never a traceback)."""
+    if isinstance(exc, WaitrError):
+        text = exc.message
+    elif isinstance(exc, OSError) and exc.strerror:
+        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    else:
+        text = f"unexpected {type(exc).__name__}: {exc}"
+    return " ".join(text.split())[:1000]
 
 
 def default_dataset_name(source: str) -> str:
@@ -136,68 +147,90 @@ def run_ingest(
         durations_s=_continued_durations(previous, data) if previous else None,
     )
     lap("compute", 0.6, "graph")
-    write = dataset_graphs(products, base=base, previous=previous)
-    graphs = write.graphs
-    stale, append, patches = [], dict(write.appended), []
-    if previous is None:
-        stale = [
-            g
-            for g in store.graphs()
-            if g.startswith(graph_iri("frame", dataset, base=base) + "/") and g not in graphs
-        ]
-    else:
-        _check_chain(previous, write, data)
-        last = np.datetime64(previous.last_time, "s")
-        later = data.times[data.times > last]
-        if write.written and later.size and previous.stamps[-1] not in write.written:
-            # The old last frame stays, but its end was only an estimate: now it is known.
-            end_lines, patch = _boundary_end(previous, later[0], base)
-            append.update(end_lines)
-            patches.append(patch)
-    written = set(write.written)
-    steps = [s for s, t in enumerate(data.times) if frame_stamp(t) in written]
-    counts = {
-        "frames": len(steps),
-        "unchanged_frames": len(write.unchanged),
-        "events": sum(len(products.events.steps[s].rows) for s in steps),
-        "hazards": sum(len(products.hazards[s]) for s in steps),
-        "waypoints": len(products.clustering.waypoints),
-        "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
-        "edges": int(products.segments.a.size),
-        "quads": sum(len(lines) for lines in [*graphs.values(), *append.values()]),
-    }
-    run = IngestRunInfo(
-        run_id=str(uuid.uuid4()),
-        source=source_name,
-        started=started,
-        ended=datetime.now(UTC),
-        files=[
-            dataclasses.replace(f, path=source_name if f.path == str(source) else f.path)
-            for f in source_files(str(source))
-        ],
-        parameters={"replace": replace, **dataclasses.asdict(options)},
-    )
-    report = IngestReport(
-        run_id=run.run_id,
-        dataset=dataset,
-        source=source_name,
-        event_variable=products.event_variable,
-        counts=counts,
-        coverage_topk=products.clustering.coverage_topk,
-        seconds=seconds,
-        mode="first" if previous is None else "continued",
-        appended=[t for t in write.written if previous and t not in previous.stamps],
-        replaced=[t for t in write.written if previous and t in previous.stamps],
-        findings=list(data.findings),
-    )
-    if previous is not None and not write.written:
-        # The same data again: nothing to write, so the graph and its version stay as they are.
-        lap("graph", 1.0, "done")
-        return report
-    prov = ingest_run_lines(products, run, list(graphs), counts, base=base)
-    append[graph_iri("prov", base=base)] = prov
-    lap("graph", 0.8, "write")
-    store.replace_graphs(graphs, drop=stale, append=append, patches=patches)
+    writer = DatasetWriter(products, base=base, previous=previous)
+    run_id = str(uuid.uuid4())
+    # Graphs that exist already are rewritten by the commit, each in one step with the rest;
+    # new ones are loaded ahead of it, one at a time, so memory holds one frame, not all.
+    rewritten: dict[str, list[str]] = {}
+    quads = 0
+    total = (previous is None) + len(data.times) - products.first_written
+    with store.staging(run_id) as staging:
+        # Listed once the staging has undone any run that failed to undo itself.
+        existing = set(store.graphs())
+        stale = []
+        if previous is None:
+            prefix = graph_iri("frame", dataset, base=base) + "/"
+            planned = {graph_iri("frame", dataset, frame_stamp(t), base=base) for t in data.times}
+            stale = [g for g in existing if g.startswith(prefix) and g not in planned]
+        for k, (graph, lines) in enumerate(writer.graphs()):
+            if k == 0:
+                lap("graph", 0.65, "write")
+            quads += len(lines)
+            if graph in existing:
+                rewritten[graph] = lines
+            else:
+                staging.add(graph, lines)
+            if progress is not None:
+                progress(0.65 + 0.3 * (k + 1) / max(total, 1), "write")
+        write = writer.finish()
+        append, patches = dict(write.appended), []
+        if previous is not None:
+            _check_chain(previous, write, data)
+            last = np.datetime64(previous.last_time, "s")
+            later = data.times[data.times > last]
+            if write.written and later.size and previous.stamps[-1] not in write.written:
+                # The old last frame stays, but its end was only an estimate: now it is known.
+                end_lines, patch = _boundary_end(previous, later[0], base)
+                append.update(end_lines)
+                patches.append(patch)
+        written = set(write.written)
+        steps = [s for s, t in enumerate(data.times) if frame_stamp(t) in written]
+        quads += sum(len(lines) for lines in [*write.graphs.values(), *append.values()])
+        counts = {
+            "frames": len(steps),
+            "unchanged_frames": len(write.unchanged),
+            "events": sum(len(products.events.steps[s].rows) for s in steps),
+            "hazards": sum(len(products.hazards[s]) for s in steps),
+            "waypoints": len(products.clustering.waypoints),
+            "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
+            "edges": int(products.segments.a.size),
+            "quads": quads,
+        }
+        run = IngestRunInfo(
+            run_id=run_id,
+            source=source_name,
+            started=started,
+            ended=datetime.now(UTC),
+            files=[
+                dataclasses.replace(f, path=source_name if f.path == str(source) else f.path)
+                for f in source_files(str(source))
+            ],
+            parameters={"replace": replace, **dataclasses.asdict(options)},
+        )
+        report = IngestReport(
+            run_id=run.run_id,
+            dataset=dataset,
+            source=source_name,
+            event_variable=products.event_variable,
+            counts=counts,
+            coverage_topk=products.clustering.coverage_topk,
+            seconds=seconds,
+            mode="first" if previous is None else "continued",
+            appended=[t for t in write.written if previous and t not in previous.stamps],
+            replaced=[t for t in write.written if previous and t in previous.stamps],
+            findings=list(data.findings),
+        )
+        if previous is not None and not write.written:
+            # The same data again: nothing to write, so the graph and its version stay.
+            lap("write", 1.0, "done")
+            return report
+        generated = [graph_iri("frame", dataset, t, base=base) for t in write.written]
+        if previous is None:
+            generated.insert(0, graph_iri("static", dataset, base=base))
+        generated += write.graphs
+        prov = ingest_run_lines(products, run, generated, counts, base=base)
+        append[graph_iri("prov", base=base)] = prov
+        staging.commit({**rewritten, **write.graphs}, drop=stale, append=append, patches=patches)
     lap("write", 1.0, "done")
     return report
 

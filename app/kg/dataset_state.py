@@ -101,11 +101,10 @@ def frame_digest(lines: list[str], end_lines: set[str]) -> str:
     A frame's end is only estimated until the next step arrives, so it must not make the same
     data look changed.
     """
-    h = hashlib.sha256()
-    for line in sorted(set(lines) - end_lines):
-        h.update(line.encode())
-        h.update(b"\n")
-    return h.hexdigest()
+    kept = sorted(set(lines) - end_lines)
+    # One update of the joined text: the same digest as a line and a newline at a time.
+    text = "\n".join(kept) + "\n" if kept else ""
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def value_digest(values: np.ndarray) -> str:
@@ -190,12 +189,37 @@ def state_graph(dataset: str, base: str = BASE_IRI) -> str:
 
 
 def state_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
-    """The state graph's two triples: the state, and the last step's values."""
+    """The state graph: the state, the last step's values, and the data set's frames.
+
+    The frames are listed here, and the service lists and plans on a frame only through this
+    link: it is written by the transaction that commits an ingest, so a frame graph loaded
+    ahead of the commit (app.kg.staging) stays out of sight until then.
+    """
     subject = u(iri("dataset", state.dataset, base=base))
     return [
         f"{subject} <{WAITR.ingestState}> {string(state.to_json())} .",
         f"{subject} <{WAITR.lastStepValues}> {string(state.last_values)} .",
+        *(
+            f"{subject} <{WAITR.hasFrame}> {u(iri('frame', state.dataset, t, base=base))} ."
+            for t in state.stamps
+        ),
     ]
+
+
+def link_committed_frames(store) -> int:
+    """Give data sets ingested before waitr:hasFrame existed their frame links; returns how many.
+
+    Their state lists their frames, all committed: without the links the service would no
+    longer list or plan on them.
+    """
+    rows = store.select(
+        f"SELECT ?g ?state WHERE {{ GRAPH ?g {{ ?d <{WAITR.ingestState}> ?state "
+        f"FILTER NOT EXISTS {{ ?d <{WAITR.hasFrame}> ?f }} }} }}"
+    )
+    for row in rows:
+        state = DatasetState.from_json(str(row["state"]), "")
+        store.replace_graphs({}, append={str(row["g"]): state_lines(state, store.base_iri)[2:]})
+    return len(rows)
 
 
 def read_state(store, dataset: str, *, with_values: bool = True) -> DatasetState | None:

@@ -2,7 +2,9 @@
 
 Each query reads the graph the service writes (app/kg/graph.py) with the union of all graphs as
 the default graph, the way the /sparql endpoint runs it; none names an instance IRI, so they
-work whatever base IRI the service was configured with.
+work whatever base IRI the service was configured with. They reach frames through the data
+set's waitr:hasFrame, as the service does, so an ingest still loading its graphs (before its
+commit, app/kg/staging.py) stays out of their answers.
 """
 
 from app.kg.namespace import GEO, PROV, WAITR
@@ -19,10 +21,11 @@ FRAME_EVENTS = """\
 # since the frame before, so frame 0 has none: change the index to look at another frame.
 SELECT ?dataset ?start ?poi ?lat ?lon ?value
 WHERE {
+  ?ds waitr:hasFrame ?frame ;
+      rdfs:label ?dataset .
   ?frame a waitr:TimeFrame ;
          waitr:frameIndex 1 ;
-         waitr:startTime ?start ;
-         waitr:dataset/rdfs:label ?dataset .
+         waitr:startTime ?start .
   ?poi a waitr:PointOfInterest ;
        waitr:inFrame ?frame ;
        waitr:lat ?lat ;
@@ -48,8 +51,8 @@ WHERE {
             waitr:lat ?wlat ;
             waitr:lon ?wlon .
   ?dataset waitr:observationRadiusKm ?radius .
-  ?frame waitr:dataset ?dataset ;
-         waitr:startTime ?start .
+  ?dataset waitr:hasFrame ?frame .
+  ?frame waitr:startTime ?start .
   ?hazard a waitr:StrongCurrentHazard ;
           waitr:inFrame ?frame ;
           waitr:lat ?hlat ;
@@ -136,20 +139,24 @@ SELECT ?dataset ?rank ?waypoint ?lat ?lon ?wprScore ?prScore ?coveredEvents ?pre
 WHERE {
   ?waypoint a waitr:Waypoint ;
             waitr:rank ?rank ;
-            waitr:dataset/rdfs:label ?dataset ;
+            waitr:dataset ?ds ;
             waitr:lat ?lat ;
             waitr:lon ?lon ;
             waitr:wprScore ?wprScore ;
             waitr:prScore ?prScore ;
             waitr:coveredEvents ?coveredEvents .
+  ?ds rdfs:label ?dataset .
+  FILTER EXISTS { ?ds waitr:hasFrame ?anyFrame }
   OPTIONAL { ?waypoint waitr:prepScore ?prepScore ; waitr:tourLengthKm ?tourLengthKm }
   OPTIONAL {
     SELECT ?waypoint (SUM(IF(?active, 1, 0)) AS ?activeFrames)
            (SUM(?density) AS ?eventDensitySum)
     WHERE {
       ?state waitr:stateOf ?waypoint ;
+             waitr:inFrame ?frame ;
              waitr:active ?active ;
              waitr:eventDensity ?density .
+      ?committed waitr:hasFrame ?frame .
     }
     GROUP BY ?waypoint
   }
@@ -191,6 +198,7 @@ WHERE {
   {
     SELECT ?start ?edge ?hazardExposure ?currentAlongMps ?travelS
     WHERE {
+      ?ds waitr:hasFrame ?frame .
       ?frame a waitr:TimeFrame ;
              waitr:frameIndex 1 ;
              waitr:startTime ?start ;

@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from importlib import metadata
@@ -110,52 +111,83 @@ def products_to_graphs(products: IngestProducts, base: str = BASE_IRI) -> dict[s
 def dataset_graphs(
     products: IngestProducts, base: str = BASE_IRI, previous: DatasetState | None = None
 ) -> DatasetWrite:
+    """Every graph a first ingest (previous None) or a continuation writes, all in memory."""
+    writer = DatasetWriter(products, base, previous)
+    built = dict(writer.graphs())
+    write = writer.finish()
+    write.graphs = built | write.graphs
+    return write
+
+
+class DatasetWriter:
     """The graphs of a first ingest (previous None), or of a source continuing previous.
 
-    A continuation writes only the frames that are new or changed, then the temporal graph
-    and the state, rebuilt whole; when every frame is unchanged it writes nothing.
+    graphs() builds the big ones one at a time, for a caller that writes each before the
+    next is built: a first ingest's static graph, then every frame that is new or changed.
+    finish() then gives the rest: the temporal graph and the state, which lists the frames.
+    A continuation whose frames are all unchanged writes nothing.
     """
-    ds = products.dataset
-    stamps = [frame_stamp(t) for t in products.data.times]
-    merged = sorted(set(stamps) | set(previous.stamps if previous else ()))
-    node_iris = [
-        node_iri(ds, kind, r, c, base)
-        for kind, r, c in zip(
-            products.nodes.kind, products.nodes.rows, products.nodes.cols, strict=True
-        )
-    ]
-    graphs = {}
-    if previous is None:
-        graphs[graph_iri("static", ds, base=base)] = _static_lines(products, node_iris, base)
-    values = event_field(products.data, products.event_variable)
-    digests, value_digests, written, unchanged = {}, {}, [], []
-    for s in range(products.first_written, len(stamps)):
-        stamp = stamps[s]
-        lines = _frame_lines(products, s, stamp, node_iris, base, index=merged.index(stamp))
-        digests[stamp] = frame_digest(lines, set(frame_end_lines(lines, ds, stamp, base)))
-        value_digests[stamp] = value_digest(values[s])
-        same = previous is not None and (
-            previous.digests.get(stamp) == digests[stamp]
-            and previous.value_digests.get(stamp) == value_digests[stamp]
-        )
-        if same:
-            unchanged.append(stamp)
-            continue
-        graphs[graph_iri("frame", ds, stamp, base=base)] = lines
-        written.append(stamp)
-    state = state_from_products(products, digests, previous, value_digests)
-    appended = {}
-    if written or previous is None:
-        temporal = graph_iri("temporal", ds, base=base)
-        only_new = previous is not None and not set(written) & set(previous.stamps)
-        if only_new and state.ted_delta == previous.ted_delta:
-            # Every edge already written stays as it is: add the ones the new frames bring.
-            # Rebuilding the whole graph cost 0.2 s of a 2.3 s one-frame update (48 frames).
-            appended[temporal] = temporal_lines(state, base, since=previous.stamps[-1])
-        else:
-            graphs[temporal] = temporal_lines(state, base)
-        graphs[state_graph(ds, base=base)] = state_lines(state, base)
-    return DatasetWrite(graphs, state, written, unchanged, appended)
+
+    def __init__(
+        self, products: IngestProducts, base: str = BASE_IRI, previous: DatasetState | None = None
+    ) -> None:
+        self.products = products
+        self.base = base
+        self.previous = previous
+        self.stamps = [frame_stamp(t) for t in products.data.times]
+        self.merged = sorted(set(self.stamps) | set(previous.stamps if previous else ()))
+        self.node_iris = [
+            node_iri(products.dataset, kind, r, c, base)
+            for kind, r, c in zip(
+                products.nodes.kind, products.nodes.rows, products.nodes.cols, strict=True
+            )
+        ]
+        self.edges = edge_terms(products, base)
+        self.digests: dict[str, str] = {}
+        self.value_digests: dict[str, str] = {}
+        self.written: list[str] = []
+        self.unchanged: list[str] = []
+
+    def graphs(self) -> Iterator[tuple[str, list[str]]]:
+        """(graph IRI, N-Triples lines) of each big graph to write, built one at a time."""
+        products, base, ds = self.products, self.base, self.products.dataset
+        if self.previous is None:
+            yield graph_iri("static", ds, base=base), _static_lines(products, self.node_iris, base)
+        values = event_field(products.data, products.event_variable)
+        for s in range(products.first_written, len(self.stamps)):
+            stamp = self.stamps[s]
+            index = self.merged.index(stamp)
+            lines = _frame_lines(products, s, stamp, self.node_iris, self.edges, base, index=index)
+            self.digests[stamp] = frame_digest(lines, set(frame_end_lines(lines, ds, stamp, base)))
+            self.value_digests[stamp] = value_digest(values[s])
+            previous = self.previous
+            if previous is not None and (
+                previous.digests.get(stamp) == self.digests[stamp]
+                and previous.value_digests.get(stamp) == self.value_digests[stamp]
+            ):
+                self.unchanged.append(stamp)
+                continue
+            self.written.append(stamp)
+            yield graph_iri("frame", ds, stamp, base=base), lines
+
+    def finish(self) -> DatasetWrite:
+        """The temporal graph and the state, once graphs() has been run through."""
+        products, base, previous = self.products, self.base, self.previous
+        ds = products.dataset
+        state = state_from_products(products, self.digests, previous, self.value_digests)
+        graphs, appended = {}, {}
+        if self.written or previous is None:
+            temporal = graph_iri("temporal", ds, base=base)
+            only_new = previous is not None and not set(self.written) & set(previous.stamps)
+            if only_new and state.ted_delta == previous.ted_delta:
+                # Every edge already written stays as it is: add the ones the new frames
+                # bring. Rebuilding the whole graph cost 0.2 s of a 2.3 s one-frame update
+                # (48 frames).
+                appended[temporal] = temporal_lines(state, base, since=previous.stamps[-1])
+            else:
+                graphs[temporal] = temporal_lines(state, base)
+            graphs[state_graph(ds, base=base)] = state_lines(state, base)
+        return DatasetWrite(graphs, state, self.written, self.unchanged, appended)
 
 
 def frame_end_lines(lines: list[str], dataset: str, stamp: str, base: str = BASE_IRI) -> list[str]:
@@ -235,7 +267,13 @@ def _cluster_lines(pick: WaypointPick, node: str) -> list[str]:
 
 
 def _frame_lines(
-    products: IngestProducts, s: int, stamp: str, node_iris: list[str], base: str, index: int
+    products: IngestProducts,
+    s: int,
+    stamp: str,
+    node_iris: list[str],
+    edges: list[str],
+    base: str,
+    index: int,
 ) -> list[str]:
     """One time step: the frame, node states, POIs, hazards and traversal edges."""
     ds = products.dataset
@@ -298,7 +336,7 @@ def _frame_lines(
             f"<{h}/geom> {A} {_p(GEO.Geometry)} .",
             f"<{h}/geom> {_p(GEO.asWKT)} {wkt(hz.wkt)} .",
         ]
-    lines += _edge_condition_lines(products, s, base)
+    lines += _edge_condition_lines(products, s, edges)
     return lines
 
 
@@ -310,12 +348,16 @@ def _edge_id(products: IngestProducts, e: int, base: str) -> str:
     return iri("edge", products.dataset, f"{ends[0]}--{ends[1]}", base=base)
 
 
+def edge_terms(products: IngestProducts, base: str) -> list[str]:
+    """The N-Triples terms of every segment's IRI, in segment order."""
+    return [u(_edge_id(products, e, base)) for e in range(products.segments.a.size)]
+
+
 def _edge_topology_lines(products: IngestProducts, node_iris: list[str], base: str) -> list[str]:
     """Traversal edges for the static graph: endpoints, length and the truthy adjacentTo."""
     seg = products.segments
     lines = []
-    for e in range(seg.a.size):
-        edge = u(_edge_id(products, e, base))
+    for e, edge in enumerate(edge_terms(products, base)):
         a, b = u(node_iris[int(seg.a[e])]), u(node_iris[int(seg.b[e])])
         lines += [
             f"{edge} {A} {W['TraversalEdge']} .",
@@ -327,21 +369,23 @@ def _edge_topology_lines(products: IngestProducts, node_iris: list[str], base: s
     return lines
 
 
-def _edge_condition_lines(products: IngestProducts, s: int, base: str) -> list[str]:
+def _edge_condition_lines(products: IngestProducts, s: int, edges: list[str]) -> list[str]:
     """What one time step's currents make of each edge (in that frame's graph)."""
     seg = products.segments
     nominal = products.options.nominal_speed_mps
     lines = []
-    for e in range(seg.a.size):
-        edge = u(_edge_id(products, e, base))
-        along = float(seg.current_along_mps[s, e])
+    exposures = seg.hazard_exposure[s].tolist()
+    currents = seg.current_along_mps[s].tolist()
+    for edge, exposure, along, km in zip(
+        edges, exposures, currents, seg.distance_km.tolist(), strict=True
+    ):
         lines += [
-            f"{edge} {W['hazardExposure']} {double(round(float(seg.hazard_exposure[s, e]), 6))} .",
+            f"{edge} {W['hazardExposure']} {double(round(exposure, 6))} .",
             f"{edge} {W['currentAlongMps']} {double(round(along, 4))} .",
         ]
         # The nominal AUV's time source -> target; absent where it makes no headway.
         if nominal + along > 0:
-            travel = float(seg.distance_km[e]) * 1000 / (nominal + along)
+            travel = km * 1000 / (nominal + along)
             lines.append(f"{edge} {W['travelTimeS']} {double(round(travel, 1))} .")
     return lines
 

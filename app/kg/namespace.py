@@ -55,6 +55,8 @@ class WAITR(DefinedNamespace):
     eventThreshold: URIRef
     ingestState: URIRef
     lastStepValues: URIRef
+    hasFrame: URIRef
+    createsGraph: URIRef
     ingestParameters: URIRef
     sha256: URIRef
     hazardSpeedThreshold: URIRef

@@ -17,7 +17,8 @@ WHERE {
   ?dataset a waitr:Dataset ; rdfs:label ?label ; waitr:eventVariable ?variable ;
            waitr:observationRadiusKm ?radius ; waitr:sourceFile ?source .
   OPTIONAL { ?dataset waitr:eventThreshold ?threshold }
-  OPTIONAL { ?frame a waitr:TimeFrame ; waitr:dataset ?dataset ; waitr:startTime ?start }
+  # Only the frames an ingest has committed (app.kg.staging).
+  ?dataset waitr:hasFrame ?frame . ?frame a waitr:TimeFrame ; waitr:startTime ?start .
 }
 GROUP BY ?dataset ?label ?variable ?threshold ?radius ?source
 ORDER BY ?label"""
@@ -29,6 +30,7 @@ def frames(dataset_iri: str) -> str:
     return (
         PREFIXES
         + f"""SELECT ?frame ?index ?start ?end ?duration ?graph WHERE {{
+  <{dataset_iri}> waitr:hasFrame ?frame .
   ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex ?index ;
          waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
          waitr:frameGraph ?graph .
@@ -58,6 +60,7 @@ def waypoint_features(static_graph: str, dataset_iri: str, frame: int | None = N
     if frame is not None:
         frame_branch = f"""
   UNION {{
+    <{dataset_iri}> waitr:hasFrame ?frame .
     ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex {int(frame)} ;
            waitr:frameGraph ?fg ; waitr:startTime ?start .
     OPTIONAL {{

@@ -1,4 +1,4 @@
-"""The knowledge-graph store: the only module that talks to a store (embedded Oxigraph)."""
+"""The knowledge-graph store: with app.kg.staging and app.kg.remote, all that talks to one."""
 
 import threading
 import time
@@ -11,6 +11,7 @@ import pyoxigraph as ox
 from app.errors import InvalidRequestError, NotFoundError, QueryError, StoreError
 from app.kg.namespace import BASE_IRI, graph_iri, iri
 from app.kg.sparql_text import without_trailing_semicolon
+from app.kg.staging import BulkStaging, Staging, recover_journals
 from app.kg.terms import integer
 
 if TYPE_CHECKING:
@@ -119,6 +120,10 @@ class SharedStore:
             self._replace(sorted(replaced), lines, patches)
             return written
 
+    def staging(self, run_id: str) -> Staging:
+        """Where a big write gathers its new graphs before one commit (see app.kg.staging)."""
+        return Staging(self)
+
     def _next_version(self) -> int:
         """A version above the current one; time-based so replicas rarely collide."""
         return max(self.version() + 1, time.time_ns() // 1000)
@@ -190,6 +195,17 @@ class EmbeddedStore(SharedStore):
         self.revision = 0
         self.meta_graph = graph_iri("meta", base=base_iri)
         self._write_lock = threading.Lock()
+        self._staging_lock = threading.Lock()
+        self.recovered: list[str] = []
+        if not read_only:
+            # An ingest killed before its commit left graphs that nothing links to: undo it.
+            self.recovered = recover_journals(self._store, base_iri)
+
+    def staging(self, run_id: str) -> Staging:
+        """New graphs are bulk-loaded ahead of the commit, under a journal."""
+        if self.read_only:
+            return Staging(self)
+        return BulkStaging(self, run_id)
 
     # Reading
 

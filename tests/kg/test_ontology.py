@@ -178,7 +178,10 @@ def test_datatype_properties_have_an_xsd_range(ont):
 
 def test_object_properties_have_a_range_unless_they_name_a_graph(ont):
     for name in PROPERTIES:
-        if (term(name), RDF.type, OWL.ObjectProperty) in ont and name != "frameGraph":
+        if (term(name), RDF.type, OWL.ObjectProperty) in ont and name not in (
+            "frameGraph",
+            "createsGraph",
+        ):
             assert ont.value(term(name), RDFS.range) is not None, name
 
 

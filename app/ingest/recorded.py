@@ -1,0 +1,62 @@
+"""A job row for an ingest outside the service (`waitr ingest`), so that it is on record too."""
+
+import logging
+import threading
+
+from app.config import Settings
+from app.db import claim_job, make_engine, session_factory, upgrade
+from app.reservations import create_job, mark_interrupted_jobs_failed, update_job
+
+log = logging.getLogger(__name__)
+
+
+class RecordedRun:
+    """The ingest job of one CLI run: running while it runs, then succeeded or failed.
+
+    A heartbeat thread writes its progress; when the process is killed the heartbeat stops,
+    and the service's sweep (or the next CLI run) fails the job as interrupted.
+    """
+
+    def __init__(self, settings: Settings, source: str, dataset: str) -> None:
+        upgrade(settings.database_url)
+        self._engine = make_engine(settings.database_url)
+        self.sessions = session_factory(self._engine)
+        with self.sessions() as session:
+            # What a service does at start-up: jobs whose process died are failed, not left.
+            mark_interrupted_jobs_failed(
+                session=session, stale_after_s=settings.ingest_stale_after_s
+            )
+            self.job_id = create_job(session=session, source=source, dataset=dataset).id
+            claim_job(session=session, job_id=self.job_id)
+        self.fraction = 0.0
+        self._beat_s = settings.ingest_stale_after_s / 4
+        self._stopping = threading.Event()
+        self._heart = threading.Thread(target=self._beat, name="ingest-heartbeat", daemon=True)
+        self._heart.start()
+
+    def progress(self, fraction: float, stage: str) -> None:
+        """Note how far the run is (the heartbeat writes it)."""
+        self.fraction = max(self.fraction, min(fraction, 1.0))
+
+    def succeeded(self, dataset: str, counts: dict) -> None:
+        """The run wrote its data: the job succeeded, with its counts."""
+        self._end(status="succeeded", progress=1.0, dataset=dataset, counts=counts)
+
+    def failed(self, reason: str) -> None:
+        """The run failed and left the graph as it was: the job failed, with the reason."""
+        self._end(status="failed", error=reason)
+
+    def _end(self, **outcome) -> None:
+        self._stopping.set()
+        self._heart.join()
+        with self.sessions() as session:
+            update_job(session=session, job_id=self.job_id, **outcome)
+        self._engine.dispose()
+
+    def _beat(self) -> None:
+        while not self._stopping.wait(self._beat_s):
+            try:
+                with self.sessions() as session:
+                    update_job(session=session, job_id=self.job_id, progress=self.fraction)
+            except Exception:  # noqa: BLE001 - the next beat may reach the database again
+                log.exception("ingest job %s: could not write its heartbeat", self.job_id)
