@@ -59,6 +59,18 @@ def cli_env(env: dict[str, str] | None) -> dict[str, str]:
     return {"WAITR_DATABASE_URL": f"sqlite:///{CLI_DATABASE}", **os.environ, **(env or {})}
 
 
+def recorded_jobs(database: str) -> list:
+    """The ingest jobs recorded in a database, newest first."""
+    from app.db import list_jobs, make_engine, session_factory
+
+    engine = make_engine(database)
+    try:
+        with session_factory(engine)() as session:
+            return list_jobs(session=session)
+    finally:
+        engine.dispose()
+
+
 def waitr_on_a_terminal(*args, env: dict[str, str], stdout=subprocess.PIPE):
     """Start `waitr ARGS` with stderr on a pseudo-terminal: (process, the terminal's fd)."""
     leader, follower = pty.openpty()

@@ -1,16 +1,6 @@
 """`waitr ingest` records each run as an ingest job, as the service does for its own."""
 
-from app.db import list_jobs, make_engine, session_factory
-from tests.conftest import run_waitr
-
-
-def jobs_of(database: str) -> list:
-    engine = make_engine(database)
-    try:
-        with session_factory(engine)() as session:
-            return list_jobs(session=session)
-    finally:
-        engine.dispose()
+from tests.conftest import recorded_jobs, run_waitr
 
 
 def test_a_cli_ingest_is_recorded_with_its_counts(tmp_path, small_synth):
@@ -18,7 +8,7 @@ def test_a_cli_ingest_is_recorded_with_its_counts(tmp_path, small_synth):
     env = {"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_DATABASE_URL": database}
     done = run_waitr("ingest", small_synth, "--dataset", "small", "--json", env=env)
     assert done.returncode == 0, done.stderr
-    (job,) = jobs_of(database)
+    (job,) = recorded_jobs(database)
     assert (job.status, job.progress, job.dataset, job.source) == (
         "succeeded",
         1.0,
@@ -36,7 +26,7 @@ def test_a_failed_cli_ingest_is_recorded_with_its_reason(tmp_path):
     empty.write_bytes(b"")
     done = run_waitr("ingest", empty, env=env)
     assert done.returncode == 2
-    (job,) = jobs_of(database)
+    (job,) = recorded_jobs(database)
     assert job.status == "failed" and job.dataset == "empty"
     # The reason on record is the one line the user saw.
     assert job.error and job.error in done.stderr

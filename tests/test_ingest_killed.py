@@ -10,7 +10,14 @@ import httpx
 import pytest
 
 from app.kg.store import EmbeddedStore
-from tests.conftest import REPO, free_port, read_terminal, run_waitr, waitr_on_a_terminal
+from tests.conftest import (
+    REPO,
+    free_port,
+    read_terminal,
+    recorded_jobs,
+    run_waitr,
+    waitr_on_a_terminal,
+)
 
 
 @pytest.fixture(scope="module")
@@ -77,18 +84,6 @@ def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_s
         ("again", "succeeded"),
     ]
     assert jobs[1].error.startswith("interrupted")
-
-
-def recorded_jobs(database: str) -> list:
-    """The ingest jobs of a database."""
-    from app.db import list_jobs, make_engine, session_factory
-
-    engine = make_engine(database)
-    try:
-        with session_factory(engine)() as session:
-            return list_jobs(session=session)
-    finally:
-        engine.dispose()
 
 
 def serve(env: dict[str, str], port: int) -> subprocess.Popen:
