@@ -7,7 +7,6 @@ from pathlib import Path
 from app.config import Settings
 from app.ingest.jobs import IngestReport, run_ingest
 from app.ingest.products import IngestOptions
-from app.ingest.synth import write_synthetic
 from app.kg.pathlets import list_datasets
 from app.kg.store import AnyStore
 
@@ -22,6 +21,9 @@ def ensure_demo_data(store: AnyStore, settings: Settings) -> IngestReport | None
     """On an empty store, synthesise a week of Gulf data from today and ingest it."""
     if list_datasets(store):
         return None
+    # Imported here: only an empty store needs the synthesiser (and its land mask).
+    from app.ingest.synth import write_synthetic
+
     today = datetime.now(UTC).strftime("%Y-%m-%dT00:00:00")
     path = Path(settings.demo_dir) / f"{DEMO_DATASET}.nc"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -30,3 +30,18 @@ def test_a_failed_cli_ingest_is_recorded_with_its_reason(tmp_path):
     assert job.status == "failed" and job.dataset == "empty"
     # The reason on record is the one line the user saw.
     assert job.error and job.error in done.stderr
+
+
+def test_a_failure_that_cannot_be_recorded_leaves_the_runs_own_error(tmp_path):
+    from sqlalchemy import create_engine, text
+
+    from app.ingest.recorded import RecordedRun
+    from tests.conftest import make_settings
+
+    settings = make_settings(tmp_path)
+    record = RecordedRun(settings, "source.nc", "gulf")
+    engine = create_engine(settings.database_url)
+    with engine.begin() as connection:
+        connection.execute(text("DROP TABLE ingest_job"))
+    engine.dispose()
+    record.failed("the source is broken")  # must not raise: the caller raises the real error

@@ -44,14 +44,21 @@ class RecordedRun:
 
     def failed(self, reason: str) -> None:
         """The run failed and left the graph as it was: the job failed, with the reason."""
-        self._end(status="failed", error=reason)
+        try:
+            self._end(status="failed", error=reason)
+        except Exception:  # noqa: BLE001
+            # The run's own error is the one its user must read. The job's heartbeat has
+            # stopped, so a later sweep fails it as interrupted.
+            log.debug("ingest job %s: could not record its failure", self.job_id, exc_info=True)
 
     def _end(self, **outcome) -> None:
         self._stopping.set()
         self._heart.join()
-        with self.sessions() as session:
-            update_job(session=session, job_id=self.job_id, **outcome)
-        self._engine.dispose()
+        try:
+            with self.sessions() as session:
+                update_job(session=session, job_id=self.job_id, **outcome)
+        finally:
+            self._engine.dispose()
 
     def _beat(self) -> None:
         while not self._stopping.wait(self._beat_s):
