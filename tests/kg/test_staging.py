@@ -192,8 +192,12 @@ def test_the_state_lists_every_committed_frame(tmp_path, small_synth):
         f"SELECT ?f WHERE {{ GRAPH <{store.base_iri}graph/state/small> "
         f"{{ ?d <{WAITR.hasFrame}> ?f }} }}"
     )
-    frames = store.select(queries.frames(store.base_iri + "id/dataset/small"))
-    assert sorted(str(r["f"]) for r in rows) == sorted(str(r["frame"]) for r in frames)
+    # The frames as their own graphs describe them, found without the links.
+    described = store.select(
+        f"SELECT ?f WHERE {{ GRAPH ?g {{ ?f a <{WAITR.TimeFrame}> }} "
+        f'FILTER(STRSTARTS(STR(?g), "{store.base_iri}graph/frame/small/")) }}'
+    )
+    assert sorted(str(r["f"]) for r in rows) == sorted(str(r["f"]) for r in described)
     assert len(rows) == 6
 
 
