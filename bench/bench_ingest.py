@@ -7,8 +7,11 @@ to end into an on-disk embedded store, in a process of its own so that its peak 
 own; the peer is pyoxigraph's bulk_load of the very quads that ingest wrote (as N-Quads) into a
 fresh store: the engine's raw loading rate. Then a live update: one new step appended to the
 largest data set. Lines: "ingest" (seconds, quads, quads/s, peak MB), "bulk_load" (the peer),
-"ratio" (end to end over raw), "update" (one frame on top of the others; without_store_open_s
-is what a service, whose store is open already, takes), "linearity".
+"ratio" (end to end over raw), "read_lazily" and "read_loaded" (opening and computing alone,
+step by step or with every step loaded: the memory they grow above the imports, grown_mb),
+"read_memory_ratio", "update" (one frame on top of the others; without_store_open_s is what a
+service, whose store is open already, takes), "linearity", "read_memory_growth" (grown_mb of
+reading step by step at the first and last frame counts: flat when memory does not grow).
 """
 
 import argparse
@@ -45,6 +48,19 @@ if kind == "ingest":
     if len(sys.argv) > 4:
         store._store.dump(sys.argv[4], format=ox.RdfFormat.N_QUADS)
     store.close()
+elif kind in ("read_lazily", "read_loaded"):
+    from app.config import Settings
+    from app.demo import ingest_options
+    from app.ingest.products import build_products
+    from app.ingest.sources import open_source
+    import dask.array  # imported by the first chunking otherwise: not the data's memory
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    start = time.perf_counter()
+    with open_source(source, lazy=kind == "read_lazily") as data:
+        products = build_products(data, dataset="gulf", options=ingest_options(Settings()))
+    seconds = time.perf_counter() - start
+    quads = 0
+    extra = {{"baseline_mb": baseline, "events": products.events.total}}
 else:
     start = time.perf_counter()
     store = ox.Store(store_dir)
@@ -74,19 +90,44 @@ def child(kind: str, *args: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def split_last(path: Path, head: Path, tail: Path) -> None:
-    """The file without its last step, and its last two steps (a continuation of the first)."""
-    import xarray as xr
+# Files are made in processes of their own too: Linux keeps a process's peak memory across fork
+# and exec, so a parent that once held the synthesiser's land mask would lend it to every child.
+SYNTH = r"""
+import sys
+sys.path.insert(0, {repo!r})
+from app.ingest.synth import write_synthetic
+write_synthetic(sys.argv[1], seed=1, frames=int(sys.argv[2]), hours_per_frame=24.0)
+"""
 
-    with xr.open_dataset(path, decode_times=False) as ds:
-        data = ds.load()
-    n = data.sizes["time"]
-    for part, steps in ((head, slice(0, n - 1)), (tail, slice(n - 1, n))):
-        piece = data.isel(time=steps)
-        for var in piece.variables.values():
-            keep = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value")
-            var.encoding = {k: v for k, v in var.encoding.items() if k in keep}
-        piece.to_netcdf(part)
+SPLIT = r"""
+import sys
+import xarray as xr
+path, head, tail = sys.argv[1:4]
+with xr.open_dataset(path, decode_times=False) as ds:
+    data = ds.load()
+n = data.sizes["time"]
+for part, steps in ((head, slice(0, n - 1)), (tail, slice(n - 1, n))):
+    piece = data.isel(time=steps)
+    for var in piece.variables.values():
+        keep = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value")
+        var.encoding = {{k: v for k, v in var.encoding.items() if k in keep}}
+    piece.to_netcdf(part)
+"""
+
+
+def synthesise(path: Path, frames: int) -> None:
+    """A synthetic full-Gulf file of frames daily steps, unless it exists."""
+    if not path.exists():
+        subprocess.run(
+            [sys.executable, "-c", SYNTH.format(repo=str(REPO)), str(path), str(frames)],
+            check=True,
+        )
+
+
+def split_last(path: Path, head: Path, tail: Path) -> None:
+    """The file without its last step, and its last step alone (a continuation of the first)."""
+    code = SPLIT.format()
+    subprocess.run([sys.executable, "-c", code, str(path), str(head), str(tail)], check=True)
 
 
 def main() -> None:
@@ -98,14 +139,11 @@ def main() -> None:
     counts = [int(x) for x in args.frames.split(",")]
     root = args.workdir or Path(tempfile.mkdtemp(prefix="bench-ingest-"))
     root.mkdir(parents=True, exist_ok=True)
-    sys.path.insert(0, str(REPO))
-    from app.ingest.synth import write_synthetic
 
-    rates = {}
+    rates, memory = {}, {}
     for frames in counts:
         source = root / f"gulf{frames}.nc"
-        if not source.exists():
-            write_synthetic(source, seed=1, frames=frames, hours_per_frame=24.0)
+        synthesise(source, frames)
         dump = root / f"gulf{frames}.nq"
         run = child("ingest", str(source), str(root / f"kg{frames}-{time.time_ns()}"), str(dump))
         rate = run["quads"] / run["seconds"]
@@ -125,6 +163,22 @@ def main() -> None:
             {"bench": "ratio", "frames": frames, "ingest_over_bulk_load": round(rate / raw_rate, 3)}
         )
         dump.unlink()
+        # Reading and computing alone (no store): step by step against every step loaded.
+        grown = {}
+        for kind in ("read_lazily", "read_loaded"):
+            run = child(kind, str(source), "")
+            grown[kind] = run["peak_mb"] - run["baseline_mb"]
+            emit({"bench": kind, "frames": frames, **_rounded(run), "grown_mb": grown[kind]})
+        memory[frames] = grown["read_lazily"]
+        emit(
+            {
+                "bench": "read_memory_ratio",
+                "frames": frames,
+                "lazily_over_loaded": round(grown["read_lazily"] / grown["read_loaded"], 3)
+                if grown["read_loaded"] > 0
+                else None,
+            }
+        )
     if len(counts) > 1:
         first, last = counts[0], counts[-1]
         emit(
@@ -135,11 +189,17 @@ def main() -> None:
                 "frames_ratio": round(last / first, 2),
             }
         )
+        emit(
+            {
+                "bench": "read_memory_growth",
+                "frames": [first, last],
+                "grown_mb": [round(memory[first], 1), round(memory[last], 1)],
+            }
+        )
     # A live update: the largest file less its last step, then that step on top of it.
     frames = counts[-1] + 1
     whole = root / f"gulf{frames}.nc"
-    if not whole.exists():
-        write_synthetic(whole, seed=1, frames=frames, hours_per_frame=24.0)
+    synthesise(whole, frames)
     head, tail = root / f"head{frames}.nc", root / f"tail{frames}.nc"
     split_last(whole, head, tail)
     store_dir = str(root / f"update-{time.time_ns()}")

@@ -231,9 +231,11 @@ def test_synth_writes_each_flavour_and_ingest_reads_it(tmp_path):
 
 
 def test_a_load_over_the_configured_limit_is_refused(tmp_path, hycom_dir):
+    # An ingest reads a step at a time: one step of REAL_SERIES's currents takes 21 kB.
     done = run_waitr(
         "ingest",
         REAL_SERIES,
-        env={"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": "100000"},
+        env={"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": "10000"},
     )
     assert done.returncode == 2 and "max_load_bytes" in done.stderr
+    assert "one time step of water_u, water_v" in done.stderr

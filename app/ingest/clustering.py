@@ -10,7 +10,7 @@ import numpy as np
 
 from app.errors import InvalidRequestError
 from app.ingest.events import EventSet
-from app.ingest.geo import disc_sum, haversine_km
+from app.ingest.geo import disc_mask, disc_sum, haversine_km
 
 TOPK_LEVELS = (1, 5, 10, 20)
 MAX_CLUSTER_MEMBERS = 50  # the heaviest cells of a cluster that its tour keeps
@@ -104,7 +104,6 @@ def select_waypoints(
         risk = disc_sum(np.where(ocean, mean_severity, 0.0), lat, lon, radius_km)
         risk = np.divide(risk, water, out=np.zeros_like(risk), where=water > 0)
     uncovered = disc_sum(counts, lat, lon, radius_km)
-    lat2d, lon2d = np.meshgrid(lat, lon, indexing="ij")
     dlat = abs(float(lat[1] - lat[0])) if lat.size > 1 else 1.0
     band = int(np.ceil(2 * radius_km / (111.0 * dlat))) + 2
     picks: list[WaypointPick] = []
@@ -115,7 +114,8 @@ def select_waypoints(
         if not np.isfinite(weight.flat[flat]):
             break
         row, col = divmod(flat, ocean.shape[1])
-        near = haversine_km(lat[row], lon[col], lat2d, lon2d) <= radius_km
+        # The very cells uncovered counted: the pick's own score drops to exactly zero.
+        near = disc_mask(lat, lon, row, col, radius_km)
         removed = np.where(near, counts, 0.0)
         covered = int(removed.sum())
         covered_so_far += covered

@@ -1,5 +1,6 @@
 """Events (POIs) from changes of the event variable, and strong-current hazards."""
 
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,7 @@ class Hazard:
 
 
 def compute_events(
-    values: np.ndarray,
+    values: Sequence[np.ndarray],
     ocean: np.ndarray,
     *,
     percentile: float = 95.0,
@@ -53,31 +54,95 @@ def compute_events(
 ) -> EventSet:
     """Events of ALGORITHMS.md: D_t = |X_{t+1} - X_t| >= theta over ocean cells.
 
-    previous, when given, is X at the step before values[0] (a data set being continued), so
-    step 0 gets events too; otherwise step 0 has none (nothing came before it).
+    values: X as a (time, lat, lon) array or any sequence of its 2-D steps, read one step at
+    a time (memory holds two steps, not the series). theta None: the percentile of every
+    difference, found exactly in two more passes. previous, when given, is X at the step
+    before values[0] (a data set being continued), so step 0 gets events too; otherwise step
+    0 has none (nothing came before it).
     """
     empty = StepEvents(np.zeros(0, int), np.zeros(0, int), np.zeros(0))
-    if previous is not None:
-        # In the source's own precision: a float32 field must give float32 differences, as
-        # one ingest of all the steps would.
-        values = np.concatenate([previous[None].astype(values.dtype), values])
-    if values.shape[0] < 2:
+    if len(values) + (previous is not None) < 2:
         return EventSet(theta=theta, steps=[empty])
-    diffs = np.abs(np.diff(values, axis=0))
-    diffs[:, ~ocean] = np.nan
     if theta is None:
-        ocean_diffs = diffs[:, ocean]
-        finite = ocean_diffs[np.isfinite(ocean_diffs)]
-        if finite.size == 0:
+        found = exact_percentile(lambda: _differences(values, ocean, previous), percentile)
+        if found is None:
             raise InvalidSourceError("the event variable has no finite values over the ocean")
-        theta = float(np.percentile(finite, percentile))
         # A constant field would make every cell an event at theta = 0.
-        theta = max(theta, float(np.finfo(np.float32).eps))
+        theta = max(found, float(np.finfo(np.float32).eps))
     steps = [] if previous is not None else [empty]
-    for d in diffs:
+    for d in _differences(values, ocean, previous):
         rows, cols = np.nonzero(np.nan_to_num(d, nan=-1.0) >= theta)
         steps.append(StepEvents(rows, cols, d[rows, cols].astype(float)))
     return EventSet(theta=theta, steps=steps)
+
+
+def _differences(
+    values: Sequence[np.ndarray], ocean: np.ndarray, previous: np.ndarray | None
+) -> Iterator[np.ndarray]:
+    """|X_s - X_{s-1}| for each step that has one before it, NaN off the ocean."""
+    before = None
+    for s in range(len(values)):
+        current = values[s]
+        if s == 0 and previous is not None:
+            # In the source's own precision: a float32 field must give float32 differences,
+            # as one ingest of all the steps would.
+            before = previous.astype(current.dtype)
+        if before is not None:
+            d = np.abs(current - before)
+            d[~ocean] = np.nan
+            yield d
+        before = current
+
+
+# Leading bits of a float's IEEE 754 pattern that name its bin in exact_percentile: bins of
+# 2**-11 (float32) or 2**-8 (float64) of a value, so the second pass keeps few values.
+_BIN_BITS = 20
+
+
+def exact_percentile(chunks: Callable[[], Iterable[np.ndarray]], q: float) -> float | None:
+    """np.percentile(all, q) (linear method) of the finite values that chunks() yields.
+
+    The values must be >= 0 and of one float dtype; chunks is called twice (two passes), so
+    memory holds a chunk and a histogram, not every value. Pass one counts the values by the
+    leading bits of their bit patterns, which order non-negative floats as their values do;
+    pass two keeps the values of the bins that hold the two order statistics the percentile
+    lies between. None when there is no finite value.
+    """
+    counts, dtype = None, None
+    for chunk in chunks():
+        x = chunk[np.isfinite(chunk)].ravel()
+        if dtype is None:
+            dtype = x.dtype
+        bins = np.bincount(_bins(x), minlength=1 << _BIN_BITS)
+        counts = bins if counts is None else counts + bins
+    n = 0 if counts is None else int(counts.sum())
+    if n == 0:
+        return None
+    # numpy's linear method: the value at (n - 1) q / 100, between its two neighbours.
+    position = (n - 1) * (q / 100.0)
+    low = min(int(np.floor(position)), n - 1)
+    high = min(low + 1, n - 1)
+    cumulative = np.cumsum(counts)
+    first_bin, last_bin = np.searchsorted(cumulative, [low, high], side="right")
+    before = int(cumulative[first_bin - 1]) if first_bin else 0
+    kept = [
+        x[(b >= first_bin) & (b <= last_bin)]
+        for x in (c[np.isfinite(c)].ravel() for c in chunks())
+        for b in (_bins(x),)
+    ]
+    ordered = np.sort(np.concatenate(kept).astype(dtype, copy=False))
+    a, b = ordered[low - before], ordered[high - before]
+    if position >= n - 1:
+        return float(b)
+    t = position - low
+    # numpy's _lerp, in the values' own precision (a NumPy scalar times a Python float).
+    return float(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+
+
+def _bins(x: np.ndarray) -> np.ndarray:
+    """The histogram bin of each non-negative float: the leading _BIN_BITS of its pattern."""
+    bits = np.dtype(f"u{x.dtype.itemsize}")
+    return (x.view(bits) >> (8 * x.dtype.itemsize - _BIN_BITS)).astype(np.intp)
 
 
 def hazard_severity(speed: np.ndarray, threshold_mps: float) -> np.ndarray:

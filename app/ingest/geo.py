@@ -27,33 +27,54 @@ def chord(radius_km: float) -> float:
 def disc_sum(grid: np.ndarray, lat: np.ndarray, lon: np.ndarray, radius_km: float) -> np.ndarray:
     """For each cell, the sum of grid over cells whose centres lie within radius_km of it.
 
-    Exact on a regular lat/lon grid: for each row offset, the cells within the radius form one
-    contiguous run of columns, so each offset is a windowed sum along rows (cumulative sums).
+    For each row offset, the cells within the radius form one contiguous run of columns, so
+    each offset is a windowed sum along rows (cumulative sums). The runs come from the
+    longitudes themselves, not a mean spacing: float32 grids are not evenly spaced, and a sum
+    over a window of the grid must count the same cells as one over the whole grid.
     """
     nlat, nlon = grid.shape
-    dlon = float(np.mean(np.diff(lon))) if nlon > 1 else 1.0
-    dlat = float(np.mean(np.diff(lat))) if nlat > 1 else 1.0
-    max_rows = int(np.ceil(radius_km / (111.0 * abs(dlat)))) + 1
+    dlat = float(np.min(np.abs(np.diff(lat)))) if nlat > 1 else 1.0
+    max_rows = int(np.ceil(radius_km / (111.0 * dlat))) + 1
     padded = np.concatenate([np.zeros((nlat, 1)), np.cumsum(grid, axis=1, dtype=float)], axis=1)
     out = np.zeros((nlat, nlon))
-    cols = np.arange(nlon)
     phi = np.radians(lat)
-    half_angle = radius_km / EARTH_RADIUS_KM
     for di in range(-max_rows, max_rows + 1):
         rows = np.arange(max(0, -di), min(nlat, nlat - di))
         if rows.size == 0:
             continue
-        p1, p2 = phi[rows], phi[rows + di]
-        # Largest longitude difference within the radius, from the haversine formula.
-        a = np.sin(half_angle / 2) ** 2 - np.sin((p2 - p1) / 2) ** 2
-        ok = a >= 0
-        ratio = np.where(ok, a / np.maximum(np.cos(p1) * np.cos(p2), 1e-12), 0.0)
-        max_dl = 2 * np.degrees(np.arcsin(np.sqrt(np.clip(ratio, 0.0, 1.0))))
-        width = np.where(ok, np.floor(max_dl / abs(dlon) + 1e-9), -1).astype(int)
-        for row, src, w in zip(rows, rows + di, width, strict=True):
-            if w < 0:
+        reach = lon_reach(phi[rows], phi[rows + di], radius_km)
+        for row, src, r in zip(rows, rows + di, reach, strict=True):
+            if r < 0:
                 continue
-            lo = np.clip(cols - w, 0, nlon)
-            hi = np.clip(cols + w + 1, 0, nlon)
+            lo, hi = _run(lon, lon, r)
             out[row] += padded[src, hi] - padded[src, lo]
     return out
+
+
+def disc_mask(lat: np.ndarray, lon: np.ndarray, row: int, col: int, radius_km: float) -> np.ndarray:
+    """The cells within radius_km of cell (row, col), as disc_sum counts them (bool grid)."""
+    reach = lon_reach(np.radians(lat[row]), np.radians(lat), radius_km)
+    mask = np.zeros((lat.size, lon.size), dtype=bool)
+    for r in np.flatnonzero(reach >= 0):
+        lo, hi = _run(lon, lon[col : col + 1], reach[r])
+        mask[r, lo[0] : hi[0]] = True
+    return mask
+
+
+def lon_reach(phi1: np.ndarray, phi2: np.ndarray, radius_km: float) -> np.ndarray:
+    """Largest longitude difference (degrees) within radius_km between latitudes phi1 and
+    phi2 (radians), from the haversine formula; -1 where no longitude is within it."""
+    half_angle = radius_km / EARTH_RADIUS_KM
+    a = np.sin(half_angle / 2) ** 2 - np.sin((phi2 - phi1) / 2) ** 2
+    ok = a >= 0
+    ratio = np.where(ok, a / np.maximum(np.cos(phi1) * np.cos(phi2), 1e-12), 0.0)
+    reach = 2 * np.degrees(np.arcsin(np.sqrt(np.clip(ratio, 0.0, 1.0))))
+    return np.where(ok, reach, -1.0)
+
+
+def _run(lon: np.ndarray, centres: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """[lo, hi) of the columns of lon within reach degrees of each centre longitude."""
+    # The 1e-9 keeps a cell exactly at the edge, whatever the rounding of the subtraction.
+    lo = np.searchsorted(lon, centres - reach - 1e-9, side="left")
+    hi = np.searchsorted(lon, centres + reach + 1e-9, side="right")
+    return lo, hi

@@ -12,14 +12,23 @@ Flavours, told apart by their variable names, all come out with the same names a
 import dataclasses
 import math
 import os
+from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NoReturn
 
+import netCDF4
 import numpy as np
 import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
+
+# netCDF-C keeps up to 64 MiB of decompressed chunks per variable of every open file. Read a
+# step at a time, a long source fills that (5 fields: 320 MiB, growing with its steps) to no
+# gain, as each pass reads every step once: 4 MiB holds about ten full-Gulf int16 steps.
+CHUNK_CACHE_BYTES = 4 * 1024**2
+netCDF4.set_chunk_cache(CHUNK_CACHE_BYTES)
 
 FLAVOURS = ("GOMu0.04", "GOMl0.04", "GLBy0.08")
 
@@ -42,20 +51,122 @@ class HycomData:
     necessarily evenly spaced), lon in -180..180; times are numpy datetime64[s] (UTC), strictly
     increasing. Currents are in m/s, temperature in degC, whatever the file used. Infinite and
     out-of-bounds values are NaN too (see findings); where that hits a current, or a current is
-    fill in only some steps, the cell is land in every step.
+    fill in only some steps, the cell is land in every step. Opened lazily, each field is a
+    LazyField, which reads a step from the source when indexed, until close().
     """
 
     lat: np.ndarray
     lon: np.ndarray
     times: np.ndarray
     depth_m: float
-    fields: dict[str, np.ndarray]  # "water_u", "water_v" always; "water_temp" etc. when present
+    # "water_u", "water_v" always; "water_temp" etc. when present. LazyField when opened lazily.
+    fields: dict[str, "np.ndarray | LazyField"]
     ocean: np.ndarray  # bool (lat, lon): True where water_u and water_v are valid in every step
     source: str
     attrs: dict[str, object] = field(default_factory=dict)  # the file's global attributes
     flavour: str = "GOMu0.04"
     findings: list[str] = field(default_factory=list)  # what validation noted but let through
     quality: dict[str, int] = field(default_factory=dict)  # counts of QUALITY_KEYS
+    # What lazy fields read from (open files, a download), released by close().
+    resources: ExitStack | None = field(default=None, repr=False, compare=False)
+
+    def on_close(self, release: Callable[[], object]) -> None:
+        """Call release when the data is closed (last registered, first called)."""
+        if self.resources is None:
+            self.resources = ExitStack()
+        self.resources.callback(release)
+
+    def close(self) -> None:
+        """Release what lazy fields read from; arrays already read stay usable."""
+        if self.resources is not None:
+            resources, self.resources = self.resources, None
+            resources.close()
+
+    def __enter__(self) -> "HycomData":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+class LazyField:
+    """One field at one depth as (time, lat, lon), each step read from its source when indexed.
+
+    An integer index gives the step as HycomData holds it (converted, masked, NaN off the
+    ocean); any other index gives a LazyField of those steps; np.asarray reads every step.
+    """
+
+    def __init__(
+        self,
+        source: str | os.PathLike[str],
+        name: str,
+        var: xr.DataArray,
+        orders: tuple[slice | np.ndarray, slice | np.ndarray],
+        conversion: tuple[float, float],
+        steps: np.ndarray | None = None,
+        ocean: np.ndarray | None = None,
+    ) -> None:
+        self.source, self.name, self.var = source, name, var
+        self.orders, self.conversion = orders, conversion
+        self.steps = np.arange(var.shape[0]) if steps is None else steps
+        self.ocean = ocean  # set once validation has found it; None: nothing masked off it
+        self.ndim = 3
+        self.dtype = var.dtype if np.issubdtype(var.dtype, np.floating) else np.dtype(np.float64)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(steps, lat, lon)."""
+        return (int(self.steps.size), int(self.var.shape[1]), int(self.var.shape[2]))
+
+    def __len__(self) -> int:
+        return int(self.steps.size)
+
+    def __getitem__(self, key: object) -> "np.ndarray | LazyField":
+        if isinstance(key, int | np.integer):
+            values = self.read(int(key))
+            _mask(self.name, values)
+            if self.ocean is not None:
+                values[~self.ocean] = np.nan
+            return values
+        return LazyField(
+            self.source, self.name, self.var, self.orders, self.conversion,
+            steps=self.steps[key], ocean=self.ocean,
+        )  # fmt: skip
+
+    def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
+        stacked = np.stack([self[s] for s in range(len(self))])
+        return stacked if dtype is None else stacked.astype(dtype)
+
+    def read(self, s: int) -> np.ndarray:
+        """Step s on the ascending grid in the normalised units, before any masking."""
+        try:
+            step = self.var.isel(time=int(self.steps[s])).data  # read here unless dask's
+            # One chunk at a time, in this thread: no pool for a single small read.
+            values = np.asarray(step.compute(scheduler="synchronous") if is_lazy(step) else step)
+        except (OSError, ValueError, RuntimeError, KeyError) as exc:
+            problem = f"cannot read {self.name} (truncated or corrupt file?): {_short(exc)}"
+            _fail(self.source, problem)
+        if not np.issubdtype(values.dtype, np.floating):
+            values = values.astype(np.float64)
+        lat_order, lon_order = self.orders
+        values = np.ascontiguousarray(values[lat_order][:, lon_order])
+        scale, offset = self.conversion
+        if scale != 1.0:
+            values *= scale
+        if offset != 0.0:
+            values += offset
+        return values
+
+
+def is_lazy(values: object) -> bool:
+    """True for a dask array (computed on demand), False for anything already in memory."""
+    return hasattr(values, "dask")
+
+
+def by_step(ds: xr.Dataset) -> xr.Dataset:
+    """ds with one dask chunk per time step and depth level, so that files merged by
+    xr.concat stay lazy (concat loads plain lazy arrays) and a step is read alone."""
+    return ds.chunk({dim: 1 for dim in ("time", "depth") if dim in ds.dims})
 
 
 FIELD_NAMES = ("water_u", "water_v", "water_temp", "salinity", "surf_el")
@@ -114,8 +225,13 @@ def open_hycom(
     event_variable: str | None = None,
     depth_index: int = 0,
     max_load_bytes: int = 8 * 1024**3,
+    lazy: bool = False,
 ) -> HycomData:
-    """Open a local HYCOM netCDF file at one depth level, validated, as HycomData."""
+    """Open a local HYCOM netCDF file at one depth level, validated, as HycomData.
+
+    lazy: keep the file open and read each time step when it is used (LazyField), so memory
+    holds a step, not the file; close() the result when done. Otherwise every step is loaded.
+    """
     path = Path(source)
     classic = check_file(path)
     try:
@@ -125,10 +241,18 @@ def open_hycom(
         )
     except (OSError, ValueError, RuntimeError, KeyError) as exc:
         _fail(path, f"cannot be read as netCDF, corrupt? ({_short(exc)})")
-    with ds:
+    try:
         if classic:
             check_classic_size(path, ds)
-        return _read(path, ds, event_variable, depth_index, max_load_bytes, flavour_of(ds))
+        data = _read(path, ds, event_variable, depth_index, max_load_bytes, flavour_of(ds), lazy)
+    except BaseException:
+        ds.close()
+        raise
+    if lazy:
+        data.on_close(ds.close)
+    else:
+        ds.close()
+    return data
 
 
 def read_dataset(
@@ -139,17 +263,19 @@ def read_dataset(
     depth_index: int = 0,
     max_load_bytes: int = 8 * 1024**3,
     flavour: str | None = None,
+    lazy: bool = False,
 ) -> HycomData:
     """Validate and load a data set opened elsewhere (merged files, OPeNDAP); source names it.
 
     ds may be in any flavour's names or already normalised (normalise_names). Normalised
     names no longer tell GOMl0.04 from GOMu0.04, so pass the flavour_of the data set as it was
-    opened; None means find it from ds's names.
+    opened; None means find it from ds's names. lazy: fields read a step at a time from ds,
+    which must then stay open while they are used.
     """
     if flavour is not None and flavour not in FLAVOURS:
         raise InvalidRequestError(f"unknown flavour {flavour!r}; valid: {', '.join(FLAVOURS)}")
     found = flavour_of(ds) if flavour is None else flavour
-    return _read(source, ds, event_variable, depth_index, max_load_bytes, found)
+    return _read(source, ds, event_variable, depth_index, max_load_bytes, found, lazy)
 
 
 def normalise_names(ds: xr.Dataset, source: str | os.PathLike[str]) -> xr.Dataset:
@@ -189,13 +315,39 @@ def default_event_variable(data: HycomData) -> str:
 
 
 def event_field(data: HycomData, name: str) -> np.ndarray:
-    """Values (time, lat, lon) of an event variable; current_speed is derived from u and v."""
+    """Values (time, lat, lon) of an event variable, every step in memory."""
+    steps = event_steps(data, name)
+    loaded = data.fields.get(name)
+    if isinstance(loaded, np.ndarray):
+        return loaded
+    return np.stack([steps[s] for s in range(len(steps))])
+
+
+class Steps:
+    """2-D time steps made when indexed: len() and an integer index, nothing kept."""
+
+    def __init__(self, count: int, make: Callable[[int], np.ndarray]) -> None:
+        self.count, self.make = count, make
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, s: int) -> np.ndarray:
+        if not -self.count <= s < self.count:
+            raise IndexError(f"step {s} out of range (0..{self.count - 1})")
+        return self.make(s % self.count)
+
+
+def event_steps(data: HycomData, name: str) -> Steps:
+    """The steps of an event variable; current_speed is derived from u and v step by step."""
     if name == CURRENT_SPEED:
-        return np.hypot(data.fields["water_u"], data.fields["water_v"])
+        u, v = data.fields["water_u"], data.fields["water_v"]
+        return Steps(len(u), lambda s: np.hypot(u[s], v[s]))
     if name not in data.fields or data.fields[name].ndim != 3:
         available = ", ".join(available_event_variables(data))
         raise InvalidRequestError(f"unknown event variable {name!r}; available: {available}")
-    return data.fields[name]
+    values = data.fields[name]
+    return Steps(len(values), lambda s: values[s])
 
 
 def _fail(path: str | os.PathLike[str], problem: str) -> NoReturn:
@@ -303,11 +455,16 @@ def _read(
     depth_index: int,
     max_load_bytes: int,
     flavour: str,
+    lazy: bool = False,
 ) -> HycomData:
-    """Validate an open data set of a flavour and load the chosen depth level of its fields."""
+    """Validate an open data set of a flavour, one time step at a time, at the chosen depth.
+
+    lazy: the fields stay LazyFields reading ds; otherwise every step is loaded into arrays.
+    """
     report = _Report()
     # A data set opened elsewhere may still be packed (mask_and_scale=False); unpack it here.
     ds = xr.decode_cf(ds, decode_times=False, decode_timedelta=False)
+    # Not chunked here: xarray reads a step of a file alone, without dask's few ms a read.
     ds = normalise_names(ds, path)
 
     variables = _select_fields(path, ds, event_variable, report)
@@ -317,43 +474,36 @@ def _read(
     lon, lon_order = _axis(path, ds, "lon", -180.0, 360.0)
     depth_m = _depth(path, ds, depth_index)
 
-    cells = times.size * lat.size * lon.size
+    cells = lat.size * lon.size * (1 if lazy else times.size)
     needed = sum(cells * np.dtype(var.dtype).itemsize for var in variables.values())
     if needed > max_load_bytes:
+        what = "one time step of" if lazy else "loading"
         _fail(
             path,
-            f"loading {', '.join(variables)} at one depth needs {needed / 1024**3:.2f} GiB, more "
+            f"{what} {', '.join(variables)} at one depth needs {needed / 1024**3:.2f} GiB, more "
             f"than max_load_bytes ({max_load_bytes / 1024**3:.2f} GiB); use a smaller extract",
         )
 
-    fields: dict[str, np.ndarray] = {}
-    for name, var in variables.items():
-        values = _load(path, name, var, depth_index, (lat_order, lon_order))
-        scale, offset = conversions[name]
-        if scale != 1.0:
-            values *= scale
-        if offset != 0.0:
-            values += offset
-        fields[name] = values
-
-    _check_fill(path, fields, times, report)
-    for name, values in fields.items():
-        _mask_infinite(name, values, report)
-        if name in _BOUNDS:
-            _mask_out_of_bounds(name, values, report)
-
-    ocean = np.isfinite(fields["water_u"]).all(axis=0) & np.isfinite(fields["water_v"]).all(axis=0)
-    if not ocean.any():
-        _fail(path, "has no ocean cell: water_u/water_v are fill somewhere in every cell")
-    for values in fields.values():
-        values[:, ~ocean] = np.nan  # a cell that is fill in any step is land everywhere
+    fields = {
+        name: LazyField(
+            path,
+            name,
+            var.isel(depth=depth_index) if "depth" in var.dims else var,
+            (lat_order, lon_order),
+            conversions[name],
+        )
+        for name, var in variables.items()
+    }
+    ocean = _scan(path, fields, times, report)
+    for lazy_field in fields.values():
+        lazy_field.ocean = ocean
 
     return HycomData(
         lat=lat,
         lon=lon,
         times=times,
         depth_m=depth_m,
-        fields=fields,
+        fields=fields if lazy else {name: np.asarray(f) for name, f in fields.items()},
         ocean=ocean,
         source=str(path),
         attrs={str(k): _plain(v) for k, v in ds.attrs.items()},
@@ -361,6 +511,91 @@ def _read(
         findings=report.findings,
         quality=report.quality,
     )
+
+
+def _scan(
+    path: str | Path, fields: dict[str, LazyField], times: np.ndarray, report: _Report
+) -> np.ndarray:
+    """Read every step once: the checks of fill, infinite and out-of-bounds values; the ocean.
+
+    Refuses a step with no current anywhere, and a source with no cell of current in every
+    step. Cells that are fill only sometimes are reported; the ocean is where water_u and
+    water_v are valid (finite, within bounds) in every step.
+    """
+    ever_fill = always_fill = ocean = None
+    empty_steps, first_empty = 0, None
+    masked = {name: dict.fromkeys(("infinite", "above", "below"), 0) for name in fields}
+    for s in range(times.size):
+        step = {name: f.read(s) for name, f in fields.items()}
+        fill_u, fill_v = np.isnan(step["water_u"]), np.isnan(step["water_v"])
+        fill = fill_u | fill_v
+        if fill.all():
+            empty_steps += 1
+            if first_empty is None:
+                first_empty = (s, bool(fill_u.all()), bool(fill_v.all()))
+        ever_fill = fill if ever_fill is None else ever_fill | fill
+        always_fill = fill if always_fill is None else always_fill & fill
+        for name, values in step.items():
+            for kind, count in _mask(name, values).items():
+                masked[name][kind] += count
+        valid = np.isfinite(step["water_u"]) & np.isfinite(step["water_v"])
+        ocean = valid if ocean is None else ocean & valid
+
+    if empty_steps == times.size:
+        _fail(path, "has no ocean cell: water_u/water_v are fill somewhere in every cell")
+    if first_empty is not None:
+        s, no_u, no_v = first_empty
+        names = [n for n, empty in (("water_u", no_u), ("water_v", no_v)) if empty]
+        if names:
+            verb = "has" if len(names) == 1 else "have"
+            what = f"{' and '.join(names)} {verb} no value in any cell"
+        else:
+            what = "no cell has both water_u and water_v"
+        _fail(
+            path,
+            f"time step {s} ({_iso(times[s])}) is all fill: {what}; "
+            "drop that step or repair the file",
+        )
+    changes = int((ever_fill & ~always_fill).sum())
+    if changes:
+        report.add(
+            f"land mask changes over time in {_count(changes, 'cell')} (fill in some steps, "
+            "not all): treated as land in every step",
+            "land_mask_changes",
+            changes,
+        )
+    for name, counts in masked.items():
+        if counts["infinite"]:
+            line = f"{_count(counts['infinite'], name + ' value')} infinite, masked"
+            report.add(line, "masked_infinite", counts["infinite"])
+        if name in _BOUNDS:
+            lo, hi, units = _BOUNDS[name]
+            for side, limit in (("above", hi), ("below", lo)):
+                if counts[side]:
+                    values = _count(counts[side], name + " value")
+                    line = f"{values} {side} {limit:g} {units} masked"
+                    report.add(line, "masked_out_of_bounds", counts[side])
+    if not ocean.any():
+        _fail(path, "has no ocean cell: water_u/water_v are fill somewhere in every cell")
+    return ocean
+
+
+def _mask(name: str, values: np.ndarray) -> dict[str, int]:
+    """Set infinite values, and values outside the field's physical bounds, to NaN; counts."""
+    infinite = np.isinf(values)
+    counts = {"infinite": int(infinite.sum()), "above": 0, "below": 0}
+    if counts["infinite"]:
+        values[infinite] = np.nan
+    if name in _BOUNDS:
+        lo, hi, _ = _BOUNDS[name]
+        for side, outside in (
+            ("above", values > hi + _BOUND_SLACK),
+            ("below", values < lo - _BOUND_SLACK),
+        ):
+            counts[side] = int(outside.sum())
+            if counts[side]:
+                values[outside] = np.nan
+    return counts
 
 
 def _aliases_found(ds: xr.Dataset) -> dict[str, str]:
@@ -478,81 +713,6 @@ def _conversion(
     if (scale, offset) != (1.0, 0.0):
         report.add(f"converted {name} from {units} to {target}", "converted_units", 1)
     return scale, offset
-
-
-def _load(
-    path: str | Path,
-    name: str,
-    var: xr.DataArray,
-    depth_index: int,
-    orders: tuple[slice | np.ndarray, slice | np.ndarray],
-) -> np.ndarray:
-    """One field at one depth, (time, lat, lon) on the ascending grid, NaN for fill."""
-    if "depth" in var.dims:
-        var = var.isel(depth=depth_index)
-    try:
-        values = np.asarray(var.values)
-    except (OSError, ValueError, RuntimeError, KeyError) as exc:
-        _fail(path, f"cannot read {name} (truncated or corrupt file?): {_short(exc)}")
-    if not np.issubdtype(values.dtype, np.floating):
-        values = values.astype(np.float64)
-    lat_order, lon_order = orders
-    return np.ascontiguousarray(values[:, lat_order][:, :, lon_order])
-
-
-def _check_fill(
-    path: str | Path, fields: dict[str, np.ndarray], times: np.ndarray, report: _Report
-) -> None:
-    """Refuse time steps with no current anywhere; report cells that are fill only sometimes."""
-    fill_u, fill_v = np.isnan(fields["water_u"]), np.isnan(fields["water_v"])
-    fill = fill_u | fill_v
-    empty = fill.all(axis=(1, 2))
-    if empty.all():
-        _fail(path, "has no ocean cell: water_u/water_v are fill somewhere in every cell")
-    if empty.any():
-        step = int(np.flatnonzero(empty)[0])
-        names = [n for n, f in (("water_u", fill_u), ("water_v", fill_v)) if f[step].all()]
-        if names:
-            verb = "has" if len(names) == 1 else "have"
-            what = f"{' and '.join(names)} {verb} no value in any cell"
-        else:
-            what = "no cell has both water_u and water_v"
-        _fail(
-            path,
-            f"time step {step} ({_iso(times[step])}) is all fill: {what}; "
-            "drop that step or repair the file",
-        )
-    changes = int((fill.any(axis=0) & ~fill.all(axis=0)).sum())
-    if changes:
-        report.add(
-            f"land mask changes over time in {_count(changes, 'cell')} (fill in some steps, "
-            "not all): treated as land in every step",
-            "land_mask_changes",
-            changes,
-        )
-
-
-def _mask_infinite(name: str, values: np.ndarray, report: _Report) -> None:
-    """Set infinite values to NaN, reporting how many (they are not fill: counted apart)."""
-    infinite = np.isinf(values)
-    count = int(infinite.sum())
-    if count:
-        values[infinite] = np.nan
-        report.add(f"{_count(count, name + ' value')} infinite, masked", "masked_infinite", count)
-
-
-def _mask_out_of_bounds(name: str, values: np.ndarray, report: _Report) -> None:
-    """Set values outside the field's physical bounds to NaN, reporting how many."""
-    lo, hi, units = _BOUNDS[name]
-    for side, limit, outside in (
-        ("above", hi, values > hi + _BOUND_SLACK),
-        ("below", lo, values < lo - _BOUND_SLACK),
-    ):
-        count = int(outside.sum())
-        if count:
-            values[outside] = np.nan
-            line = f"{_count(count, name + ' value')} {side} {limit:g} {units} masked"
-            report.add(line, "masked_out_of_bounds", count)
 
 
 def _count(count: int, noun: str) -> str:

@@ -1,4 +1,4 @@
-"""Ingest runs: HYCOM source -> products -> named graphs, written in one transaction."""
+"""Ingest runs: a HYCOM source, read step by step -> products -> named graphs (app.kg.staging)."""
 
 import dataclasses
 import hashlib
@@ -126,113 +126,122 @@ def run_ingest(
         _check_no_stateless_dataset(store, dataset)
     asked = options.event_variable if options else None
     options = previous.ingest_options() if previous else (options or IngestOptions())
+    # Lazily: each time step is read when it is used, so memory holds a step, not the source.
     data = open_source(
-        str(source), event_variable=asked or options.event_variable, **(source_options or {})
+        str(source),
+        event_variable=asked or options.event_variable,
+        lazy=True,
+        **(source_options or {}),
     )
-    source_name = label or str(source)
-    data.source = source_name
-    if options.frame_hours:
-        anchor = np.datetime64(previous.last_time, "s") if previous else None
-        data = resample(data, options.frame_hours, anchor)
-    lap("open", 0.2, "compute")
-    continuation = None
-    if previous is not None:
-        variable = asked or options.event_variable or default_event_variable(data)
-        continuation = plan_continuation(previous, data, variable)
-    products = build_products(
-        data,
-        dataset=dataset,
-        options=options,
-        continued=continuation.continuation if continuation else None,
-        durations_s=_continued_durations(previous, data) if previous else None,
-    )
-    lap("compute", 0.6, "graph")
-    writer = DatasetWriter(products, base=base, previous=previous)
-    run_id = str(uuid.uuid4())
-    # Graphs that exist already are rewritten by the commit, each in one step with the rest;
-    # new ones are loaded ahead of it, one at a time, so memory holds one frame, not all.
-    rewritten: dict[str, list[str]] = {}
-    quads = 0
-    total = (previous is None) + len(data.times) - products.first_written
-    with store.staging(run_id) as staging:
-        # Listed once the staging has undone any run that failed to undo itself.
-        existing = set(store.graphs())
-        stale = []
-        if previous is None:
-            prefix = graph_iri("frame", dataset, base=base) + "/"
-            planned = {graph_iri("frame", dataset, frame_stamp(t), base=base) for t in data.times}
-            stale = [g for g in existing if g.startswith(prefix) and g not in planned]
-        for k, (graph, lines) in enumerate(writer.graphs()):
-            if k == 0:
-                lap("graph", 0.65, "write")
-            quads += len(lines)
-            if graph in existing:
-                rewritten[graph] = lines
-            else:
-                staging.add(graph, lines)
-            if progress is not None:
-                progress(0.65 + 0.3 * (k + 1) / max(total, 1), "write")
-        write = writer.finish()
-        append, patches = dict(write.appended), []
+    with data:
+        source_name = label or str(source)
+        data.source = source_name
+        if options.frame_hours:
+            anchor = np.datetime64(previous.last_time, "s") if previous else None
+            data = resample(data, options.frame_hours, anchor)
+        lap("open", 0.2, "compute")
+        continuation = None
         if previous is not None:
-            _check_chain(previous, write, data)
-            last = np.datetime64(previous.last_time, "s")
-            later = data.times[data.times > last]
-            if write.written and later.size and previous.stamps[-1] not in write.written:
-                # The old last frame stays, but its end was only an estimate: now it is known.
-                end_lines, patch = _boundary_end(previous, later[0], base)
-                append.update(end_lines)
-                patches.append(patch)
-        written = set(write.written)
-        steps = [s for s, t in enumerate(data.times) if frame_stamp(t) in written]
-        quads += sum(len(lines) for lines in [*write.graphs.values(), *append.values()])
-        counts = {
-            "frames": len(steps),
-            "unchanged_frames": len(write.unchanged),
-            "events": sum(len(products.events.steps[s].rows) for s in steps),
-            "hazards": sum(len(products.hazards[s]) for s in steps),
-            "waypoints": len(products.clustering.waypoints),
-            "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
-            "edges": int(products.segments.a.size),
-            "quads": quads,
-        }
-        run = IngestRunInfo(
-            run_id=run_id,
-            source=source_name,
-            started=started,
-            ended=datetime.now(UTC),
-            files=[
-                dataclasses.replace(f, path=source_name if f.path == str(source) else f.path)
-                for f in source_files(str(source))
-            ],
-            parameters={"replace": replace, **dataclasses.asdict(options)},
-        )
-        report = IngestReport(
-            run_id=run.run_id,
+            variable = asked or options.event_variable or default_event_variable(data)
+            continuation = plan_continuation(previous, data, variable)
+        products = build_products(
+            data,
             dataset=dataset,
-            source=source_name,
-            event_variable=products.event_variable,
-            counts=counts,
-            coverage_topk=products.clustering.coverage_topk,
-            seconds=seconds,
-            mode="first" if previous is None else "continued",
-            appended=[t for t in write.written if previous and t not in previous.stamps],
-            replaced=[t for t in write.written if previous and t in previous.stamps],
-            findings=list(data.findings),
+            options=options,
+            continued=continuation.continuation if continuation else None,
+            durations_s=_continued_durations(previous, data) if previous else None,
         )
-        if previous is not None and not write.written:
-            # The same data again: nothing to write, so the graph and its version stay.
-            lap("write", 1.0, "done")
-            return report
-        generated = [graph_iri("frame", dataset, t, base=base) for t in write.written]
-        if previous is None:
-            generated.insert(0, graph_iri("static", dataset, base=base))
-        generated += write.graphs
-        prov = ingest_run_lines(products, run, generated, counts, base=base)
-        append[graph_iri("prov", base=base)] = prov
-        staging.commit({**rewritten, **write.graphs}, drop=stale, append=append, patches=patches)
-    lap("write", 1.0, "done")
-    return report
+        lap("compute", 0.6, "graph")
+        writer = DatasetWriter(products, base=base, previous=previous)
+        run_id = str(uuid.uuid4())
+        # Graphs that exist already are rewritten by the commit, each in one step with the rest;
+        # new ones are loaded ahead of it, one at a time, so memory holds one frame, not all.
+        rewritten: dict[str, list[str]] = {}
+        quads = 0
+        total = (previous is None) + len(data.times) - products.first_written
+        with store.staging(run_id) as staging:
+            # Listed once the staging has undone any run that failed to undo itself.
+            existing = set(store.graphs())
+            stale = []
+            if previous is None:
+                prefix = graph_iri("frame", dataset, base=base) + "/"
+                planned = {
+                    graph_iri("frame", dataset, frame_stamp(t), base=base) for t in data.times
+                }
+                stale = [g for g in existing if g.startswith(prefix) and g not in planned]
+            for k, (graph, lines) in enumerate(writer.graphs()):
+                if k == 0:
+                    lap("graph", 0.65, "write")
+                quads += len(lines)
+                if graph in existing:
+                    rewritten[graph] = lines
+                else:
+                    staging.add(graph, lines)
+                if progress is not None:
+                    progress(0.65 + 0.3 * (k + 1) / max(total, 1), "write")
+            write = writer.finish()
+            append, patches = dict(write.appended), []
+            if previous is not None:
+                _check_chain(previous, write, data)
+                last = np.datetime64(previous.last_time, "s")
+                later = data.times[data.times > last]
+                if write.written and later.size and previous.stamps[-1] not in write.written:
+                    # The old last frame stays, but its end was only an estimate: now it is known.
+                    end_lines, patch = _boundary_end(previous, later[0], base)
+                    append.update(end_lines)
+                    patches.append(patch)
+            written = set(write.written)
+            steps = [s for s, t in enumerate(data.times) if frame_stamp(t) in written]
+            quads += sum(len(lines) for lines in [*write.graphs.values(), *append.values()])
+            counts = {
+                "frames": len(steps),
+                "unchanged_frames": len(write.unchanged),
+                "events": sum(len(products.events.steps[s].rows) for s in steps),
+                "hazards": sum(len(products.hazards[s]) for s in steps),
+                "waypoints": len(products.clustering.waypoints),
+                "bridge_nodes": len(products.nodes) - len(products.clustering.waypoints),
+                "edges": int(products.segments.a.size),
+                "quads": quads,
+            }
+            run = IngestRunInfo(
+                run_id=run_id,
+                source=source_name,
+                started=started,
+                ended=datetime.now(UTC),
+                files=[
+                    dataclasses.replace(f, path=source_name if f.path == str(source) else f.path)
+                    for f in source_files(str(source))
+                ],
+                parameters={"replace": replace, **dataclasses.asdict(options)},
+            )
+            report = IngestReport(
+                run_id=run.run_id,
+                dataset=dataset,
+                source=source_name,
+                event_variable=products.event_variable,
+                counts=counts,
+                coverage_topk=products.clustering.coverage_topk,
+                seconds=seconds,
+                mode="first" if previous is None else "continued",
+                appended=[t for t in write.written if previous and t not in previous.stamps],
+                replaced=[t for t in write.written if previous and t in previous.stamps],
+                findings=list(data.findings),
+            )
+            if previous is not None and not write.written:
+                # The same data again: nothing to write, so the graph and its version stay.
+                lap("write", 1.0, "done")
+                return report
+            generated = [graph_iri("frame", dataset, t, base=base) for t in write.written]
+            if previous is None:
+                generated.insert(0, graph_iri("static", dataset, base=base))
+            generated += write.graphs
+            prov = ingest_run_lines(products, run, generated, counts, base=base)
+            append[graph_iri("prov", base=base)] = prov
+            staging.commit(
+                {**rewritten, **write.graphs}, drop=stale, append=append, patches=patches
+            )
+        lap("write", 1.0, "done")
+        return report
 
 
 def _check_no_stateless_dataset(store: AnyStore, dataset: str) -> None:

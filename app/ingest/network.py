@@ -65,26 +65,33 @@ def build_nodes(
     return NetworkNodes(kind, rows, cols, lat[rows], lon[cols], picks)
 
 
-def build_segments(
-    nodes: NetworkNodes,
-    ocean: np.ndarray,
-    lat: np.ndarray,
-    lon: np.ndarray,
-    u: np.ndarray,
-    v: np.ndarray,
-    severity: np.ndarray,
-    *,
-    max_km: float,
-) -> Segments:
+@dataclass
+class SegmentLines:
+    """Where the segments run: their ends, lengths, sample cells and unit directions."""
+
+    a: np.ndarray
+    b: np.ndarray
+    distance_km: np.ndarray  # (E,)
+    rows: np.ndarray  # (E, samples): grid cells along each segment
+    cols: np.ndarray
+    east: np.ndarray  # (E,): unit direction a -> b
+    north: np.ndarray
+
+
+def segment_lines(
+    nodes: NetworkNodes, ocean: np.ndarray, lat: np.ndarray, lon: np.ndarray, *, max_km: float
+) -> SegmentLines:
     """Segments between nodes at most max_km apart whose straight line stays in water."""
-    n_steps = u.shape[0]
+    empty = np.zeros(0, dtype=int)
+    none = SegmentLines(empty, empty, np.zeros(0), np.zeros((0, 2), int), np.zeros((0, 2), int),
+                        np.zeros(0), np.zeros(0))  # fmt: skip
     if len(nodes) < 2:
-        return _no_segments(n_steps)
+        return none
     pairs = cKDTree(unit_vectors(nodes.lat, nodes.lon)).query_pairs(
         chord(max_km), output_type="ndarray"
     )
     if pairs.size == 0:
-        return _no_segments(n_steps)
+        return none
     a, b = pairs[:, 0], pairs[:, 1]
     dist = haversine_km(nodes.lat[a], nodes.lon[a], nodes.lat[b], nodes.lon[b])
     n_samples = max(2, int(np.ceil(max_km / SAMPLE_KM)) + 1)
@@ -101,21 +108,37 @@ def build_segments(
     east = (nodes.lon[b] - nodes.lon[a]) * np.cos(mid_lat)
     north = nodes.lat[b] - nodes.lat[a]
     norm = np.hypot(east, north)
-    east, north = east / norm, north / norm
-    along = np.empty((n_steps, a.size))
-    exposure = np.empty((n_steps, a.size))
+    return SegmentLines(a, b, dist, s_row, s_col, east / norm, north / norm)
+
+
+def segment_conditions(
+    lines: SegmentLines, u: np.ndarray, v: np.ndarray, severity: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One step's (mean current along a -> b, severity x km) of each segment; u, v without NaN."""
+    r, c = lines.rows, lines.cols
+    along = (u[r, c] * lines.east[:, None] + v[r, c] * lines.north[:, None]).mean(axis=1)
+    return along, severity[r, c].mean(axis=1) * lines.distance_km
+
+
+def build_segments(
+    nodes: NetworkNodes,
+    ocean: np.ndarray,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    severity: np.ndarray,
+    *,
+    max_km: float,
+) -> Segments:
+    """The segments of segment_lines with their conditions in every step of u, v, severity."""
+    lines = segment_lines(nodes, ocean, lat, lon, max_km=max_km)
+    n_steps = len(u)
+    along = np.empty((n_steps, lines.a.size))
+    exposure = np.empty((n_steps, lines.a.size))
     for s in range(n_steps):
-        along[s] = (u[s][s_row, s_col] * east[:, None] + v[s][s_row, s_col] * north[:, None]).mean(
-            axis=1
-        )
-        exposure[s] = severity[s][s_row, s_col].mean(axis=1) * dist
-    return Segments(a, b, dist, along, exposure)
-
-
-def _no_segments(n_steps: int) -> Segments:
-    """An empty set of segments."""
-    empty = np.zeros(0, dtype=int)
-    return Segments(empty, empty, np.zeros(0), np.zeros((n_steps, 0)), np.zeros((n_steps, 0)))
+        along[s], exposure[s] = segment_conditions(lines, u[s], v[s], severity[s])
+    return Segments(lines.a, lines.b, lines.distance_km, along, exposure)
 
 
 def _nearest_index(axis: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -7,13 +7,14 @@ import numpy as np
 from app.ingest.clustering import Clustering, WaypointPick, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
 from app.ingest.geo import EARTH_RADIUS_KM
-from app.ingest.hycom import HycomData, default_event_variable, event_field
+from app.ingest.hycom import HycomData, default_event_variable, event_steps
 from app.ingest.network import (
     NetworkNodes,
     Segments,
     build_nodes,
-    build_segments,
     node_densities,
+    segment_conditions,
+    segment_lines,
     significant_changes,
 )
 
@@ -89,21 +90,24 @@ def build_products(
     delta are kept, so its new frames mean what the earlier ones mean.
     """
     variable = options.event_variable or default_event_variable(data)
-    values = event_field(data, variable)
     events = compute_events(
-        values,
+        event_steps(data, variable),
         data.ocean,
         percentile=options.event_percentile,
         theta=continued.theta if continued else options.event_threshold,
         previous=continued.previous_values if continued else None,
     )
+    # Step by step, so that memory holds a step of currents, never the series.
     u, v = data.fields["water_u"], data.fields["water_v"]
-    speed = np.hypot(u, v)
-    severity = np.stack([hazard_severity(s, options.hazard_speed_mps) for s in speed])
-    severity[:, ~data.ocean] = 0.0
-    hazards = [
-        find_hazards(s, data.ocean, data.lat, data.lon, options.hazard_speed_mps) for s in speed
-    ]
+    hazards, severity_sum = [], None
+    for s in range(len(u)):
+        speed = np.hypot(u[s], v[s])
+        severity = _severity(speed, data.ocean, options.hazard_speed_mps)
+        # Summed in the field's precision, in step order: the mean over the stacked steps.
+        severity_sum = severity if severity_sum is None else severity_sum + severity
+        hazards.append(
+            find_hazards(speed, data.ocean, data.lat, data.lon, options.hazard_speed_mps)
+        )
     clustering = (
         continued_clustering(continued)
         if continued
@@ -114,7 +118,7 @@ def build_products(
             data.lon,
             k=options.waypoints,
             radius_km=options.radius_km,
-            mean_severity=severity.mean(axis=0),
+            mean_severity=severity_sum / len(u),
             alpha=options.alpha,
             beta=options.beta,
         )
@@ -128,18 +132,19 @@ def build_products(
     )
     # 1.5 lattice spacings: the 8 lattice neighbours, never the next ring.
     spacing_km = options.bridge_spacing_deg * np.pi * EARTH_RADIUS_KM / 180.0
-    segments = build_segments(
-        nodes,
-        data.ocean,
-        data.lat,
-        data.lon,
-        np.nan_to_num(u),
-        np.nan_to_num(v),
-        severity,
-        max_km=1.5 * spacing_km,
-    )
+    lines = segment_lines(nodes, data.ocean, data.lat, data.lon, max_km=1.5 * spacing_km)
+    along = np.empty((len(u), lines.a.size))
+    exposure = np.empty((len(u), lines.a.size))
+    node_hazard = []
+    for s in range(len(u)):
+        u_s, v_s = u[s], v[s]
+        severity = _severity(np.hypot(u_s, v_s), data.ocean, options.hazard_speed_mps)
+        along[s], exposure[s] = segment_conditions(
+            lines, np.nan_to_num(u_s), np.nan_to_num(v_s), severity
+        )
+        node_hazard.append(severity[nodes.rows, nodes.cols])
+    segments = Segments(lines.a, lines.b, lines.distance_km, along, exposure)
     density = node_densities(nodes, events, data.lat, data.lon, options.radius_km)
-    node_hazard = severity[:, nodes.rows, nodes.cols]
     n_waypoints = len(clustering.waypoints)
     first_written = 0
     if continued is None:
@@ -160,13 +165,20 @@ def build_products(
         clustering=clustering,
         nodes=nodes,
         node_density=density,
-        node_hazard=node_hazard,
+        node_hazard=np.array(node_hazard),
         segments=segments,
         density_change=change,
         significant=significant,
         ted_delta=delta,
         first_written=first_written,
     )
+
+
+def _severity(speed: np.ndarray, ocean: np.ndarray, threshold_mps: float) -> np.ndarray:
+    """Hazard severity of one step's current speed, 0 off the ocean."""
+    severity = hazard_severity(speed, threshold_mps)
+    severity[~ocean] = 0.0
+    return severity
 
 
 def continued_clustering(continued: Continuation) -> Clustering:

@@ -24,6 +24,8 @@ import xarray as xr
 from app.errors import InvalidRequestError, InvalidSourceError
 from app.ingest.hycom import (
     HycomData,
+    LazyField,
+    by_step,
     check_classic_size,
     check_file,
     flavour_of,
@@ -74,6 +76,7 @@ class _Reading:
     depth_index: int
     max_load_bytes: int
     subset: Subset
+    lazy: bool = False
 
 
 def open_source(
@@ -88,6 +91,7 @@ def open_source(
     end: str | None = None,
     max_download_bytes: int = 2 * GiB,
     timeout_s: float = 60.0,
+    lazy: bool = False,
 ) -> HycomData:
     """Open any supported HYCOM source, optionally cut to a box and time span, as HycomData.
 
@@ -96,6 +100,8 @@ def open_source(
     lat_range and lon_range are (min, max) degrees, lon in -180..180; start and end are inclusive
     ISO-8601 times. max_download_bytes caps an http(s) download; timeout_s bounds each wait of a
     download and of the OPeNDAP check (netCDF-C reads the OPeNDAP data with its own timeouts).
+    lazy: validate every step, but read each when it is used instead of loading them all, so
+    memory holds one step (hycom.LazyField); the source stays open until the result is closed.
     """
     source = str(source)
     reading = _Reading(
@@ -103,6 +109,7 @@ def open_source(
         depth_index=depth_index,
         max_load_bytes=max_load_bytes,
         subset=make_subset(lat_range=lat_range, lon_range=lon_range, start=start, end=end),
+        lazy=lazy,
     )
     if source.startswith(DAP2_PREFIXES):
         return _open_opendap(source, source.removeprefix("dap2+"), reading, timeout_s)
@@ -181,17 +188,29 @@ def _open_file(path: Path, name: str, reading: _Reading) -> HycomData:
             event_variable=reading.event_variable,
             depth_index=reading.depth_index,
             max_load_bytes=reading.max_load_bytes,
+            lazy=reading.lazy,
         )
     else:
         classic = check_file(path)
-        with _open_lazily(path, name) as ds:
+        with ExitStack() as stack:
+            ds = stack.enter_context(_open_lazily(path, name))
             if classic:
                 check_classic_size(path, ds)
             flavour = flavour_of(ds)
             cut = _subset(normalise_names(ds, name), name, reading.subset)
             data = _read(cut, name, reading, reading.depth_index, flavour)
+            _hold(data, stack, reading)
     data.source = name
+    for values in data.fields.values():
+        if isinstance(values, LazyField):
+            values.source = name  # a later read error names the source, not a download's file
     return data
+
+
+def _hold(data: HycomData, stack: ExitStack, reading: _Reading) -> None:
+    """Keep what stack holds open until data is closed, when data reads its steps lazily."""
+    if reading.lazy:
+        data.on_close(stack.pop_all().close)
 
 
 def _open_lazily(path: Path, name: str) -> xr.Dataset:
@@ -213,6 +232,7 @@ def _read(
         depth_index=depth_index,
         max_load_bytes=reading.max_load_bytes,
         flavour=flavour,
+        lazy=reading.lazy,
     )
 
 
@@ -245,7 +265,8 @@ def _open_files(source: str, reading: _Reading) -> HycomData:
         flavour = flavour_of(opened[0][1])
         parts = []
         for path, raw in opened:
-            ds = normalise_names(raw, path)
+            # Chunked by step, the merge stays lazy: concat would load plain arrays.
+            ds = by_step(normalise_names(raw, path))
             parts.append(_Part(path, ds, _decoded_times(ds, str(path))))
         for part in parts[1:]:
             _check_same_layout(source, parts[0], part)
@@ -268,7 +289,7 @@ def _open_files(source: str, reading: _Reading) -> HycomData:
 
         parts = _subset_parts(source, parts, reading.subset)
         needed = sum(_time_bytes(part.ds) for part in parts)
-        if needed > reading.max_load_bytes:
+        if needed > reading.max_load_bytes and not reading.lazy:
             _fail(
                 source,
                 f"merging {len(parts)} files needs {needed / GiB:.2f} GiB, more than "
@@ -288,7 +309,9 @@ def _open_files(source: str, reading: _Reading) -> HycomData:
         if (np.diff(times) < np.timedelta64(0, "s")).any():
             # Files whose steps interleave (every other step in each, say).
             merged = merged.isel(time=np.argsort(times, kind="stable"))
-        return _read(merged, source, reading, depth_index, flavour)
+        data = _read(merged, source, reading, depth_index, flavour)
+        _hold(data, stack, reading)
+        return data
 
 
 def netcdf_files(source: str) -> list[Path]:
@@ -592,6 +615,7 @@ def _open_url(url: str, reading: _Reading, max_download_bytes: int, timeout_s: f
     """A netCDF file downloaded to a temporary file; a URL that answers .dds is read as OPeNDAP."""
     handle, temp_name = tempfile.mkstemp(prefix="waitr-download-", suffix=".nc")
     temp = Path(temp_name)
+    kept = False
     try:
         with os.fdopen(handle, "wb") as out:
             status = _download(url, out, max_download_bytes, timeout_s)
@@ -607,9 +631,14 @@ def _open_url(url: str, reading: _Reading, max_download_bytes: int, timeout_s: f
                 return _open_opendap(url, url, reading, timeout_s)
             raise _renamed(exc, temp, url) from None
         with _named_as(temp, url):
-            return _open_file(temp, url, reading)
+            data = _open_file(temp, url, reading)
+        if reading.lazy:
+            data.on_close(lambda: temp.unlink(missing_ok=True))
+            kept = True
+        return data
     finally:
-        temp.unlink(missing_ok=True)
+        if not kept:
+            temp.unlink(missing_ok=True)
 
 
 def _download(url: str, out: BinaryIO, max_bytes: int, timeout_s: float) -> int:
@@ -662,10 +691,13 @@ def _open_opendap(source: str, url: str, reading: _Reading, timeout_s: float) ->
         ds = xr.open_dataset(address, engine="netcdf4", decode_times=False, mask_and_scale=True)
     except (OSError, ValueError, RuntimeError, KeyError) as exc:
         _fail(source, f"cannot be opened as an OPeNDAP (DAP2) data set ({_one_line(exc)})")
-    with ds:
+    with ExitStack() as stack:
+        stack.enter_context(ds)
         flavour = flavour_of(ds)
         cut = _subset(normalise_names(ds, source), source, reading.subset)
-        return _read(cut, source, reading, reading.depth_index, flavour)
+        data = _read(cut, source, reading, reading.depth_index, flavour)
+        _hold(data, stack, reading)
+        return data
 
 
 def _dds_url(url: str) -> str:

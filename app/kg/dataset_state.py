@@ -19,7 +19,7 @@ import numpy as np
 
 from app.errors import InvalidSourceError
 from app.ingest.clustering import WaypointPick
-from app.ingest.hycom import HycomData, event_field
+from app.ingest.hycom import HycomData, event_steps
 from app.ingest.products import Continuation, IngestOptions, IngestProducts
 from app.kg.namespace import BASE_IRI, WAITR, graph_iri, iri
 from app.kg.terms import stamp as frame_stamp
@@ -136,7 +136,7 @@ def state_from_products(
         for s, stamp in enumerate(stamps)
         if s >= products.first_written
     }
-    last = event_field(data, products.event_variable)[-1]
+    last = event_steps(data, products.event_variable)[-1]
     if previous is not None:
         merged_stamps = sorted(set(previous.stamps) | set(stamps))
         return dataclasses.replace(
@@ -278,7 +278,7 @@ def plan_continuation(
         # The source's first step is one of the data set's: it is the base of the differences,
         # so it must be the data set's own (its frame is not rewritten).
         stored = state.value_digests.get(first)
-        if stored is not None and stored != value_digest(event_field(data, event_variable)[0]):
+        if stored is not None and stored != value_digest(event_steps(data, event_variable)[0]):
             raise InvalidSourceError(
                 f"{data.source}: its first step, {first}, differs from {where}'s; that step is "
                 "only the base of the next frame's differences, so start the source one step "

@@ -11,7 +11,7 @@ from urllib.parse import quote
 import numpy as np
 
 from app.ingest.clustering import WaypointPick
-from app.ingest.hycom import event_field
+from app.ingest.hycom import event_steps
 from app.ingest.products import IngestProducts
 from app.kg.dataset_state import (
     DatasetState,
@@ -153,7 +153,7 @@ class DatasetWriter:
         products, base, ds = self.products, self.base, self.products.dataset
         if self.previous is None:
             yield graph_iri("static", ds, base=base), _static_lines(products, self.node_iris, base)
-        values = event_field(products.data, products.event_variable)
+        values = event_steps(products.data, products.event_variable)
         for s in range(products.first_written, len(self.stamps)):
             stamp = self.stamps[s]
             index = self.merged.index(stamp)

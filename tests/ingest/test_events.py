@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from app.ingest.clustering import select_waypoints
-from app.ingest.events import compute_events, find_hazards, hazard_severity
-from app.ingest.geo import disc_sum, haversine_km
+from app.ingest.events import compute_events, exact_percentile, find_hazards, hazard_severity
+from app.ingest.geo import disc_mask, disc_sum, haversine_km
+from app.ingest.hycom import Steps
 from tests.ingest.helpers import event_set
 
 LAT = 20.0 + 0.04 * np.arange(60)
@@ -116,3 +117,68 @@ def test_resampling_keeps_the_steps_nearest_each_period():
     # 24 h is nearest to 25 h, 48 h to 50 h.
     assert daily.fields["water_u"][:, 0, 0].tolist() == [0.0, 25.0, 50.0]
     assert daily.times.tolist() == [times[0].item(), times[5].item(), times[10].item()]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_two_pass_percentile_is_numpys_to_the_bit(dtype):
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n = int(rng.integers(1, 2000))
+        shapes = [
+            rng.random(n),
+            np.abs(rng.normal(size=n)) * 10.0 ** int(rng.integers(-6, 6)),
+            rng.integers(0, 4, n) * 0.001,  # many ties, as int16 packing gives
+            np.concatenate([np.zeros(n), rng.random(2)]),
+        ]
+        values = shapes[trial % 4].astype(dtype)
+        q = float(rng.choice([95.0, 50.0, 0.0, 100.0, rng.random() * 100]))
+        chunks = [np.append(c, np.nan).astype(dtype) for c in np.array_split(values, 3)]
+        assert exact_percentile(lambda chunks=chunks: iter(chunks), q) == float(
+            np.percentile(values, q)
+        ), (trial, q)
+    assert exact_percentile(lambda: iter([np.array([np.nan], dtype)]), 95.0) is None
+
+
+def test_events_of_steps_made_one_at_a_time_equal_those_of_the_array():
+    rng = np.random.default_rng(9)
+    values = rng.normal(20.0, 2.0, (7, 30, 40)).astype(np.float32)
+    ocean = rng.random((30, 40)) > 0.2
+    made = []
+    steps = Steps(7, lambda s: made.append(s) or values[s].copy())
+    streamed, whole = compute_events(steps, ocean), compute_events(values, ocean)
+    assert streamed.theta == whole.theta
+    assert streamed.theta == float(np.percentile(np.abs(np.diff(values, axis=0))[:, ocean], 95))
+    for a, b in zip(streamed.steps, whole.steps, strict=True):
+        assert np.array_equal(a.rows, b.rows) and np.array_equal(a.values, b.values)
+    assert made == list(range(7)) * 3  # two passes for the threshold, one for the events
+
+
+def test_disc_sums_over_a_window_count_the_cells_of_the_whole_grid():
+    # float32 longitudes are not evenly spaced: 0.04 steps come out 0.03998 or 0.04004.
+    lat = (24.0 + 0.0365 * np.arange(50) * (1 + 0.002 * np.arange(50))).astype(np.float32)
+    lon = (-88.0 + 0.04 * np.arange(70)).astype(np.float32).astype(float)
+    lat = lat.astype(float)
+    grid = (np.random.default_rng(2).random((50, 70)) < 0.3).astype(float)
+    whole = disc_sum(grid, lat, lon, 55.6)
+    window = disc_sum(grid[5:45, 8:62], lat[5:45], lon[8:62], 55.6)
+    assert np.array_equal(whole[20:30, 25:45], window[15:25, 17:37])
+    lat2, lon2 = np.meshgrid(lat, lon, indexing="ij")
+    for row, col in [(25, 35), (0, 0), (49, 69), (10, 60)]:
+        mask = disc_mask(lat, lon, row, col, 55.6)
+        assert whole[row, col] == grid[mask].sum()
+        distance = haversine_km(lat[row], lon[col], lat2, lon2)
+        assert (distance[mask] <= 55.6 + 1e-3).all() and (distance[~mask] > 55.6 - 1e-3).all()
+
+
+def test_every_waypoint_is_a_cell_of_its_own_on_an_uneven_grid():
+    lat = 24.0 + 0.0365 * np.arange(60) * (1 + 0.001 * np.arange(60))
+    lon = (-90.0 + 0.04 * np.arange(80)).astype(np.float32).astype(float)
+    values = np.zeros((3, 60, 80))
+    values[1, 20:40, 20:60] = 1.0  # one block of events, fewer cells than waypoints wanted
+    events = compute_events(values, np.ones((60, 80), bool), theta=0.5)
+    picks = select_waypoints(
+        events, np.ones((60, 80), bool), lat, lon, k=40, radius_km=55.6
+    ).waypoints
+    cells = [(p.row, p.col) for p in picks]
+    assert len(cells) == len(set(cells))
+    assert sum(p.covered_events for p in picks) == events.total

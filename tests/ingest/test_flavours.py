@@ -20,6 +20,7 @@ from app.ingest.hycom import (
     open_hycom,
     read_dataset,
 )
+from app.ingest.products import IngestOptions, build_products
 from app.ingest.sources import open_source
 from app.ingest.synth import mercator_lat, write_synthetic
 
@@ -358,3 +359,20 @@ def test_a_folder_of_two_flavours_fails_naming_both(tmp_path, files):
         open_source(str(folder))
     assert str(folder / "a.nc") in caught.value.message
     assert str(folder / "b.nc") in caught.value.message
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_each_flavour_builds_a_network_of_distinct_nodes(tmp_path, flavour):
+    # This box once gave GOMl0.04 the same waypoint three times (a zero-length segment, NaN
+    # directions): float32 longitudes made the disc sums count cells the picks did not remove.
+    path = write_synthetic(
+        tmp_path / "box.nc", seed=3, frames=6, flavour=flavour,
+        lat_range=(24.0, 28.0), lon_range=(-90.0, -84.0),
+    )  # fmt: skip
+    with open_source(str(path), lazy=True) as data:
+        products = build_products(data, dataset="box", options=IngestOptions())
+    cells = list(zip(products.nodes.rows, products.nodes.cols, strict=True))
+    assert len(cells) == len(set(cells))
+    picks = products.clustering.waypoints
+    assert sum(p.covered_events for p in picks) == products.clustering.total_events
+    assert np.isfinite(products.segments.current_along_mps).all()

@@ -20,7 +20,7 @@ import pytest
 import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
-from app.ingest.hycom import open_hycom
+from app.ingest.hycom import LazyField, open_hycom
 from app.ingest.jobs import run_ingest
 from app.ingest.sources import open_source
 from app.kg.store import EmbeddedStore
@@ -626,3 +626,55 @@ def test_a_truncated_netcdf3_file_fails_as_truncated_in_a_subset_and_a_folder(tm
     for source, subset in ((cut, {"lat_range": (22.0, 23.0)}), (folder, {})):
         with pytest.raises(InvalidSourceError, match=r"cut\.nc: is truncated: \d+ bytes, but its"):
             open_source(str(source), **subset)
+
+
+# --- lazy reading (every kind of source) -------------------------------------------------------
+
+
+def _source_of(kind: str, series_folder: Path, http_url: str, dap_url: str) -> tuple[str, dict]:
+    """A source of each kind over REAL_SERIES, and the options that open it."""
+    return {
+        "file": (str(REAL_SERIES), {}),
+        "subset": (str(REAL_SERIES), {"lat_range": (21.5, 22.5), "start": "2020-11-03T00:00"}),
+        "folder": (str(series_folder), {}),
+        "glob": (str(series_folder / "step_1*.nc4"), {}),
+        "http": (f"{http_url}/{REAL_SERIES.name}", {}),
+        "opendap": (f"{dap_url}/thredds/dodsC/{REAL_SERIES.name}", {"lon_range": (-97.5, -96.5)}),
+    }[kind]
+
+
+@pytest.mark.parametrize("kind", ["file", "subset", "folder", "glob", "http", "opendap"])
+def test_a_lazy_source_reads_the_same_steps_and_is_released_on_close(
+    kind, series_folder, http_url, dap_url, temp_dir
+):
+    source, options = _source_of(kind, series_folder, http_url, dap_url)
+    loaded = open_source(source, **options)
+    with open_source(source, lazy=True, **options) as data:
+        assert all(isinstance(values, LazyField) for values in data.fields.values())
+        assert data.findings == loaded.findings and data.quality == loaded.quality
+        # Each step on its own, then all of them: the arrays the loaded source holds.
+        u = data.fields["water_u"]
+        assert u[len(u) - 1].shape == loaded.fields["water_u"][-1].shape
+        assert np.array_equal(u[3], loaded.fields["water_u"][3], equal_nan=True)
+        _assert_same_data(data, loaded)
+        if kind == "http":
+            assert len(list(temp_dir.iterdir())) == 1  # the download, read from while open
+    if kind == "http":
+        assert list(temp_dir.iterdir()) == []
+    assert data.resources is None
+
+
+def test_lazy_steps_can_be_picked_and_stay_lazy(series_folder):
+    with open_source(str(series_folder), lazy=True) as data:
+        picked = data.fields["water_v"][np.array([0, 10, 43])]
+        assert isinstance(picked, LazyField) and picked.shape == (3, 51, 51)
+        whole = open_source(str(series_folder)).fields["water_v"]
+        assert np.array_equal(np.asarray(picked), whole[[0, 10, 43]], equal_nan=True)
+
+
+def test_the_load_limit_of_a_lazy_source_is_one_step(series_folder):
+    # 44 steps of two 51 x 51 float32 fields take 0.9 MB; one step takes 21 kB.
+    with open_source(str(series_folder), lazy=True, max_load_bytes=100_000):
+        pass
+    with pytest.raises(InvalidSourceError, match="one time step of water_u, water_v at one depth"):
+        open_source(str(series_folder), lazy=True, max_load_bytes=10_000)
