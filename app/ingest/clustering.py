@@ -104,7 +104,8 @@ def select_waypoints(
         risk = disc_sum(np.where(ocean, mean_severity, 0.0), lat, lon, radius_km)
         risk = np.divide(risk, water, out=np.zeros_like(risk), where=water > 0)
     uncovered = disc_sum(counts, lat, lon, radius_km)
-    dlat = abs(float(lat[1] - lat[0])) if lat.size > 1 else 1.0
+    # The narrowest row spacing: Mercator-spaced latitudes (GOMl0.04) narrow to the north.
+    dlat = float(np.min(np.abs(np.diff(lat)))) if lat.size > 1 else 1.0
     band = int(np.ceil(2 * radius_km / (111.0 * dlat))) + 2
     picks: list[WaypointPick] = []
     covered_so_far = 0

@@ -142,9 +142,18 @@ def build_segments(
 
 
 def _nearest_index(axis: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Index of the nearest grid coordinate for each value on an ascending regular axis."""
-    step = float(axis[1] - axis[0]) if axis.size > 1 else 1.0
-    return np.clip(np.rint((values - axis[0]) / step).astype(int), 0, axis.size - 1)
+    """Index of the nearest grid coordinate for each value on an ascending axis."""
+    if axis.size < 2:
+        return np.zeros(np.shape(values), dtype=int)
+    steps = np.diff(axis)
+    step = float(steps[0])
+    if np.allclose(steps, step, rtol=0.01):
+        # Even to within float32 noise: one division, ties rounded as rint does.
+        return np.clip(np.rint((values - axis[0]) / step).astype(int), 0, axis.size - 1)
+    # Uneven (GOMl0.04's Mercator latitudes): the nearer of the two neighbours.
+    right = np.clip(np.searchsorted(axis, values), 1, axis.size - 1)
+    left = right - 1
+    return np.where(values - axis[left] <= axis[right] - values, left, right)
 
 
 def node_densities(

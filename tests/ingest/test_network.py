@@ -5,7 +5,13 @@ import pytest
 
 from app.ingest.clustering import WaypointPick
 from app.ingest.events import EventSet, StepEvents
-from app.ingest.network import build_nodes, build_segments, node_densities, significant_changes
+from app.ingest.network import (
+    build_nodes,
+    build_segments,
+    node_densities,
+    segment_lines,
+    significant_changes,
+)
 
 LAT = 20.0 + 0.04 * np.arange(40)
 LON = -90.0 + 0.04 * np.arange(40)
@@ -66,3 +72,19 @@ def test_densities_and_ted_significance():
     assert change[:, 0].tolist() == [2, 1]
     assert delta == pytest.approx(np.percentile([2, 1], 90))
     assert significant[:, 0].tolist() == [True, False]  # 2 > 1.9, the 90th percentile of rises
+
+
+def test_segments_end_on_their_nodes_cells_on_mercator_latitudes():
+    # GOMl0.04's rows narrow northwards (0.04 cos(lat)): 300 rows span 18..29.6 N.
+    lat = [18.0]
+    while len(lat) < 300:
+        lat.append(lat[-1] + 0.04 * np.cos(np.radians(lat[-1])))
+    lat = np.array(lat)
+    lon = -90.0 + 0.04 * np.arange(30)
+    ocean = np.ones((lat.size, lon.size), bool)
+    nodes = build_nodes([], ocean, lat, lon, spacing_deg=0.25)
+    lines = segment_lines(nodes, ocean, lat, lon, max_km=1.5 * 27.8)
+    assert lines.a.size > 0
+    assert np.array_equal(lines.rows[:, 0], nodes.rows[lines.a])
+    assert np.array_equal(lines.rows[:, -1], nodes.rows[lines.b])
+    assert np.array_equal(lines.cols[:, -1], nodes.cols[lines.b])
