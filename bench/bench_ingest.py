@@ -110,7 +110,7 @@ for part, steps in ((head, slice(0, n - 1)), (tail, slice(n - 1, n))):
     piece = data.isel(time=steps)
     for var in piece.variables.values():
         keep = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value")
-        var.encoding = {{k: v for k, v in var.encoding.items() if k in keep}}
+        var.encoding = {k: v for k, v in var.encoding.items() if k in keep}
     piece.to_netcdf(part)
 """
 
@@ -126,8 +126,7 @@ def synthesise(path: Path, frames: int) -> None:
 
 def split_last(path: Path, head: Path, tail: Path) -> None:
     """The file without its last step, and its last step alone (a continuation of the first)."""
-    code = SPLIT.format()
-    subprocess.run([sys.executable, "-c", code, str(path), str(head), str(tail)], check=True)
+    subprocess.run([sys.executable, "-c", SPLIT, str(path), str(head), str(tail)], check=True)
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
-from app.errors import InvalidSourceError
+from app.errors import InvalidRequestError, InvalidSourceError
 
 
 @dataclass
@@ -103,11 +103,13 @@ def exact_percentile(chunks: Callable[[], Iterable[np.ndarray]], q: float) -> fl
     """np.percentile(all, q) (linear method) of the finite values that chunks() yields.
 
     The values must be >= 0 and of one float dtype; chunks is called twice (two passes), so
-    memory holds a chunk and a histogram, not every value. Pass one counts the values by the
-    leading bits of their bit patterns, which order non-negative floats as their values do;
-    pass two keeps the values of the bins that hold the two order statistics the percentile
-    lies between. None when there is no finite value.
+    memory holds a chunk, a histogram and the values of two bins, not every value. Pass one
+    counts the values by the leading bits of their bit patterns, which order non-negative
+    floats as their values do; pass two keeps the values of the bins that hold the two order
+    statistics the percentile lies between. None when there is no finite value.
     """
+    if not 0.0 <= q <= 100.0:
+        raise InvalidRequestError(f"percentile must be within 0..100, got {q!r}")
     counts, dtype = None, None
     for chunk in chunks():
         x = chunk[np.isfinite(chunk)].ravel()

@@ -30,7 +30,8 @@ def disc_sum(grid: np.ndarray, lat: np.ndarray, lon: np.ndarray, radius_km: floa
     For each row offset, the cells within the radius form one contiguous run of columns, so
     each offset is a windowed sum along rows (cumulative sums). The runs come from the
     longitudes themselves, not a mean spacing: float32 grids are not evenly spaced, and a sum
-    over a window of the grid must count the same cells as one over the whole grid.
+    over a window of the grid must count the same cells as one over the whole grid. lon must
+    ascend (HycomData's always does).
     """
     nlat, nlon = grid.shape
     dlat = float(np.min(np.abs(np.diff(lat)))) if nlat > 1 else 1.0

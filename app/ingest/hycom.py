@@ -1,4 +1,5 @@
-"""Open and validate HYCOM netCDF output of any supported flavour into plain arrays (HycomData).
+"""Open and validate HYCOM netCDF output of any supported flavour as HycomData (arrays, or fields
+read a time step at a time).
 
 Flavours, told apart by their variable names, all come out with the same names and units:
 - GOMu0.04 (the NCSS extracts in /work/shared/data/hycom): `time`, `depth`, `lat`, `lon`,
@@ -12,6 +13,7 @@ Flavours, told apart by their variable names, all come out with the same names a
 import dataclasses
 import math
 import os
+import threading
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -24,11 +26,12 @@ import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
 
-# netCDF-C keeps up to 64 MiB of decompressed chunks per variable of every open file. Read a
-# step at a time, a long source fills that (5 fields: 320 MiB, growing with its steps) to no
-# gain, as each pass reads every step once: 4 MiB holds about ten full-Gulf int16 steps.
+# netCDF-C keeps up to 64 MiB of decompressed chunks per variable of an open file by default.
+# Read a step at a time, a long source fills that (5 fields: 320 MiB, growing with its steps)
+# to no gain, as each pass reads every step once; but a chunk must fit, or every step read
+# decompresses it again (a file chunked by whole series). So: the largest chunk, at least 4 MiB.
 CHUNK_CACHE_BYTES = 4 * 1024**2
-netCDF4.set_chunk_cache(CHUNK_CACHE_BYTES)
+_CHUNK_CACHE_LOCK = threading.Lock()
 
 FLAVOURS = ("GOMu0.04", "GOMl0.04", "GLBy0.08")
 
@@ -93,7 +96,8 @@ class LazyField:
     """One field at one depth as (time, lat, lon), each step read from its source when indexed.
 
     An integer index gives the step as HycomData holds it (converted, masked, NaN off the
-    ocean); any other index gives a LazyField of those steps; np.asarray reads every step.
+    ocean); a slice or an array of steps gives a LazyField of those steps; np.asarray reads
+    every step. Read after HycomData.close(), a file would be opened again: read inside `with`.
     """
 
     def __init__(
@@ -146,10 +150,11 @@ class LazyField:
         except (OSError, ValueError, RuntimeError, KeyError) as exc:
             problem = f"cannot read {self.name} (truncated or corrupt file?): {_short(exc)}"
             _fail(self.source, problem)
-        if not np.issubdtype(values.dtype, np.floating):
-            values = values.astype(np.float64)
+        dtype = values.dtype if np.issubdtype(values.dtype, np.floating) else np.float64
         lat_order, lon_order = self.orders
-        values = np.ascontiguousarray(values[lat_order][:, lon_order])
+        # Always a copy: a data set held in memory hands out views of its own arrays, which
+        # the conversion and masking below must not change.
+        values = np.array(values[lat_order][:, lon_order], dtype=dtype, order="C")
         scale, offset = self.conversion
         if scale != 1.0:
             values *= scale
@@ -234,13 +239,7 @@ def open_hycom(
     """
     path = Path(source)
     classic = check_file(path)
-    try:
-        # Times are decoded one variable at a time: GLBy0.08's `tau` breaks whole-file decoding.
-        ds = xr.open_dataset(
-            path, engine="netcdf4", decode_times=False, decode_timedelta=False, mask_and_scale=True
-        )
-    except (OSError, ValueError, RuntimeError, KeyError) as exc:
-        _fail(path, f"cannot be read as netCDF, corrupt? ({_short(exc)})")
+    ds = open_netcdf(path, path)
     try:
         if classic:
             check_classic_size(path, ds)
@@ -253,6 +252,44 @@ def open_hycom(
     else:
         ds.close()
     return data
+
+
+def open_netcdf(path: Path, name: str | os.PathLike[str]) -> xr.Dataset:
+    """A local netCDF file opened lazily: packing applied on read, times left undecoded, a
+    chunk cache per variable that holds its largest chunk; name is what errors call it."""
+    cache = max(CHUNK_CACHE_BYTES, _largest_chunk_bytes(path) * 5 // 4)
+    # The cache is set for the files opened while it is set: set, open, set back.
+    with _CHUNK_CACHE_LOCK:
+        default = netCDF4.get_chunk_cache()
+        netCDF4.set_chunk_cache(cache)
+        try:
+            # Times are decoded one variable at a time: GLBy0.08's `tau` breaks whole-file
+            # decoding.
+            return xr.open_dataset(
+                path,
+                engine="netcdf4",
+                decode_times=False,
+                decode_timedelta=False,
+                mask_and_scale=True,
+            )
+        except (OSError, ValueError, RuntimeError, KeyError) as exc:
+            _fail(name, f"cannot be read as netCDF, corrupt? ({_short(exc)})")
+        finally:
+            netCDF4.set_chunk_cache(*default)
+
+
+def _largest_chunk_bytes(path: Path) -> int:
+    """Bytes of the largest chunk of any variable in a netCDF file (0: none, or unreadable)."""
+    try:
+        with netCDF4.Dataset(path) as nc:
+            sizes = [
+                math.prod(var.chunking()) * np.dtype(var.dtype).itemsize
+                for var in nc.variables.values()
+                if isinstance(var.chunking(), list)
+            ]
+    except (OSError, ValueError, RuntimeError, TypeError):
+        return 0  # opening it again tells what is wrong
+    return max(sizes, default=0)
 
 
 def read_dataset(

@@ -31,6 +31,7 @@ from app.ingest.hycom import (
     flavour_of,
     normalise_names,
     open_hycom,
+    open_netcdf,
     read_dataset,
 )
 
@@ -215,10 +216,7 @@ def _hold(data: HycomData, stack: ExitStack, reading: _Reading) -> None:
 
 def _open_lazily(path: Path, name: str) -> xr.Dataset:
     """The file opened the way hycom.py opens it: nothing loaded, packing applied on read."""
-    try:
-        return xr.open_dataset(path, engine="netcdf4", decode_times=False, mask_and_scale=True)
-    except (OSError, ValueError, RuntimeError, KeyError) as exc:
-        _fail(name, f"cannot be read as netCDF, corrupt? ({_one_line(exc)})")
+    return open_netcdf(path, name)
 
 
 def _read(

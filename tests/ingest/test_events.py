@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from app.errors import InvalidRequestError
 from app.ingest.clustering import select_waypoints
 from app.ingest.events import compute_events, exact_percentile, find_hazards, hazard_severity
 from app.ingest.geo import disc_mask, disc_sum, haversine_km
@@ -137,6 +138,9 @@ def test_the_two_pass_percentile_is_numpys_to_the_bit(dtype):
             np.percentile(values, q)
         ), (trial, q)
     assert exact_percentile(lambda: iter([np.array([np.nan], dtype)]), 95.0) is None
+    for q in (-1.0, 100.5, float("nan")):
+        with pytest.raises(InvalidRequestError, match="percentile must be within 0..100"):
+            exact_percentile(lambda: iter([np.ones(3, dtype)]), q)
 
 
 def test_events_of_steps_made_one_at_a_time_equal_those_of_the_array():

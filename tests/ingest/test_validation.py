@@ -272,6 +272,24 @@ def test_kelvin_and_centimetres_per_second_are_converted(tmp_path, synth, synth_
     assert np.array_equal(data.ocean, expected.ocean)
 
 
+@pytest.mark.parametrize("lazy", [False, True], ids=["loaded", "lazy"])
+def test_a_data_set_held_in_memory_is_converted_once_and_left_as_it_was(synth, synth_ds, lazy):
+    expected = open_hycom(synth)
+    edited = _floats(synth_ds, "water_temp", "water_u").load()
+    edited["water_temp"] = edited["water_temp"] + 273.15
+    edited["water_temp"].attrs["units"] = "K"
+    edited["water_u"] = edited["water_u"] * 100.0
+    edited["water_u"].attrs["units"] = "cm s-1"
+    before = edited.copy(deep=True)
+    data = read_dataset(edited, "in memory", lazy=lazy)
+    for _ in range(2):  # read twice: the same values each time
+        temp = np.asarray(data.fields["water_temp"])
+        assert np.allclose(temp, expected.fields["water_temp"], atol=1e-4, equal_nan=True)
+        u = np.asarray(data.fields["water_u"])
+        assert np.allclose(u, expected.fields["water_u"], atol=1e-6, equal_nan=True)
+    assert edited.identical(before)
+
+
 def test_unknown_units_are_an_error(tmp_path, series, synth_ds):
     series["water_v"].attrs["units"] = "knots"
     _expect(
