@@ -693,9 +693,28 @@ def _open_opendap(source: str, url: str, reading: _Reading, timeout_s: float) ->
         stack.enter_context(ds)
         flavour = flavour_of(ds)
         cut = _subset(normalise_names(ds, source), source, reading.subset)
+        if reading.lazy:
+            # Read lazily over the network, every pass of an ingest would fetch its steps
+            # again: fetch them once, a step at a time, and read them from disk.
+            cut = _spooled(cut, source, stack)
         data = _read(cut, source, reading, reading.depth_index, flavour)
         _hold(data, stack, reading)
         return data
+
+
+def _spooled(ds: xr.Dataset, source: str, stack: ExitStack) -> xr.Dataset:
+    """ds copied into a temporary netCDF file one time step at a time, opened from there; the
+    file goes when stack closes."""
+    handle, name = tempfile.mkstemp(prefix="waitr-opendap-", suffix=".nc")
+    os.close(handle)
+    spool = Path(name)
+    stack.callback(spool.unlink, missing_ok=True)
+    try:
+        # One dask chunk a step: written as each is fetched, never the whole subset at once.
+        by_step(ds).to_netcdf(spool, engine="netcdf4")
+    except (OSError, ValueError, RuntimeError, KeyError) as exc:
+        _fail(source, f"reading the OPeNDAP data failed ({_one_line(exc)})")
+    return stack.enter_context(open_netcdf(spool, source))
 
 
 def _dds_url(url: str) -> str:

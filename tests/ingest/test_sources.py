@@ -657,9 +657,10 @@ def test_a_lazy_source_reads_the_same_steps_and_is_released_on_close(
         assert u[len(u) - 1].shape == loaded.fields["water_u"][-1].shape
         assert np.array_equal(u[3], loaded.fields["water_u"][3], equal_nan=True)
         _assert_same_data(data, loaded)
-        if kind == "http":
-            assert len(list(temp_dir.iterdir())) == 1  # the download, read from while open
-    if kind == "http":
+        if kind in ("http", "opendap"):
+            # The download, or the OPeNDAP steps fetched once: read from while open.
+            assert len(list(temp_dir.iterdir())) == 1
+    if kind in ("http", "opendap"):
         assert list(temp_dir.iterdir()) == []
     assert data.resources is None
 
