@@ -194,7 +194,7 @@ def _open_file(path: Path, name: str, reading: _Reading) -> HycomData:
     else:
         classic = check_file(path)
         with ExitStack() as stack:
-            ds = stack.enter_context(_open_lazily(path, name))
+            ds = stack.enter_context(open_netcdf(path, name))
             if classic:
                 check_classic_size(path, ds)
             flavour = flavour_of(ds)
@@ -212,11 +212,6 @@ def _hold(data: HycomData, stack: ExitStack, reading: _Reading) -> None:
     """Keep what stack holds open until data is closed, when data reads its steps lazily."""
     if reading.lazy:
         data.on_close(stack.pop_all().close)
-
-
-def _open_lazily(path: Path, name: str) -> xr.Dataset:
-    """The file opened the way hycom.py opens it: nothing loaded, packing applied on read."""
-    return open_netcdf(path, name)
 
 
 def _read(
@@ -253,7 +248,7 @@ def _open_files(source: str, reading: _Reading) -> HycomData:
         opened = []
         for path in paths:
             classic = check_file(path)
-            raw = stack.enter_context(_open_lazily(path, str(path)))
+            raw = stack.enter_context(open_netcdf(path, str(path)))
             if classic:
                 check_classic_size(path, raw)
             opened.append((path, raw))
