@@ -112,7 +112,7 @@ def exact_percentile(chunks: Callable[[], Iterable[np.ndarray]], q: float) -> fl
         raise InvalidRequestError(f"percentile must be within 0..100, got {q!r}")
     counts, dtype = None, None
     for chunk in chunks():
-        x = chunk[np.isfinite(chunk)].ravel()
+        x = _finite(chunk)
         if dtype is None:
             dtype = x.dtype
         bins = np.bincount(_bins(x), minlength=1 << _BIN_BITS)
@@ -127,11 +127,11 @@ def exact_percentile(chunks: Callable[[], Iterable[np.ndarray]], q: float) -> fl
     cumulative = np.cumsum(counts)
     first_bin, last_bin = np.searchsorted(cumulative, [low, high], side="right")
     before = int(cumulative[first_bin - 1]) if first_bin else 0
-    kept = [
-        x[(b >= first_bin) & (b <= last_bin)]
-        for x in (c[np.isfinite(c)].ravel() for c in chunks())
-        for b in (_bins(x),)
-    ]
+    kept = []
+    for chunk in chunks():
+        x = _finite(chunk)
+        bins = _bins(x)
+        kept.append(x[(bins >= first_bin) & (bins <= last_bin)])
     ordered = np.sort(np.concatenate(kept).astype(dtype, copy=False))
     a, b = ordered[low - before], ordered[high - before]
     if position >= n - 1:
@@ -139,6 +139,11 @@ def exact_percentile(chunks: Callable[[], Iterable[np.ndarray]], q: float) -> fl
     t = position - low
     # numpy's _lerp, in the values' own precision (a NumPy scalar times a Python float).
     return float(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+
+
+def _finite(chunk: np.ndarray) -> np.ndarray:
+    """The finite values of a chunk, flat."""
+    return chunk[np.isfinite(chunk)].ravel()
 
 
 def _bins(x: np.ndarray) -> np.ndarray:
