@@ -115,7 +115,6 @@ class LazyField:
         self.steps = np.arange(var.shape[0]) if steps is None else steps
         self.ocean = ocean  # set once validation has found it; None: nothing masked off it
         self.ndim = 3
-        self.dtype = var.dtype if np.issubdtype(var.dtype, np.floating) else np.dtype(np.float64)
 
     @property
     def shape(self) -> tuple[int, int, int]:

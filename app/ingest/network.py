@@ -120,27 +120,6 @@ def segment_conditions(
     return along, severity[r, c].mean(axis=1) * lines.distance_km
 
 
-def build_segments(
-    nodes: NetworkNodes,
-    ocean: np.ndarray,
-    lat: np.ndarray,
-    lon: np.ndarray,
-    u: np.ndarray,
-    v: np.ndarray,
-    severity: np.ndarray,
-    *,
-    max_km: float,
-) -> Segments:
-    """The segments of segment_lines with their conditions in every step of u, v, severity."""
-    lines = segment_lines(nodes, ocean, lat, lon, max_km=max_km)
-    n_steps = len(u)
-    along = np.empty((n_steps, lines.a.size))
-    exposure = np.empty((n_steps, lines.a.size))
-    for s in range(n_steps):
-        along[s], exposure[s] = segment_conditions(lines, u[s], v[s], severity[s])
-    return Segments(lines.a, lines.b, lines.distance_km, along, exposure)
-
-
 def _nearest_index(axis: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Index of the nearest grid coordinate for each value on an ascending axis."""
     if axis.size < 2:

@@ -7,8 +7,8 @@ from app.ingest.clustering import WaypointPick
 from app.ingest.events import EventSet, StepEvents
 from app.ingest.network import (
     build_nodes,
-    build_segments,
     node_densities,
+    segment_conditions,
     segment_lines,
     significant_changes,
 )
@@ -45,7 +45,10 @@ def test_segments_avoid_land_and_carry_the_current_along_them():
     v = np.zeros_like(u)
     severity = np.zeros_like(u)
     severity[1] = 0.5
-    seg = build_segments(nodes, ocean, LAT, LON, u, v, severity, max_km=1.5 * 26.7)
+    seg = segment_lines(nodes, ocean, LAT, LON, max_km=1.5 * 26.7)
+    along, exposure = zip(
+        *(segment_conditions(seg, u[s], v[s], severity[s]) for s in range(n_steps)), strict=True
+    )
     for a, b in zip(seg.a, seg.b, strict=True):
         assert not (min(nodes.cols[a], nodes.cols[b]) < 21 < max(nodes.cols[a], nodes.cols[b])), (
             "a segment crosses the land wall"
@@ -55,9 +58,9 @@ def test_segments_avoid_land_and_carry_the_current_along_them():
     east = [e for e in range(seg.a.size) if a_rows[e] == b_rows[e] and b_cols[e] > a_cols[e]]
     assert east, "there are east-west segments"
     e = east[0]
-    assert seg.current_along_mps[0, e] == pytest.approx(0.0)
-    assert seg.current_along_mps[1, e] == pytest.approx(0.3)
-    assert seg.hazard_exposure[1, e] == pytest.approx(0.5 * seg.distance_km[e])
+    assert along[0][e] == pytest.approx(0.0)
+    assert along[1][e] == pytest.approx(0.3)
+    assert exposure[1][e] == pytest.approx(0.5 * seg.distance_km[e])
     assert 20 < seg.distance_km[e] < 30  # 6 cells of 0.04 degree of longitude at 20-21 N
 
 
