@@ -42,6 +42,12 @@ class Settings(BaseSettings):
     observation_radius_km: float = Field(55.6, gt=0)
     oracle_time_limit_s: float = Field(20.0, gt=0, description="the MILP's time limit per plan")
     reservation_ttl_s: int = Field(86_400, gt=0)
+    reservation_sweep_s: float = Field(
+        30.0, gt=0, description="how often expired holds are marked expired in the background"
+    )
+    plan_attempts: int = Field(
+        3, ge=1, description="plans tried per request when concurrent plans take its waypoints"
+    )
 
     # Ingest defaults (ALGORITHMS.md).
     waypoints: int = Field(20, ge=1)

@@ -146,7 +146,10 @@ class Plan(Base):
     """One planning result: its request, the full API response and its status."""
 
     __tablename__ = "plan"
-    __table_args__ = (_status_check(PLAN_STATUSES),)
+    __table_args__ = (
+        _status_check(PLAN_STATUSES),
+        Index(None, "idempotency_key", unique=True),
+    )
 
     id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
     planner: Mapped[str] = mapped_column(String(50))
@@ -156,6 +159,9 @@ class Plan(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     request: Mapped[dict[str, Any] | None] = mapped_column()
     response: Mapped[dict[str, Any] | None] = mapped_column()
+    # The client's Idempotency-Key, and a digest of the request first sent with it.
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    request_hash: Mapped[str | None] = mapped_column(String(64))
 
     # selectin: a plan is nearly always read with its steps and reservations, and the API
     # serialises it after the session has committed.
@@ -204,6 +210,7 @@ class Reservation(Base):
         Index(None, "waypoint", "status"),
         Index(None, "agent_id"),
         Index(None, "plan_id"),
+        Index(None, "status", "expires_at"),
         # The database-level guarantee on PostgreSQL (created by migration 0001; declared
         # here too so metadata.create_all builds the same table).
         ExcludeConstraint(

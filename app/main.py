@@ -19,7 +19,7 @@ from app.kg.dataset_state import link_committed_frames
 from app.kg.ontology import ensure_tbox
 from app.kg.remote import RemoteStore
 from app.kg.store import open_configured_store
-from app.planning import PlanningService
+from app.planning import ExpirySweeper, PlanningService
 
 log = logging.getLogger("waitr")
 STATIC = Path(__file__).resolve().parent / "api" / "static"
@@ -58,12 +58,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store=store, sessions=session_factory(engine), settings=settings
         )
         app.state.ingest.start()
+        app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
+        app.state.sweeper.start()
         log.info("store %s, database %s", settings.store_url, settings.database_url)
         try:
             yield
         finally:
             # First: the running ingest still writes the store and the database.
             await asyncio.to_thread(app.state.ingest.stop)
+            await asyncio.to_thread(app.state.sweeper.stop)
             await app.state.analyst.close()
             engine.dispose()
             store.close()

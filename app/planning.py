@@ -1,7 +1,11 @@
 """Plan requests end to end: pathlets from the graph, the planner, reservations, plan records."""
 
+import hashlib
+import json
 import logging
 import math
+import threading
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
@@ -18,7 +22,7 @@ from app.api.schemas import (
     StepOut,
 )
 from app.config import Settings
-from app.errors import InvalidRequestError, NoDataError, StoreError
+from app.errors import InvalidRequestError, NoDataError, ReservationConflictError, StoreError
 from app.ingest.geo import haversine_km
 from app.kg.dataset_state import DatasetState, read_state
 from app.kg.graph import plan_lines
@@ -27,10 +31,13 @@ from app.kg.pathlets import (
     KM_PER_DEG_LAT,
     FrameInfo,
     PathletCache,
+    box_area,
+    clip_box,
     fetch_pathlet,
     list_frames,
     merge_boxes,
     merge_pathlets,
+    node_extent,
     region_box,
     resolve_dataset,
     to_planner_input,
@@ -45,6 +52,18 @@ log = logging.getLogger("waitr.planning")
 
 # A pathlet reaches 20% beyond what the agent can travel in the horizon (ALGORITHMS.md).
 PATHLET_SLACK = 1.2
+# Pathlets covering more than this share of the data set's extent are widened to all of it.
+WIDEN_SHARE = 0.5
+
+
+@dataclass(frozen=True)
+class DatasetContext:
+    """What every plan on a data set reads first: its frames, state and extent."""
+
+    dataset: str
+    frames: list[FrameInfo]
+    state: DatasetState | None
+    extent: tuple[float, float, float, float] | None
 
 
 class PlanningService:
@@ -57,19 +76,65 @@ class PlanningService:
         self.sessions = sessions
         self.settings = settings
         self.cache = PathletCache()
+        # Data set, frames and state by graph version: each request would read them again.
+        self.contexts = PathletCache(size=16)
+        self._filling = threading.Lock()
 
     def create_plan(
-        self, request: PlanRequest, *, now: datetime | None = None, replaces: str | None = None
+        self,
+        request: PlanRequest,
+        *,
+        now: datetime | None = None,
+        replaces: str | None = None,
+        idempotency_key: str | None = None,
     ) -> PlanOut:
         """Plan for the request's agents around others' holds, then hold the plan's steps.
 
         replaces: the id of a plan this one re-plans; its holds do not count against the new
         plan, and they are released in the transaction that takes the new ones.
+        idempotency_key: a request sent again with the key of a stored plan gets that plan's
+        first response back (its `replayed` set) and holds nothing more.
         """
         now = now or datetime.now(UTC)
+        digest = _request_hash(request) if idempotency_key is not None else None
+        if idempotency_key is not None:
+            first = self._replay(idempotency_key, digest)
+            if first is not None:
+                return first
+        attempts = self.settings.plan_attempts
+        for attempt in range(1, attempts + 1):
+            plan, window = self._make_plan(request, now, replaces)
+            try:
+                return self._commit(request, window, plan, now, replaces, idempotency_key, digest)
+            except ReservationConflictError as exc:
+                # Another plan took a waypoint between our read of the holds and our write:
+                # plan again around it, and give up only after the last attempt.
+                if attempt == attempts:
+                    raise
+                log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _replay(self, key: str, digest: str | None) -> PlanOut | None:
+        """The first response to a request with this Idempotency-Key, or None."""
+        with self.sessions() as session:
+            row = rsv.plan_with_key(session=session, key=key)
+            if row is None:
+                return None
+            if row.request_hash != digest:
+                raise InvalidRequestError(
+                    f"Idempotency-Key {key!r} was used before with a different request: "
+                    "send a new key for a new request"
+                )
+            return _first_response(row)
+
+    def _make_plan(self, request: PlanRequest, now: datetime, replaces: str | None):
+        """The plan (not yet held) for a request over the graph and the holds as they are."""
         s = self.settings
-        dataset = resolve_dataset(self.store, request.dataset)
-        frames = list_frames(self.store, dataset)
+        # The version first: what is read after it is at least as new, so a plan recorded
+        # with it can only look staler than it is, never fresher.
+        version = self.store.version()
+        context = self._context(version, request.dataset)
+        dataset, frames = context.dataset, context.frames
         if len(frames) < 2:
             raise NoDataError(
                 f"data set {dataset} has a single time step: there is nothing to plan over "
@@ -78,13 +143,12 @@ class PlanningService:
         window = _window(frames, request.start, request.horizon, s.horizon, now)
         # The frame before the window, whose events give the TED predictor its trend.
         before = frames[window[0].index - 1] if window[0].index > 0 else None
-        version = self.store.version()
         # Read with the graph the plan is made on: an ingest that lands while it plans must
         # make it stale, not be recorded as what it saw.
-        state = read_state(self.store, dataset, with_values=False)
+        state = context.state
         radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
         nodes, planner_frames, reach_cache, significant, previous = self._planner_input(
-            dataset, window, before, request, version
+            context, window, before, request, version
         )
         if not nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
@@ -99,7 +163,9 @@ class PlanningService:
             others = rsv.get_agents(session=session, agent_ids={h.agent_id for h in holds})
         other_radius = {i: a.observation_radius_km for i, a in others.items()}
         blocked, claims = _others(holds, other_radius, nodes, window, s.observation_radius_km)
-        agents = _place_agents(request, nodes, blocked, radius, s.bridge_spacing_deg)
+        agents = _place_agents(
+            request, nodes, blocked, radius, s.bridge_spacing_deg, holds, window[0].end
+        )
         problem = Problem(
             nodes=nodes,
             frames=planner_frames,
@@ -123,7 +189,7 @@ class PlanningService:
             for step in agent.steps:
                 step.node_events = _node_events(state, step.time, step.waypoint)
         plan.replaces = replaces
-        return self._commit(request, window, plan, now, replaces)
+        return plan, window
 
     def replan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
         """Plan again what a plan asked for, over the graph as it is now; its holds pass on."""
@@ -139,28 +205,58 @@ class PlanningService:
         self._write_plan_graph(self.get_plan(plan_id))
         return plan
 
-    def _planner_input(self, dataset, window, before, request, version):
+    def _context(self, version: int, name: str | None) -> "DatasetContext":
+        """The data set a request names (or the default one), as the graph version has it."""
+        key = (version, name)
+        context = self.contexts.get(key)
+        if context is None:
+            dataset = resolve_dataset(self.store, name)
+            context = DatasetContext(
+                dataset=dataset,
+                frames=list_frames(self.store, dataset),
+                state=read_state(self.store, dataset, with_values=False),
+                extent=node_extent(self.store, dataset),
+            )
+            self.contexts.put(key, context)
+        return context
+
+    def _planner_input(self, context, window, before, request, version):
         """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
+        dataset, extent = context.dataset, context.extent
         travel_s = sum(f.duration_s for f in window[:-1])
         # Room to snap a start position onto a node, and to see events around the edge.
         margin_km = 2 * self.settings.bridge_spacing_deg * 111.2
-        boxes = merge_boxes(
-            [
-                region_box(
-                    a.position.lat,
-                    a.position.lon,
-                    a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km,
-                )
-                for a in request.agents
-            ]
-        )
+        reach = [
+            region_box(
+                a.position.lat,
+                a.position.lon,
+                a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km,
+            )
+            for a in request.agents
+        ]
+        # Only the part within the data set's nodes matters: boxes that differ beyond it
+        # are the same pathlet, and share one cache entry.
+        clipped = [b for b in (clip_box(r, extent) for r in reach) if b] if extent else []
+        if not clipped:
+            raise InvalidRequestError("no ocean node of the data set lies near the agents")
+        boxes = merge_boxes(clipped)
         # Events up to the largest observation radius beyond the boxes count too.
         radius = max(
             a.observation_radius_km or self.settings.observation_radius_km for a in request.agents
         )
-        key = (version, dataset, tuple(f.index for f in window), tuple(boxes), radius)
-        cached = self.cache.get(key)
-        if cached is None:
+        prefix = (version, dataset, tuple(f.index for f in window), radius)
+        cached = self.cache.covering(prefix, boxes)
+        if cached is not None:
+            return cached
+        with self._filling:
+            # Concurrent requests that missed together fetch once: the others wait here.
+            cached = self.cache.covering(prefix, boxes, count=False)
+            if cached is not None:
+                return cached
+            if sum(box_area(b) for b in boxes) > WIDEN_SHARE * box_area(extent):
+                # Most of the data set anyway: take all of it, so that every request over
+                # the region shares this one pathlet and its lookup tables.
+                boxes = [extent]
             fetched = ([before] if before else []) + window
             pathlets = [fetch_pathlet(self.store, dataset, fetched, box, radius) for box in boxes]
             merged = merge_pathlets(pathlets)
@@ -171,12 +267,15 @@ class PlanningService:
                 else None
             )
             cached = (nodes, frames, {}, merged.significant, previous)
-            self.cache.put(key, cached)
-        return cached
+            self.cache.put((prefix, tuple(boxes)), cached)
+            return cached
 
-    def _commit(self, request, window, plan: PlanOut, now, replaces=None) -> PlanOut:
+    def _commit(
+        self, request, window, plan: PlanOut, now, replaces=None, key=None, digest=None
+    ) -> PlanOut:
         """Record the plan and hold its steps in one transaction; copy it to the graph."""
         lease_s = self.settings.reservation_ttl_s
+        ttl = request.reservation_ttl_s or lease_s
         steps, holds = [], []
         for agent in plan.agents:
             for k, step in enumerate(agent.steps):
@@ -209,9 +308,27 @@ class PlanningService:
             )
             for a in plan.agents
         ]
-        ttl = request.reservation_ttl_s or lease_s
+        # The response is complete before the write (ids are chosen here), so the stored copy
+        # is exactly what the client gets, and what a retry with the same key gets again.
+        plan.reservations = sorted(
+            (
+                ReservationOut(
+                    id=h.id,
+                    plan_id=plan.id,
+                    agent_id=h.agent_id,
+                    waypoint=h.waypoint,
+                    start=h.start,
+                    end=h.end,
+                    status="held",
+                    expires_at=h.expires_at,
+                )
+                for h in holds
+            ),
+            # The order list_reservations gives, so GET /v1/plans/{id} shows the same list.
+            key=lambda r: (r.start, r.waypoint, r.id),
+        )
         with self.sessions() as session:
-            rsv.hold_plan(
+            row = rsv.hold_plan(
                 session=session,
                 plan=rsv.PlanSpec(
                     id=plan.id,
@@ -220,6 +337,8 @@ class PlanningService:
                     kg_version=plan.kg_version,
                     request=request.model_dump(mode="json", by_alias=True),
                     response=plan.model_dump(mode="json"),
+                    idempotency_key=key,
+                    request_hash=digest,
                 ),
                 agents=agent_specs,
                 steps=steps,
@@ -228,9 +347,11 @@ class PlanningService:
                 replaces_plan_id=replaces,
                 now=now,
             )
-        stored = self.get_plan(plan.id, now=now)
-        self._write_plan_graph(stored)
-        return stored
+        if row.id != plan.id:
+            # A concurrent request with the same key stored its plan first.
+            return _first_response(row)
+        self._write_plan_graph(plan)
+        return plan
 
     def get_plan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
         """A stored plan with its reservations as they stand now."""
@@ -258,7 +379,7 @@ class PlanningService:
         ]
         if not recorded:
             return []
-        state = read_state(self.store, plan.dataset, with_values=False)
+        state = self._context(self.store.version(), plan.dataset).state
         stale = []
         for agent, step in recorded:
             now = _node_events(state, step.time, step.waypoint)
@@ -281,14 +402,34 @@ class PlanningService:
             rsv.release_plan(session=session, plan_id=plan_id)
         self._write_plan_graph(self.get_plan(plan_id))
 
-    def list_reservations(self, *, agent_id=None, waypoint=None, active=None):
-        """Reservations filtered by agent, waypoint and whether they still hold."""
+    def list_reservations(self, *, limit=None, **filters) -> list[ReservationOut]:
+        """Reservations filtered by agent, waypoint, plan, status and time (list_reservations)."""
         now = datetime.now(UTC)
         with self.sessions() as session:
-            rows = rsv.list_reservations(
-                session=session, agent_id=agent_id, waypoint=waypoint, active=active, now=now
-            )
+            rows = rsv.list_reservations(session=session, now=now, limit=limit, **filters)
             return [_reservation_out(r, now) for r in rows]
+
+    def get_reservation(self, reservation_id: str) -> ReservationOut:
+        """One reservation as it stands now."""
+        with self.sessions() as session:
+            return _reservation_out(
+                rsv.get_reservation(session=session, reservation_id=reservation_id),
+                datetime.now(UTC),
+            )
+
+    def delete_reservation(self, reservation_id: str) -> None:
+        """Release one reservation and update its plan's graph."""
+        with self.sessions() as session:
+            row = rsv.delete_reservation(session=session, reservation_id=reservation_id)
+        self._write_plan_graph(self.get_plan(row.plan_id))
+
+    def expire_reservations(self, *, now: datetime | None = None) -> int:
+        """Mark held reservations past expiry as expired; update their plans' graphs."""
+        with self.sessions() as session:
+            by_plan = rsv.expire_reservations_by_plan(session=session, now=now)
+        for plan_id in sorted(by_plan):
+            self._write_plan_graph(self.get_plan(plan_id, now=now))
+        return sum(by_plan.values())
 
     def default_agents(self, count: int, *, dataset: str | None = None) -> list[dict]:
         """count agents at 1 m/s on the top-ranked waypoints (the paper's set-up)."""
@@ -310,6 +451,54 @@ class PlanningService:
             # The database holds the plan and its reservations; the graph is a copy, and a
             # client must still learn the id of what it now holds.
             log.exception("could not copy plan %s to its graph", plan.id)
+
+
+class ExpirySweeper:
+    """A thread that marks expired holds as expired every interval_s, and updates plan graphs.
+
+    Reads never wait for it (expiry is checked at read); it makes the database and the plan
+    graphs say so. Every replica runs one: the sweep is idempotent, and rows another replica
+    is sweeping are skipped (FOR UPDATE SKIP LOCKED on PostgreSQL).
+    """
+
+    def __init__(self, planning: PlanningService, interval_s: float) -> None:
+        self.planning = planning
+        self.interval_s = interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="expiry-sweeper", daemon=True)
+
+    def start(self) -> None:
+        """Start sweeping in the background."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop, waiting for a sweep in progress."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                expired = self.planning.expire_reservations()
+                if expired:
+                    log.info("marked %d held reservation(s) expired", expired)
+            except Exception:
+                # A database or store hiccup must not end the sweeping; the next round retries.
+                log.exception("reservation expiry sweep failed")
+
+
+def _request_hash(request: PlanRequest) -> str:
+    """A digest of a plan request as sent (what an Idempotency-Key is bound to)."""
+    body = json.dumps(request.model_dump(mode="json", by_alias=True), sort_keys=True)
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
+def _first_response(row) -> PlanOut:
+    """The response first given for a stored plan, marked as a replay."""
+    plan = PlanOut.model_validate(row.response)
+    plan.mark_replayed()
+    return plan
 
 
 def _plan_out(request, dataset, window, version, problem, result, significant, now) -> PlanOut:
@@ -428,8 +617,12 @@ def _others(holds, other_radius, nodes, window, default_radius):
     return blocked, claims
 
 
-def _place_agents(request, nodes, blocked, radius, spacing_deg) -> list[Agent]:
-    """Each agent on the nearest free node; positions on land or far from every node refused."""
+def _place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end) -> list[Agent]:
+    """Each agent on the nearest free node; positions on land or far from every node refused.
+
+    When the nodes near a position are all held by others at the start (first_end: the end
+    of the first frame), that is a conflict with those holds.
+    """
     lat = np.array([n.lat for n in nodes])
     lon = np.array([n.lon for n in nodes])
     # 1.5 lattice spacings: open water always has a node nearer; coasts may need the margin.
@@ -442,6 +635,15 @@ def _place_agents(request, nodes, blocked, radius, spacing_deg) -> list[Agent]:
             raise InvalidRequestError(f"{where} of agent {a.id} is on land")
         dist = haversine_km(a.position.lat, a.position.lon, lat, lon)
         free = [int(n) for n in np.argsort(dist, kind="stable") if int(n) not in taken]
+        if (not free or dist[free[0]] > max_km) and dist.size and dist.min() <= max_km:
+            near = {nodes[n].id for n in np.flatnonzero(dist <= max_km)}
+            held = [h for h in holds if h.waypoint in near and h.start < first_end]
+            if held:
+                raise ReservationConflictError(
+                    f"{where} of agent {a.id}: every node within {max_km:.0f} km is held by "
+                    "another plan at the start",
+                    details=[rsv.reservation_to_dict(h) for h in held],
+                )
         if not free or dist[free[0]] > max_km:
             nearest = float(dist.min()) if dist.size else math.inf
             raise InvalidRequestError(

@@ -19,13 +19,14 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, select, update
+from sqlalchemy import ColumnElement, and_, or_, select, update
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 
 from app.db import (
     JOB_STATUSES,
+    RESERVATION_STATUSES,
     SQLITE_BEGIN_IMMEDIATE,
     Agent,
     IngestJob,
@@ -59,6 +60,9 @@ class PlanSpec:
     request: dict[str, Any] | None = None
     response: dict[str, Any] | None = None
     id: str = field(default_factory=new_id)
+    # A client's Idempotency-Key: a second plan with it is not stored, the first is returned.
+    idempotency_key: str | None = None
+    request_hash: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -154,7 +158,11 @@ def hold_plan(
     replaces_plan_id: str | None = None,
     now: datetime | None = None,
 ) -> Plan:
-    """Store a plan with its steps and take its holds in one transaction, or refuse them all."""
+    """Store a plan with its steps and take its holds in one transaction, or refuse them all.
+
+    When plan.idempotency_key names a plan stored before, nothing is written and that plan is
+    returned (its id differs from plan.id); InvalidRequestError if it was another request.
+    """
     now = _aware(now or utcnow(), "now")
     if ttl_s <= 0:
         raise InvalidRequestError(f"reservation ttl must be positive, got {ttl_s} s")
@@ -191,6 +199,12 @@ def hold_plan(
             )
         except IntegrityError as exc:
             session.rollback()
+            # A concurrent request with the same key may have won (the unique index on the
+            # key, or the constraint on the waypoints they both chose, stopped this one).
+            first = _first_with_key(session, plan)
+            session.rollback()
+            if first is not None:
+                return first
             if _sqlstate(exc) != _EXCLUSION_VIOLATION:
                 raise
             # A concurrent plan committed an overlapping hold after our check: the
@@ -246,10 +260,18 @@ def list_reservations(
     waypoint: str | None = None,
     plan_id: str | None = None,
     active: bool | None = None,
+    status: str | None = None,
+    start: datetime | None = None,
+    end: datetime | None = None,
     now: datetime | None = None,
     limit: int | None = None,
 ) -> list[Reservation]:
-    """Reservations by agent, waypoint, plan; active=True held and unexpired, False the rest."""
+    """Reservations by agent, waypoint, plan, status, and overlap with [start, end).
+
+    active=True: held and unexpired, False: the rest. status is as a reader sees it now:
+    "held" means unexpired, and "expired" includes held rows past expiry not yet swept.
+    """
+    now = _aware(now or utcnow(), "now")
     query = select(Reservation)
     if agent_id is not None:
         query = query.where(Reservation.agent_id == agent_id)
@@ -258,12 +280,25 @@ def list_reservations(
     if plan_id is not None:
         query = query.where(Reservation.plan_id == plan_id)
     if active is not None:
-        live = _live(_aware(now or utcnow(), "now"))
-        query = query.where(live if active else ~live)
+        query = query.where(_live(now) if active else ~_live(now))
+    if status is not None:
+        query = query.where(_status_now(status, now))
+    if start is not None:
+        query = query.where(Reservation.end > _aware(start, "start"))
+    if end is not None:
+        query = query.where(Reservation.start < _aware(end, "end"))
     query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
     if limit is not None:
         query = query.limit(limit)
     return list(session.scalars(query))
+
+
+def get_reservation(*, session: Session, reservation_id: str) -> Reservation:
+    """One reservation."""
+    row = session.get(Reservation, reservation_id)
+    if row is None:
+        raise NotFoundError(f"no reservation {reservation_id}")
+    return row
 
 
 def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
@@ -284,20 +319,34 @@ def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
 
 def expire_reservations(*, session: Session, now: datetime | None = None) -> int:
     """Mark held reservations past their expiry as expired; return how many."""
+    return sum(expire_reservations_by_plan(session=session, now=now).values())
+
+
+def expire_reservations_by_plan(*, session: Session, now: datetime | None = None) -> dict[str, int]:
+    """Mark held reservations past their expiry as expired; how many, by plan id."""
     now = _aware(now or utcnow(), "now")
     _begin_write(session)
     try:
-        result = session.execute(
-            update(Reservation)
+        rows = session.execute(
+            select(Reservation.id, Reservation.plan_id)
             .where(Reservation.status == "held", Reservation.expires_at <= now)
-            .values(status="expired"),
-            execution_options={"synchronize_session": "fetch"},
-        )
+            .with_for_update(skip_locked=True)
+        ).all()
+        for chunk in _chunks([r.id for r in rows]):
+            session.execute(
+                update(Reservation)
+                .where(Reservation.id.in_(chunk), Reservation.status == "held")
+                .values(status="expired"),
+                execution_options={"synchronize_session": "fetch"},
+            )
         session.commit()
     except BaseException:
         session.rollback()
         raise
-    return result.rowcount
+    counts: dict[str, int] = {}
+    for row in rows:
+        counts[row.plan_id] = counts.get(row.plan_id, 0) + 1
+    return counts
 
 
 def create_job(
@@ -417,6 +466,10 @@ def _hold_once(
 ) -> Plan:
     """One attempt of hold_plan; the caller rolls back on any error."""
     _begin_write(session)
+    first = _first_with_key(session, plan)
+    if first is not None:
+        session.commit()
+        return first
     if replaces_plan_id is not None:
         old = session.get(Plan, replaces_plan_id)
         if old is None:
@@ -445,6 +498,8 @@ def _hold_once(
         created_at=now,
         request=plan.request,
         response=plan.response,
+        idempotency_key=plan.idempotency_key,
+        request_hash=plan.request_hash,
     )
     session.add(row)
     expires_at = now + timedelta(seconds=ttl_s)
@@ -482,6 +537,24 @@ def _hold_once(
         row, "reservations", sorted(row.reservations, key=lambda r: (r.agent_id, r.start))
     )
     return row
+
+
+def plan_with_key(*, session: Session, key: str) -> Plan | None:
+    """The plan stored with an Idempotency-Key, or None."""
+    return session.scalar(select(Plan).where(Plan.idempotency_key == key))
+
+
+def _first_with_key(session: Session, plan: PlanSpec) -> Plan | None:
+    """The plan stored before with plan's idempotency key; refuse a different request."""
+    if plan.idempotency_key is None:
+        return None
+    first = plan_with_key(session=session, key=plan.idempotency_key)
+    if first is not None and first.request_hash != plan.request_hash:
+        raise InvalidRequestError(
+            f"Idempotency-Key {plan.idempotency_key!r} was used before with a different "
+            "request: send a new key for a new request"
+        )
+    return first
 
 
 def _begin_write(session: Session) -> None:
@@ -642,6 +715,22 @@ def _live(now: datetime) -> ColumnElement[bool]:
     return and_(Reservation.status == "held", Reservation.expires_at > now)
 
 
+def _status_now(status: str, now: datetime) -> ColumnElement[bool]:
+    """Rows whose status, with expiry applied at read, is status."""
+    if status == "held":
+        return _live(now)
+    if status == "expired":
+        return or_(
+            Reservation.status == "expired",
+            and_(Reservation.status == "held", Reservation.expires_at <= now),
+        )
+    if status == "released":
+        return Reservation.status == "released"
+    raise InvalidRequestError(
+        f"unknown reservation status {status!r}; expected one of {', '.join(RESERVATION_STATUSES)}"
+    )
+
+
 def _aware(value: datetime, name: str) -> datetime:
     if value.tzinfo is None or value.utcoffset() is None:
         raise InvalidRequestError(f"{name} must be a timezone-aware (UTC) datetime: {value!r}")
@@ -670,12 +759,15 @@ __all__ = [
     "create_job",
     "delete_reservation",
     "expire_reservations",
+    "expire_reservations_by_plan",
     "get_agents",
     "get_job",
     "get_plan",
+    "get_reservation",
     "hold_plan",
     "list_reservations",
     "mark_interrupted_jobs_failed",
+    "plan_with_key",
     "release_plan",
     "reservation_to_dict",
     "update_job",

@@ -9,9 +9,10 @@ and N `waitr serve` processes on their own ports. Clients (threads, one httpx cl
 plans of 3 agents, horizon 6, from random top waypoints, round-robin over the replicas; each
 plan that is held (201) is deleted again (not timed) so that the waypoints stay contended but
 never run out. While they run, a monitor counts pairs of held reservations of one waypoint whose
-intervals overlap (double bookings: must stay 0). Lines: "coordination" per replica count
-(plans/s, p50/p95 ms, status counts, double bookings), then "scaling" (throughput against one
-replica, measured in the same run).
+intervals overlap (double bookings: must stay 0). Before the clients start, each replica plans
+once without holding (untimed: its first plan fills its pathlet cache; first_plan_ms says how
+long that took). Lines: "coordination" per replica count (plans/s, p50/p95 ms, status counts,
+double bookings), then "scaling" (throughput against one replica, measured in the same run).
 """
 
 import argparse
@@ -112,6 +113,20 @@ def stop(process: subprocess.Popen) -> None:
             process.wait()
 
 
+def warm_up(url: str, tops: list[dict]) -> float:
+    """One plan that holds nothing: a replica's first fills its pathlet cache; its ms."""
+    agents = [
+        {"id": f"warm-{i}", "position": {"lat": p["lat"], "lon": p["lon"]}, "speed_mps": 1.0}
+        for i, p in enumerate(tops[:3])
+    ]
+    began = time.perf_counter()
+    r = httpx.post(
+        url + "/v1/plans", json={"agents": agents, "horizon": 6, "reserve": False}, timeout=300
+    )
+    r.raise_for_status()
+    return round(1000 * (time.perf_counter() - began), 1)
+
+
 def load(urls: list[str], tops: list[dict], clients: int, seconds: float, engine) -> dict:
     """Clients posting plans for seconds; latencies, statuses, and the double bookings seen."""
     latencies: list[float] = []
@@ -208,7 +223,9 @@ def main() -> None:
                     for b in got["results"]["bindings"]
                 ]
                 try:
+                    cold = [warm_up(url, tops) for url in urls]
                     result = load(urls, tops, args.clients, args.seconds, engine)
+                    result["first_plan_ms"] = cold
                 finally:
                     for process, _ in processes:
                         stop(process)

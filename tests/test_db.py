@@ -150,19 +150,71 @@ def test_migrations_upgrade_downgrade_upgrade(empty_db_url):
         assert current_revision(engine) is None
         upgrade(empty_db_url)
         assert _tables(engine) == TABLES
-        assert current_revision(engine) == "0001"
+        assert current_revision(engine) == "0002"
         indexes = {ix["name"] for ix in inspect(engine).get_indexes("reservation")}
         assert {
             "ix_reservation_waypoint_status",
             "ix_reservation_agent_id",
             "ix_reservation_plan_id",
+            "ix_reservation_status_expires_at",
         } <= indexes
+        plan_indexes = {ix["name"]: ix for ix in inspect(engine).get_indexes("plan")}
+        assert plan_indexes["ix_plan_idempotency_key"]["unique"]
         upgrade(empty_db_url)  # already at head: nothing to do
         downgrade(empty_db_url)
         assert _tables(engine) == set()
         assert current_revision(engine) is None
         upgrade(empty_db_url)
         assert _tables(engine) == TABLES
+    finally:
+        engine.dispose()
+
+
+def test_migration_0002_keeps_plans_and_their_holds_both_ways(empty_db_url):
+    engine = make_engine(empty_db_url)
+    count = "SELECT (SELECT count(*) FROM plan), (SELECT count(*) FROM plan_step), " + (
+        "(SELECT count(*) FROM reservation)"
+    )
+    try:
+        upgrade(empty_db_url, "0001")
+        with engine.begin() as conn:
+            conn.execute(text("INSERT INTO agent VALUES ('auv-1', 1.0, NULL, :t)"), {"t": T0})
+            conn.execute(
+                text(
+                    "INSERT INTO plan (id, planner, status, created_at) "
+                    "VALUES ('p1', 'waitr', 'active', :t)"
+                ),
+                {"t": T0},
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO plan_step (plan_id, agent_id, step_index, frame_index, "
+                    "frame_time, waypoint, lat, lon, expected_events, hazard_exposure) "
+                    "VALUES ('p1', 'auv-1', 0, 0, :t, 'w', 25.0, -90.0, 0, 0)"
+                ),
+                {"t": T0},
+            )
+            conn.execute(
+                text(
+                    'INSERT INTO reservation (id, plan_id, agent_id, waypoint, start, "end", '
+                    "status, expires_at, created_at) "
+                    "VALUES ('r1', 'p1', 'auv-1', 'w', :a, :b, 'held', :b, :a)"
+                ),
+                {"a": T0, "b": hours(1)},
+            )
+        upgrade(empty_db_url)
+        with engine.connect() as conn:
+            assert tuple(conn.execute(text(count)).one()) == (1, 1, 1)
+            key = conn.execute(text("SELECT idempotency_key FROM plan")).scalar_one()
+            assert key is None
+        # The downgrade drops the columns in place: steps and holds must survive it.
+        downgrade(empty_db_url, "0001")
+        assert current_revision(engine) == "0001"
+        with engine.connect() as conn:
+            assert tuple(conn.execute(text(count)).one()) == (1, 1, 1)
+        assert "idempotency_key" not in {c["name"] for c in inspect(engine).get_columns("plan")}
+        upgrade(empty_db_url)
+        assert current_revision(engine) == "0002"
     finally:
         engine.dispose()
 
@@ -192,7 +244,7 @@ def test_replicas_upgrading_together_all_succeed(empty_db_url):
         assert proc.returncode == 0, stderr
     engine = make_engine(empty_db_url)
     try:
-        assert current_revision(engine) == "0001"
+        assert current_revision(engine) == "0002"
         assert _tables(engine) == TABLES
     finally:
         engine.dispose()
@@ -219,7 +271,7 @@ def test_alembic_command_line_takes_x_url_then_settings(tmp_path):
     for path in (x_db, settings_db):
         engine = make_engine(f"sqlite:///{path}")
         try:
-            assert current_revision(engine) == "0001"
+            assert current_revision(engine) == "0002"
         finally:
             engine.dispose()
 

@@ -1,6 +1,9 @@
 """/v1/plans and /v1/reservations."""
 
-from fastapi import APIRouter, Response, status
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Header, Query, Response, status
+from pydantic import AwareDatetime
 
 from app.api.deps import PlanningDep
 from app.api.schemas import ErrorOut, PlanOut, PlanRequest, ReservationOut
@@ -14,11 +17,28 @@ ERRORS = {
 router = APIRouter(prefix="/v1", tags=["plans"], responses=ERRORS)
 
 
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=200,
+        pattern=r"^[\x21-\x7e]+$",
+        description="a key of the client's choosing: a request sent again with it returns the "
+        "first response and holds nothing more",
+    ),
+]
+
+
 @router.post("/plans", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
-def create_plan(body: PlanRequest, response: Response, planning: PlanningDep) -> PlanOut:
+def create_plan(
+    body: PlanRequest, response: Response, planning: PlanningDep, key: IdempotencyKey = None
+) -> PlanOut:
     """Plan for the agents and hold each step's waypoint for its frame."""
-    plan = planning.create_plan(body)
+    plan = planning.create_plan(body, idempotency_key=key)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
+    if plan.replayed:
+        response.headers["Idempotent-Replayed"] = "true"
     return plan
 
 
@@ -48,7 +68,41 @@ def list_reservations(
     planning: PlanningDep,
     agent_id: str | None = None,
     waypoint: str | None = None,
+    plan_id: str | None = None,
     active: bool | None = None,
+    state: Annotated[
+        Literal["held", "released", "expired"] | None,
+        Query(alias="status", description="as it stands now: held past expiry counts as expired"),
+    ] = None,
+    start: Annotated[
+        AwareDatetime | None, Query(description="reservations ending after this time")
+    ] = None,
+    end: Annotated[
+        AwareDatetime | None, Query(description="reservations starting before this time")
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
 ) -> list[ReservationOut]:
-    """Reservations, filtered by agent, waypoint and whether they still hold."""
-    return planning.list_reservations(agent_id=agent_id, waypoint=waypoint, active=active)
+    """Reservations by agent, waypoint, plan, status, and overlap with [start, end)."""
+    return planning.list_reservations(
+        agent_id=agent_id,
+        waypoint=waypoint,
+        plan_id=plan_id,
+        active=active,
+        status=state,
+        start=start,
+        end=end,
+        limit=limit,
+    )
+
+
+@router.get("/reservations/{reservation_id}", response_model=ReservationOut)
+def get_reservation(reservation_id: str, planning: PlanningDep) -> ReservationOut:
+    """One reservation as it stands now."""
+    return planning.get_reservation(reservation_id)
+
+
+@router.delete("/reservations/{reservation_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_reservation(reservation_id: str, planning: PlanningDep) -> Response:
+    """Release one reservation; the rest of its plan keeps holding."""
+    planning.delete_reservation(reservation_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -3,7 +3,7 @@
 from datetime import datetime
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
 PredictorName = Literal["forecast", "persistence", "ted", "oracle"]
@@ -149,6 +149,17 @@ class PlanOut(BaseModel):
     )
     stale_steps: list[StaleStep] = Field(default_factory=list)
     replaces: str | None = Field(None, description="the plan this one re-planned")
+    # Set on the first response returned again for a retried Idempotency-Key (a header says so).
+    _replayed: bool = PrivateAttr(False)
+
+    @property
+    def replayed(self) -> bool:
+        """Whether this is a stored first response returned again."""
+        return self._replayed
+
+    def mark_replayed(self) -> None:
+        """Mark this as a stored first response returned again."""
+        self._replayed = True
 
 
 class ErrorBody(BaseModel):

@@ -62,6 +62,25 @@ class PathletCache:
             self.misses += 1
             return None
 
+    def covering(self, prefix: tuple, boxes: list[tuple], *, count: bool = True):
+        """A value cached under (prefix, cached boxes) whose boxes hold each of boxes, or None.
+
+        A pathlet over a larger region serves a request inside it: the planner only sees more
+        nodes, which the agents' reach tables then rule in or out. count: whether the lookup
+        counts as a hit or miss (a second look after waiting for a fill does not).
+        """
+        with self._lock:
+            for key in reversed(self._items):
+                cached_prefix, cached_boxes = key
+                if cached_prefix == prefix and all(
+                    any(contains(c, b) for c in cached_boxes) for b in boxes
+                ):
+                    self.hits += count
+                    self._items.move_to_end(key)
+                    return self._items[key]
+            self.misses += count
+            return None
+
     def put(self, key, value) -> None:
         """Remember value for key, forgetting the least recently used beyond size."""
         with self._lock:
@@ -113,6 +132,38 @@ def list_frames(store: AnyStore, dataset: str) -> list[FrameInfo]:
         )
         for r in rows
     ]
+
+
+def node_extent(store: AnyStore, dataset: str) -> tuple[float, float, float, float] | None:
+    """(south, west, north, east) around a data set's nodes; None when it has none."""
+    static = graph_iri("static", dataset, base=store.base_iri)
+    rows = store.select(queries.node_extent(static))
+    if not rows or rows[0].get("south") is None:
+        return None
+    row = rows[0]
+    return (row["south"], row["west"], row["north"], row["east"])
+
+
+def clip_box(box: tuple, extent: tuple) -> tuple[float, float, float, float] | None:
+    """The part of box within extent, or None when they do not meet."""
+    south, west = max(box[0], extent[0]), max(box[1], extent[1])
+    north, east = min(box[2], extent[2]), min(box[3], extent[3])
+    return (south, west, north, east) if south <= north and west <= east else None
+
+
+def box_area(box: tuple) -> float:
+    """Area of a box in square degrees (for comparing boxes of one region)."""
+    return (box[2] - box[0]) * (box[3] - box[1])
+
+
+def contains(outer: tuple, inner: tuple) -> bool:
+    """Whether box inner lies within box outer."""
+    return (
+        outer[0] <= inner[0]
+        and outer[1] <= inner[1]
+        and inner[2] <= outer[2]
+        and inner[3] <= outer[3]
+    )
 
 
 def region_box(

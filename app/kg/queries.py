@@ -90,6 +90,18 @@ WHERE {{
     )
 
 
+def node_extent(static_graph: str) -> str:
+    """The box (south, west, north, east) around a data set's waypoints and bridge nodes."""
+    return (
+        PREFIXES
+        + f"""SELECT (MIN(?y) AS ?south) (MIN(?x) AS ?west) (MAX(?y) AS ?north) (MAX(?x) AS ?east)
+WHERE {{
+  GRAPH <{static_graph}> {{ ?a a ?t ; waitr:lat ?y ; waitr:lon ?x . }}
+  FILTER(?t IN (waitr:Waypoint, waitr:BridgeNode))
+}}"""
+    )
+
+
 def _box(lat: str, lon: str, box: tuple[float, float, float, float]) -> str:
     """A FILTER clause keeping (lat, lon) inside (south, west, north, east)."""
     south, west, north, east = (float(x) for x in box)

@@ -1,5 +1,7 @@
 """Which events each node covers in each frame, and what each event is still worth."""
 
+import hashlib
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -16,12 +18,21 @@ class Coverage:
     claims per agent without recomputing the geometry.
     """
 
-    def __init__(self, node_xyz: np.ndarray, events: list[np.ndarray], values: list[np.ndarray]):
+    def __init__(
+        self,
+        node_xyz: np.ndarray,
+        events: list[np.ndarray],
+        values: list[np.ndarray],
+        shared: dict | None = None,
+    ):
+        """shared: a dict that keeps matrices for later Coverages of the same geometry."""
         self.node_xyz = node_xyz
         self.event_xyz = [unit_vectors(e) for e in events]
         self.value = [np.asarray(v, dtype=float).copy() for v in values]
         self._matrices: dict[tuple[int, float], sp.csr_matrix] = {}
         self._trees: dict[int, cKDTree] = {}
+        self._shared = shared
+        self._geometry: list[tuple] | None = None
 
     def fork(self) -> "Coverage":
         """A copy with its own values and the same shared geometry."""
@@ -31,14 +42,32 @@ class Coverage:
         other.value = [v.copy() for v in self.value]
         other._matrices = self._matrices
         other._trees = self._trees
+        other._shared = self._shared
+        other._geometry = self._geometry
         return other
 
     def matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
         """(n_nodes, n_events) 0/1 matrix of the events of frame k within radius_km of each node."""
         key = (k, float(radius_km))
         if key not in self._matrices:
-            self._matrices[key] = coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
+            self._matrices[key] = self._shared_matrix(k, float(radius_km))
         return self._matrices[key]
+
+    def _shared_matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
+        """The matrix from the shared dict, keyed by the geometry itself, or computed."""
+        if self._shared is None:
+            return coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
+        if self._geometry is None:
+            # Digests of the coordinates: a plan over other nodes or other believed events
+            # can never pick up a wrong matrix.
+            nodes = _digest(self.node_xyz)
+            self._geometry = [(nodes, _digest(e)) for e in self.event_xyz]
+        key = ("coverage", *self._geometry[k], radius_km)
+        matrix = self._shared.get(key)
+        if matrix is None:
+            matrix = coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
+            self._shared[key] = matrix
+        return matrix
 
     def covered(self, k: int, node: int, radius_km: float) -> np.ndarray:
         """Indices of the events of frame k within radius_km of node."""
@@ -75,7 +104,12 @@ def node_xyz(problem: Problem) -> np.ndarray:
 def belief_coverage(problem: Problem) -> Coverage:
     """The predictor's believed events, worth their confidence unless another plan claims them."""
     beliefs = predict(problem)
-    cov = Coverage(node_xyz(problem), [b.events for b in beliefs], [b.confidence for b in beliefs])
+    cov = Coverage(
+        node_xyz(problem),
+        [b.events for b in beliefs],
+        [b.confidence for b in beliefs],
+        shared=problem.reach_cache,
+    )
     horizon = len(problem.frames)
     for k, lat, lon, radius_km in problem.claims:
         if 0 <= k < horizon:
@@ -90,4 +124,12 @@ def belief_coverage(problem: Problem) -> Coverage:
 def truth_coverage(problem: Problem) -> Coverage:
     """The true events of every frame, each worth 1, ignoring other plans' claims."""
     events = [np.asarray(f.events, dtype=float).reshape(-1, 2) for f in problem.frames]
-    return Coverage(node_xyz(problem), events, [np.ones(len(e)) for e in events])
+    return Coverage(
+        node_xyz(problem), events, [np.ones(len(e)) for e in events], shared=problem.reach_cache
+    )
+
+
+def _digest(array: np.ndarray) -> tuple:
+    """A key that identifies an array's shape and contents."""
+    data = np.ascontiguousarray(array)
+    return (data.shape, hashlib.blake2b(data.tobytes(), digest_size=16).digest())

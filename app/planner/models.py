@@ -76,8 +76,9 @@ class Problem:
     mu: float = 10.0  # km of weight per unit of hazard exposure
     predictor: str = "forecast"
     confidence_decay: float = 0.9
-    # Shortest-travel-time tables by (frame index, speed), filled by the planner; the caller
-    # may keep this dict across requests while the graph version and node set are unchanged.
+    # Shortest-travel-time tables by (frame index, speed) and coverage matrices, filled by the
+    # planner; the caller may keep this dict across requests while the graph version and node
+    # set are unchanged.
     reach_cache: dict = field(default_factory=dict)
     claims: list[tuple[int, float, float, float]] = field(default_factory=list)
     # True events of the frame before frames[0] as (lat, lon) rows, for the "ted" predictor's

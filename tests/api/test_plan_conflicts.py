@@ -1,0 +1,103 @@
+"""A plan that loses a waypoint between planning and holding is planned again, or refused."""
+
+from datetime import UTC, datetime
+
+import pytest
+
+from app import reservations as rsv
+from app.api.schemas import PlanRequest
+from app.db import Reservation
+from app.errors import ReservationConflictError
+from app.planner.models import Node
+from app.planning import PlanningService, _place_agents
+from tests.api.test_plans import agents, top_waypoints
+
+
+class RivalBetween(PlanningService):
+    """The service, with another client's plan committed after each of its first `rivals`
+    plans is made and before it is held: what a concurrent request does at worst."""
+
+    def __init__(self, service: PlanningService, rivals: int) -> None:
+        super().__init__(store=service.store, sessions=service.sessions, settings=service.settings)
+        self.rivals = rivals
+        self.attempts = 0
+        self.taken: list[tuple[str, datetime]] = []
+
+    def _make_plan(self, request, now, replaces):
+        plan, window = super()._make_plan(request, now, replaces)
+        self.attempts += 1
+        if self.attempts <= self.rivals:
+            step = plan.agents[0].steps[1]
+            with self.sessions() as session:
+                rsv.hold_plan(
+                    session=session,
+                    plan=rsv.PlanSpec(planner="rival"),
+                    agents=[rsv.AgentSpec(id=f"rival-{self.attempts}", speed_mps=1.0)],
+                    holds=[
+                        rsv.HoldRequest(
+                            agent_id=f"rival-{self.attempts}",
+                            waypoint=step.waypoint,
+                            start=window[1].start,
+                            end=window[1].end,
+                        )
+                    ],
+                    ttl_s=3600,
+                    now=now,
+                )
+            self.taken.append((step.waypoint, window[1].start))
+        return plan, window
+
+
+def request_for(url: str) -> PlanRequest:
+    return PlanRequest.model_validate({"agents": agents(top_waypoints(url)[:2]), "horizon": 3})
+
+
+def test_a_plan_that_loses_a_waypoint_is_planned_again(served):
+    service = RivalBetween(served.app.state.planning, rivals=1)
+    plan = service.create_plan(request_for(served.url))
+    assert service.attempts == 2
+    held = {(r.waypoint, r.start) for r in plan.reservations}
+    assert service.taken[0] not in held
+    assert len(held) == 8
+
+
+def test_after_the_last_attempt_the_conflict_is_reported(served):
+    base = served.app.state.planning
+    base.settings = base.settings.model_copy(update={"plan_attempts": 2})
+    service = RivalBetween(base, rivals=2)
+    with pytest.raises(ReservationConflictError) as caught:
+        service.create_plan(request_for(served.url))
+    assert service.attempts == 2
+    assert {(d["waypoint"], d["start"]) for d in caught.value.details} == {
+        (w, t.isoformat().replace("+00:00", "Z")) for w, t in service.taken[-1:]
+    }
+    with base.sessions() as session:
+        mine = [
+            r for r in rsv.list_reservations(session=session) if not r.agent_id.startswith("rival")
+        ]
+    assert mine == []
+
+
+def test_a_start_where_every_node_near_is_held_is_a_conflict():
+    t0, t1 = datetime(2025, 1, 1, tzinfo=UTC), datetime(2025, 1, 2, tzinfo=UTC)
+    nodes = [Node("n0", 25.0, -90.0), Node("n1", 25.1, -90.0), Node("far", 28.0, -90.0)]
+    holds = [
+        Reservation(
+            id=f"r{i}",
+            plan_id="p",
+            agent_id="other",
+            waypoint=f"n{i}",
+            start=t0,
+            end=t1,
+            status="held",
+            expires_at=t1,
+        )  # fmt: skip
+        for i in (0, 1)
+    ]
+    request = PlanRequest.model_validate({"agents": agents([{"lat": 25.0, "lon": -90.0}])})
+    with pytest.raises(ReservationConflictError) as caught:
+        _place_agents(request, nodes, {(0, 0), (0, 1)}, {"auv-0": 10.0}, 0.25, holds, t1)
+    assert {d["reservation_id"] for d in caught.value.details} == {"r0", "r1"}
+    # One free node near: the agent starts on it.
+    placed = _place_agents(request, nodes, {(0, 0)}, {"auv-0": 10.0}, 0.25, [], t1)
+    assert placed[0].start == 1
