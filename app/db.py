@@ -29,6 +29,7 @@ from sqlalchemy import (
     event,
     literal_column,
     select,
+    text,
     update,
 )
 from sqlalchemy.dialects.postgresql import JSONB, ExcludeConstraint
@@ -162,6 +163,10 @@ class Plan(Base):
     # The client's Idempotency-Key, and a digest of the request first sent with it.
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_hash: Mapped[str | None] = mapped_column(String(64))
+    # Grows with every change of the plan or its holds; graph_revision is the revision its
+    # plan graph shows (None: unknown), so a graph left behind by a crash is found and healed.
+    revision: Mapped[int] = mapped_column(Integer, default=1, server_default=text("0"))
+    graph_revision: Mapped[int | None] = mapped_column(Integer)
 
     # selectin: a plan is nearly always read with its steps and reservations, and the API
     # serialises it after the session has committed.

@@ -22,7 +22,13 @@ from app.api.schemas import (
     StepOut,
 )
 from app.config import Settings
-from app.errors import InvalidRequestError, NoDataError, ReservationConflictError, StoreError
+from app.errors import (
+    InvalidRequestError,
+    NoDataError,
+    NotFoundError,
+    ReservationConflictError,
+    StoreError,
+)
 from app.ingest.geo import haversine_km
 from app.kg.dataset_state import DatasetState, read_state
 from app.kg.graph import plan_lines
@@ -202,7 +208,7 @@ class PlanningService:
                 "POST /v1/plans to plan afresh"
             )
         plan = self.create_plan(request, now=now, replaces=plan_id)
-        self._write_plan_graph(self.get_plan(plan_id))
+        self._sync_plan_graph(plan_id)
         return plan
 
     def _context(self, version: int, name: str | None) -> "DatasetContext":
@@ -350,14 +356,20 @@ class PlanningService:
         if row.id != plan.id:
             # A concurrent request with the same key stored its plan first.
             return _first_response(row)
-        self._write_plan_graph(plan)
+        self._write_plan_graph(plan, row.revision)
         return plan
 
     def get_plan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
         """A stored plan with its reservations as they stand now."""
+        return self._read_plan(plan_id, now)[0]
+
+    def _read_plan(self, plan_id: str, now: datetime | None = None) -> tuple[PlanOut, int]:
+        """A stored plan as get_plan shows it, and the revision it is at least as new as."""
         now = now or datetime.now(UTC)
         with self.sessions() as session:
             row = rsv.get_plan(session=session, plan_id=plan_id)
+            # Read before the reservations: what follows is this revision or newer.
+            revision = row.revision
             body = dict(row.response)
             body["status"] = row.status
             body["reservations"] = [
@@ -367,7 +379,7 @@ class PlanningService:
         plan = PlanOut.model_validate(body)
         plan.stale_steps = self._stale_steps(plan)
         plan.stale = bool(plan.stale_steps)
-        return plan
+        return plan, revision
 
     def _stale_steps(self, plan: PlanOut) -> list[StaleStep]:
         """The plan's steps whose node gained or lost events since it was made."""
@@ -379,7 +391,10 @@ class PlanningService:
         ]
         if not recorded:
             return []
-        state = self._context(self.store.version(), plan.dataset).state
+        try:
+            state = self._context(self.store.version(), plan.dataset).state
+        except (NotFoundError, NoDataError):
+            state = None  # the data set is gone: every recorded step has changed
         stale = []
         for agent, step in recorded:
             now = _node_events(state, step.time, step.waypoint)
@@ -400,7 +415,7 @@ class PlanningService:
         """Release a plan and its reservations."""
         with self.sessions() as session:
             rsv.release_plan(session=session, plan_id=plan_id)
-        self._write_plan_graph(self.get_plan(plan_id))
+        self._sync_plan_graph(plan_id)
 
     def list_reservations(self, *, limit=None, **filters) -> list[ReservationOut]:
         """Reservations filtered by agent, waypoint, plan, status and time (list_reservations)."""
@@ -421,14 +436,14 @@ class PlanningService:
         """Release one reservation and update its plan's graph."""
         with self.sessions() as session:
             row = rsv.delete_reservation(session=session, reservation_id=reservation_id)
-        self._write_plan_graph(self.get_plan(row.plan_id))
+        self._sync_plan_graph(row.plan_id)
 
     def expire_reservations(self, *, now: datetime | None = None) -> int:
         """Mark held reservations past expiry as expired; update their plans' graphs."""
         with self.sessions() as session:
             by_plan = rsv.expire_reservations_by_plan(session=session, now=now)
         for plan_id in sorted(by_plan):
-            self._write_plan_graph(self.get_plan(plan_id, now=now))
+            self._sync_plan_graph(plan_id, now)
         return sum(by_plan.values())
 
     def default_agents(self, count: int, *, dataset: str | None = None) -> list[dict]:
@@ -439,8 +454,24 @@ class PlanningService:
             for i, r in enumerate(rows)
         ]
 
-    def _write_plan_graph(self, plan: PlanOut) -> None:
-        """Copy the plan and its reservations to its graph for analysts (best effort)."""
+    def sync_plan_graphs(self, *, limit: int = 100) -> int:
+        """Write the graphs of plans whose graph is behind (after a crash or a store outage)."""
+        with self.sessions() as session:
+            behind = rsv.plans_behind_their_graphs(session=session, limit=limit)
+        for plan_id in behind:
+            self._sync_plan_graph(plan_id)
+        return len(behind)
+
+    def _sync_plan_graph(self, plan_id: str, now: datetime | None = None) -> None:
+        """Copy a plan as the database has it now to its graph."""
+        self._write_plan_graph(*self._read_plan(plan_id, now))
+
+    def _write_plan_graph(self, plan: PlanOut, revision: int) -> None:
+        """Copy the plan and its reservations to its graph for analysts (best effort).
+
+        The database records which revision the graph shows; one left behind (the store
+        failed, or the process died before writing) is written again by the sweep.
+        """
         graph = graph_iri("plan", plan.id, base=self.store.base_iri)
         try:
             self.store.replace_graphs(
@@ -451,10 +482,13 @@ class PlanningService:
             # The database holds the plan and its reservations; the graph is a copy, and a
             # client must still learn the id of what it now holds.
             log.exception("could not copy plan %s to its graph", plan.id)
+            return
+        with self.sessions() as session:
+            rsv.mark_graph_written(session=session, plan_id=plan.id, revision=revision)
 
 
 class ExpirySweeper:
-    """A thread that marks expired holds as expired every interval_s, and updates plan graphs.
+    """A thread that marks expired holds as expired every interval_s, and heals plan graphs.
 
     Reads never wait for it (expiry is checked at read); it makes the database and the plan
     graphs say so. Every replica runs one: the sweep is idempotent, and rows another replica
@@ -483,6 +517,9 @@ class ExpirySweeper:
                 expired = self.planning.expire_reservations()
                 if expired:
                     log.info("marked %d held reservation(s) expired", expired)
+                healed = self.planning.sync_plan_graphs()
+                if healed:
+                    log.info("wrote %d plan graph(s) that were behind", healed)
             except Exception:
                 # A database or store hiccup must not end the sweeping; the next round retries.
                 log.exception("reservation expiry sweep failed")

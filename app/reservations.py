@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, or_, select, update
+from sqlalchemy import ColumnElement, and_, case, or_, select, update
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
@@ -230,6 +230,7 @@ def release_plan(*, session: Session, plan_id: str, now: datetime | None = None)
         if row is None:
             raise NotFoundError(f"no plan {plan_id}")
         _release(row)
+        _bump_revisions(session, [row.id])
         session.commit()
     except BaseException:
         session.rollback()
@@ -310,6 +311,7 @@ def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
             raise NotFoundError(f"no reservation {reservation_id}")
         if row.status == "held":
             row.status = "released"
+            _bump_revisions(session, [row.plan_id])
         session.commit()
     except BaseException:
         session.rollback()
@@ -339,6 +341,7 @@ def expire_reservations_by_plan(*, session: Session, now: datetime | None = None
                 .values(status="expired"),
                 execution_options={"synchronize_session": "fetch"},
             )
+        _bump_revisions(session, {r.plan_id for r in rows})
         session.commit()
     except BaseException:
         session.rollback()
@@ -477,12 +480,14 @@ def _hold_once(
         # Released before the check, so a re-plan may keep what its old plan held; if
         # the new plan is refused the rollback restores the old holds.
         _release(old)
+        _bump_revisions(session, [old.id])
         session.flush()
     # Held rows past expiry would still trip the PostgreSQL constraint (it cannot see
     # time passing); they count as free, so expire them before inserting.
     stale = [r for r in _candidates(session, holds) if r.expires_at <= now]
     for row in stale:
         row.status = "expired"
+    _bump_revisions(session, {r.plan_id for r in stale})
     session.flush()
     conflicts = _conflicting(session=session, holds=holds, now=now)
     if conflicts:
@@ -563,6 +568,50 @@ def _begin_write(session: Session) -> None:
         # A transaction already open (normally a read) cannot become an immediate one.
         session.commit()
     session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
+
+
+def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:
+    """Record that a plan's graph shows revision; if the plan has moved on, that it is behind.
+
+    Called after the graph was written: a writer whose copy is already old clears the mark,
+    so a later, newer write can never be hidden by an earlier, slower one.
+    """
+    _begin_write(session)
+    try:
+        session.execute(
+            update(Plan)
+            .where(Plan.id == plan_id)
+            .values(graph_revision=case((Plan.revision == revision, revision), else_=None)),
+            execution_options={"synchronize_session": False},
+        )
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+
+
+def plans_behind_their_graphs(*, session: Session, limit: int = 100) -> list[str]:
+    """Ids of plans whose graph may not show their latest revision, oldest first."""
+    return list(
+        session.scalars(
+            select(Plan.id)
+            .where(or_(Plan.graph_revision.is_(None), Plan.graph_revision != Plan.revision))
+            .order_by(Plan.created_at, Plan.id)
+            .limit(limit)
+        )
+    )
+
+
+def _bump_revisions(session: Session, plan_ids: Iterable[str]) -> None:
+    """Count a change for each of plan_ids (their graphs must be written again).
+
+    In SQL, not in Python: concurrent changes of one plan must each count.
+    """
+    for chunk in _chunks(sorted(set(plan_ids))):
+        session.execute(
+            update(Plan).where(Plan.id.in_(chunk)).values(revision=Plan.revision + 1),
+            execution_options={"synchronize_session": False},
+        )
 
 
 def _release(plan: Plan) -> None:
@@ -766,8 +815,10 @@ __all__ = [
     "get_reservation",
     "hold_plan",
     "list_reservations",
+    "mark_graph_written",
     "mark_interrupted_jobs_failed",
     "plan_with_key",
+    "plans_behind_their_graphs",
     "release_plan",
     "reservation_to_dict",
     "update_job",

@@ -6,7 +6,6 @@ runs on SQLite and, with WAITR_TEST_DATABASE_URL set, on PostgreSQL.
 """
 
 import json
-import math
 import os
 import random
 import shutil
@@ -18,8 +17,9 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
@@ -244,7 +244,7 @@ def far_from(tops: list[dict], contended: list[dict]) -> dict:
     """The top waypoint farthest from every contended one: its frame-0 nodes are all free."""
 
     def nearest(p: dict) -> float:
-        return min(math.hypot(p["lat"] - c["lat"], p["lon"] - c["lon"]) for c in contended)
+        return min(closest_km([p, c]) for c in contended)
 
     return max(tops, key=nearest)
 
@@ -282,11 +282,11 @@ def check_created(r: httpx.Response) -> dict:
 class Burst:
     """What the clients of a burst got back."""
 
-    created: list[dict]
-    refused: Counter
+    created: list[dict] = field(default_factory=list)
+    refused: Counter = field(default_factory=Counter)
     unreachable: int = 0  # connection refused: the request never reached a server
     cut_off: int = 0  # the connection broke after the request may have been sent
-    deleted: set[str] | None = None
+    deleted: set[str] = field(default_factory=set)  # plans released by their client
 
 
 def burst(urls, positions, *, requests_each=None, until=None, churn=False) -> Burst:
@@ -296,7 +296,7 @@ def burst(urls, positions, *, requests_each=None, until=None, churn=False) -> Bu
     instead (then connection errors are counted, not raised). churn: each client deletes
     every plan it got straight away, so that the waypoints never run out.
     """
-    result = Burst(created=[], refused=Counter(), deleted=set())
+    result = Burst()
     lock = threading.Lock()
     failures: list[BaseException] = []
     # Every client starts together, so the first plans race for the same nodes.
@@ -375,7 +375,6 @@ def test_two_replicas_never_double_book_under_contention(graph, database, tmp_pa
         got = burst(urls, contended, requests_each=200 // CLIENTS)
         logs = [r.tail() for r in running]
 
-    print("T1", len(got.created), got.refused)
     assert len(got.created) + sum(got.refused.values()) == 200
     assert got.created, got.refused
     # Contention was real: some plans were refused because others held the waypoints.
@@ -406,24 +405,18 @@ def test_a_replica_killed_mid_burst_leaves_whole_plans(graph, database, tmp_path
         tops = top_waypoints(urls[0])
         contended = tops[:CONTENDED]
         done = threading.Event()
-        got: list[Burst] = []
-        # Clients delete what they get, so that plans are being held and released when the
-        # kill lands, and the waypoints never run out.
-        clients = threading.Thread(
-            target=lambda: got.append(burst(urls, contended, until=done, churn=True))
-        )
-        clients.start()
-        try:
-            time.sleep(1.5)
-            os.kill(running[1].process.pid, signal.SIGKILL)
-            # The clients go on until told to stop: the kill lands mid-burst.
-            time.sleep(1.5)
-        finally:
-            done.set()
-            clients.join()
-        assert got, "the clients failed"
-        got = got[0]
-        print("T2", len(got.created), got.refused, got.unreachable, got.cut_off, len(got.deleted))
+        with ThreadPoolExecutor(1) as pool:
+            # Clients delete what they get, so that plans are being held and released when
+            # the kill lands, and the waypoints never run out.
+            clients = pool.submit(burst, urls, contended, until=done, churn=True)
+            try:
+                time.sleep(1.5)
+                os.kill(running[1].process.pid, signal.SIGKILL)
+                # The clients go on until told to stop: the kill lands mid-burst.
+                time.sleep(1.5)
+            finally:
+                done.set()
+            got = clients.result()
         assert running[1].process.wait(timeout=10) == -signal.SIGKILL
         # The clients kept sending to the dead replica: refused connections, not failures.
         assert got.unreachable > 0
@@ -513,13 +506,13 @@ def test_a_client_hanging_up_mid_request_leaves_no_partial_plan(graph, database,
         listed = wait_until_idle(replica.url)
 
         stored = plans_of_agents(engine, [a["id"] for a in body["agents"]])
-        print("T3", stored)
         assert len(stored) <= 1, stored
         held = held_reservations(engine)
         if stored:
             (plan_id,) = stored
             plan = httpx.get(replica.url + f"/v1/plans/{plan_id}").json()
             assert plan["status"] == "active"
+            assert {r["status"] for r in plan["reservations"]} == {"held"}
             assert {r["id"] for r in plan["reservations"]} == set(held)
             assert set(held.values()) == {plan_id} and len(held) == HOLDS_PER_PLAN
         else:
@@ -566,6 +559,7 @@ def test_a_keyed_retry_after_a_hang_up_holds_one_plan(graph, database, tmp_path)
             replica.url + "/v1/plans", json={**body, "horizon": HORIZON + 1}, headers=key
         )
         assert other.status_code == 422, other.text
+        assert other.json()["error"]["code"] == "invalid_request", other.text
         assert held_reservations(engine) == held
         assert plans_of_agents(engine, agent_ids) == {plan["id"]}
         assert_consistent(engine)

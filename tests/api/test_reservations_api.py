@@ -5,6 +5,7 @@ import time
 
 import httpx
 import pytest
+from sqlalchemy import text
 
 from tests.api.test_plans import agents, top_waypoints
 
@@ -158,3 +159,22 @@ def test_a_retry_with_the_idempotency_key_returns_the_first_plan(served):
     for bad in ("", "x" * 201, "with space"):
         r = post_plan(url, body, **{"Idempotency-Key": bad})
         assert r.status_code == 422, bad
+
+
+def test_the_sweep_writes_plan_graphs_that_are_behind(sweeping):
+    # As plans from before migration 0002 stand, or one whose process died before its graph
+    # was written: the database does not know the graph to be current.
+    url, state = sweeping.url, sweeping.app.state
+    plan = post_plan(url, {"agents": agents(top_waypoints(url)[:1]), "horizon": 2}).json()
+    graph = f"https://w3id.org/waitr/graph/plan/{plan['id']}"
+    state.store.replace_graphs({}, drop=[graph], bump_version=False)
+    with state.engine.begin() as conn:
+        conn.execute(
+            text("UPDATE plan SET graph_revision = NULL WHERE id = :id"), {"id": plan["id"]}
+        )
+    wait_for(lambda: graph_statuses(url, plan["id"]) == {"held": 3})
+    with state.engine.connect() as conn:
+        row = conn.execute(
+            text("SELECT revision, graph_revision FROM plan WHERE id = :id"), {"id": plan["id"]}
+        ).one()
+    assert row.graph_revision == row.revision == 1
