@@ -211,7 +211,7 @@ class PlanningService:
         self._sync_plan_graph(plan_id)
         return plan
 
-    def _context(self, version: int, name: str | None) -> "DatasetContext":
+    def _context(self, version: int, name: str | None) -> DatasetContext:
         """The data set a request names (or the default one), as the graph version has it."""
         key = (version, name)
         context = self.contexts.get(key)

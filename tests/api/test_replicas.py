@@ -8,6 +8,7 @@ runs on SQLite and, with WAITR_TEST_DATABASE_URL set, on PostgreSQL.
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import socket
@@ -80,6 +81,9 @@ SNAP_KM = 1.5 * Settings().bridge_spacing_deg * KM_PER_DEG_LAT
 # plan over a warm pathlet cache takes.
 IDLE_S = 2.0
 
+# The last line of a traceback in a replica's log: "sqlalchemy.exc.OperationalError: ...".
+EXCEPTION = re.compile(r"^(?:[a-z_]\w*\.)*[A-Z]\w*(?:Error|Exception): .*$", re.MULTILINE)
+
 IDEMPOTENCY = "Idempotency-Key" in (REPO / "app" / "api" / "plans.py").read_text()
 
 
@@ -94,6 +98,10 @@ class Replica:
     def tail(self) -> str:
         """The end of its log, for assertion messages."""
         return self.log.read_text(errors="replace")[-3000:]
+
+    def exceptions(self) -> Counter:
+        """The exceptions its log reports (the last line of each traceback), counted."""
+        return Counter(EXCEPTION.findall(self.log.read_text(errors="replace")))
 
 
 def replica_env(store_url: str, database_url: str, folder: Path) -> dict[str, str]:
@@ -284,6 +292,7 @@ class Burst:
 
     created: list[dict] = field(default_factory=list)
     refused: Counter = field(default_factory=Counter)
+    server_errors: list[str] = field(default_factory=list)  # bodies of 5xx answers
     unreachable: int = 0  # connection refused: the request never reached a server
     cut_off: int = 0  # the connection broke after the request may have been sent
     deleted: set[str] = field(default_factory=set)  # plans released by their client
@@ -328,7 +337,11 @@ def burst(urls, positions, *, requests_each=None, until=None, churn=False) -> Bu
                     with lock:
                         result.cut_off += 1
                     continue
-                assert r.status_code < 500, r.text
+                if r.status_code >= 500:
+                    # Never legitimate; collected, so the test can show the replicas' logs.
+                    with lock:
+                        result.server_errors.append(f"{r.status_code} {r.text}")
+                    continue
                 if r.status_code != 201:
                     key = check_refusal(r)
                     with lock:
@@ -373,8 +386,10 @@ def test_two_replicas_never_double_book_under_contention(graph, database, tmp_pa
         assert closest_km(contended) > 2 * SNAP_KM
         # No deletes: the holds pile up until the waypoints run out.
         got = burst(urls, contended, requests_each=200 // CLIENTS)
-        logs = [r.tail() for r in running]
+        failures = [r.exceptions() for r in running]
 
+    assert not got.server_errors, (got.server_errors[:3], failures)
+    assert failures == [Counter(), Counter()]
     assert len(got.created) + sum(got.refused.values()) == 200
     assert got.created, got.refused
     # Contention was real: some plans were refused because others held the waypoints.
@@ -393,8 +408,6 @@ def test_two_replicas_never_double_book_under_contention(graph, database, tmp_pa
     # And nothing is held that no client was told about.
     assert len(held) == sum(len(p["reservations"]) for p in got.created)
     assert set(statuses) == {p["id"] for p in got.created}
-    for log in logs:
-        assert "unhandled error" not in log, log
 
 
 def test_a_replica_killed_mid_burst_leaves_whole_plans(graph, database, tmp_path):
@@ -428,8 +441,10 @@ def test_a_replica_killed_mid_burst_leaves_whole_plans(graph, database, tmp_path
         )
         assert fresh.status_code == 201, fresh.text
         fresh = fresh.json()
-        log = survivor.tail()
+        failures = [r.exceptions() for r in running]
 
+    assert not got.server_errors, (got.server_errors[:3], failures)
+    assert failures == [Counter(), Counter()]
     assert got.created, got.refused
     assert_consistent(engine)
     statuses = plan_statuses(engine)
@@ -453,7 +468,6 @@ def test_a_replica_killed_mid_burst_leaves_whole_plans(graph, database, tmp_path
     # off mid-flight.
     unheard = set(statuses) - {p["id"] for p in got.created} - {fresh["id"]}
     assert len(unheard) <= got.cut_off, (unheard, got.cut_off)
-    assert "unhandled error" not in log, log
 
 
 def send_and_hang_up(url: str, body: dict, headers: dict[str, str] | None = None) -> None:
@@ -523,7 +537,7 @@ def test_a_client_hanging_up_mid_request_leaves_no_partial_plan(graph, database,
         # The service takes the next request as usual.
         again = httpx.post(replica.url + "/v1/plans", json=plan_body("next", tops[3:4]))
         assert again.status_code == 201, again.text
-        assert "unhandled error" not in replica.tail(), replica.tail()
+        assert replica.exceptions() == Counter(), replica.tail()
 
 
 @pytest.mark.skipif(
