@@ -46,7 +46,10 @@ class Settings(BaseSettings):
         30.0, gt=0, description="how often expired holds are marked expired in the background"
     )
     plan_attempts: int = Field(
-        3, ge=1, description="plans tried per request when concurrent plans take its waypoints"
+        3,
+        ge=1,
+        description="plans tried per request when concurrent plans take its waypoints; the "
+        "last one locks out other holds while it plans, so it cannot lose",
     )
 
     # Ingest defaults (ALGORITHMS.md).

@@ -60,6 +60,9 @@ SQLITE_BUSY_TIMEOUT_S = 30.0
 # Fixed key of the PostgreSQL advisory lock that serialises migrations when several
 # replicas start at once.
 MIGRATION_LOCK_KEY = 0x57A17_0001
+# Advisory lock of taking holds: shared by each transaction that takes holds, exclusive for a
+# plan request's last attempt, which plans and holds without letting anyone in between.
+HOLDS_LOCK_KEY = 0x57A17_0002
 
 PLAN_STATUSES = ("active", "released")
 RESERVATION_STATUSES = ("held", "released", "expired")

@@ -5,6 +5,7 @@ import json
 import logging
 import math
 import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
@@ -107,18 +108,21 @@ class PlanningService:
             first = self._replay(idempotency_key, digest)
             if first is not None:
                 return first
-        attempts = self.settings.plan_attempts
-        for attempt in range(1, attempts + 1):
+        # Optimistic first: plan without locking anyone out, and hold if nobody took one of
+        # the waypoints meanwhile. Another request that did wins; plan again around it.
+        for _ in range(self.settings.plan_attempts - 1):
             plan, window = self._make_plan(request, now, replaces)
             try:
                 return self._commit(request, window, plan, now, replaces, idempotency_key, digest)
             except ReservationConflictError as exc:
-                # Another plan took a waypoint between our read of the holds and our write:
-                # plan again around it, and give up only after the last attempt.
-                if attempt == attempts:
-                    raise
                 log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
-        raise AssertionError("unreachable")  # pragma: no cover
+        # The last attempt cannot lose: nobody takes holds between its read and its write, so
+        # a conflict now means no plan remains (every node near a start is held).
+        with self.sessions() as session:
+            plan, window = self._make_plan(request, now, replaces, session)
+            return self._commit(
+                request, window, plan, now, replaces, idempotency_key, digest, session
+            )
 
     def _replay(self, key: str, digest: str | None) -> PlanOut | None:
         """The first response to a request with this Idempotency-Key, or None."""
@@ -133,8 +137,12 @@ class PlanningService:
                 )
             return _first_response(row)
 
-    def _make_plan(self, request: PlanRequest, now: datetime, replaces: str | None):
-        """The plan (not yet held) for a request over the graph and the holds as they are."""
+    def _make_plan(self, request: PlanRequest, now: datetime, replaces: str | None, session=None):
+        """The plan (not yet held) for a request over the graph and the holds as they are.
+
+        session: take rsv.lock_holds in it before reading the holds (after the pathlet, which
+        may take seconds to fetch), and leave the transaction open for _commit.
+        """
         s = self.settings
         # The version first: what is read after it is at least as new, so a plan recorded
         # with it can only look staler than it is, never fresher.
@@ -158,7 +166,11 @@ class PlanningService:
         )
         if not nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
-        with self.sessions() as session:
+        with ExitStack() as stack:
+            if session is None:
+                session = stack.enter_context(self.sessions())
+            else:
+                rsv.lock_holds(session=session)
             holds = rsv.active_holds(
                 session=session,
                 start=window[0].start,
@@ -277,9 +289,12 @@ class PlanningService:
             return cached
 
     def _commit(
-        self, request, window, plan: PlanOut, now, replaces=None, key=None, digest=None
+        self, request, window, plan: PlanOut, now, replaces=None, key=None, digest=None, locked=None
     ) -> PlanOut:
-        """Record the plan and hold its steps in one transaction; copy it to the graph."""
+        """Record the plan and hold its steps in one transaction; copy it to the graph.
+
+        locked: a session whose transaction holds rsv.lock_holds; the plan is held in it.
+        """
         lease_s = self.settings.reservation_ttl_s
         ttl = request.reservation_ttl_s or lease_s
         steps, holds = [], []
@@ -333,7 +348,8 @@ class PlanningService:
             # The order list_reservations gives, so GET /v1/plans/{id} shows the same list.
             key=lambda r: (r.start, r.waypoint, r.id),
         )
-        with self.sessions() as session:
+        with ExitStack() as stack:
+            session = locked or stack.enter_context(self.sessions())
             row = rsv.hold_plan(
                 session=session,
                 plan=rsv.PlanSpec(
@@ -352,6 +368,7 @@ class PlanningService:
                 ttl_s=ttl,
                 replaces_plan_id=replaces,
                 now=now,
+                locked=locked is not None,
             )
         if row.id != plan.id:
             # A concurrent request with the same key stored its plan first.

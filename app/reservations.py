@@ -19,12 +19,13 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, case, or_, select, update
+from sqlalchemy import ColumnElement, and_, case, or_, select, text, update
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 
 from app.db import (
+    HOLDS_LOCK_KEY,
     JOB_STATUSES,
     RESERVATION_STATUSES,
     SQLITE_BEGIN_IMMEDIATE,
@@ -157,11 +158,14 @@ def hold_plan(
     ttl_s: int,
     replaces_plan_id: str | None = None,
     now: datetime | None = None,
+    locked: bool = False,
 ) -> Plan:
     """Store a plan with its steps and take its holds in one transaction, or refuse them all.
 
     When plan.idempotency_key names a plan stored before, nothing is written and that plan is
     returned (its id differs from plan.id); InvalidRequestError if it was another request.
+    locked: the session's transaction holds lock_holds (the holds were read in it); it goes
+    on in that transaction.
     """
     now = _aware(now or utcnow(), "now")
     if ttl_s <= 0:
@@ -196,6 +200,7 @@ def hold_plan(
                 ttl_s=ttl_s,
                 replaces_plan_id=replaces_plan_id,
                 now=now,
+                locked=locked,
             )
         except IntegrityError as exc:
             session.rollback()
@@ -214,7 +219,7 @@ def hold_plan(
             raise _conflict_error(conflicts) from exc
         except DBAPIError as exc:
             session.rollback()
-            if _sqlstate(exc) != _DEADLOCK_DETECTED or attempt == _HOLD_ATTEMPTS:
+            if _sqlstate(exc) != _DEADLOCK_DETECTED or attempt == _HOLD_ATTEMPTS or locked:
                 raise
         except BaseException:
             session.rollback()
@@ -466,9 +471,12 @@ def _hold_once(
     ttl_s: int,
     replaces_plan_id: str | None,
     now: datetime,
+    locked: bool,
 ) -> Plan:
     """One attempt of hold_plan; the caller rolls back on any error."""
-    _begin_write(session)
+    if not locked:
+        _begin_write(session)
+        _share_holds_lock(session)
     first = _first_with_key(session, plan)
     if first is not None:
         session.commit()
@@ -568,6 +576,24 @@ def _begin_write(session: Session) -> None:
         # A transaction already open (normally a read) cannot become an immediate one.
         session.commit()
     session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
+
+
+def lock_holds(*, session: Session) -> None:
+    """Begin a transaction in which nobody else takes holds until it ends.
+
+    For a plan that must not lose a race: read the holds, plan and hold_plan(locked=True) in
+    it. PostgreSQL: the exclusive advisory lock every hold-taking transaction shares. SQLite:
+    BEGIN IMMEDIATE, the database's write lock.
+    """
+    _begin_write(session)
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": HOLDS_LOCK_KEY})
+
+
+def _share_holds_lock(session: Session) -> None:
+    """Wait for a lock_holds transaction in progress (PostgreSQL; SQLite's write lock does it)."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text("SELECT pg_advisory_xact_lock_shared(:key)"), {"key": HOLDS_LOCK_KEY})
 
 
 def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:
@@ -815,6 +841,7 @@ __all__ = [
     "get_reservation",
     "hold_plan",
     "list_reservations",
+    "lock_holds",
     "mark_graph_written",
     "mark_interrupted_jobs_failed",
     "plan_with_key",

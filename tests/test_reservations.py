@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from datetime import datetime, timedelta
 
 import pytest
@@ -24,6 +25,7 @@ from app.reservations import (
     get_plan,
     hold_plan,
     list_reservations,
+    lock_holds,
     mark_interrupted_jobs_failed,
     release_plan,
     update_job,
@@ -348,6 +350,46 @@ def test_concurrent_plans_with_crossing_waypoints_exactly_one_wins(sessions):
 def test_concurrent_plans_for_different_waypoints_all_win(sessions):
     won, refused = _race(sessions, lambda i: [hold(f"auv-{i}", f"w{i}", 0, 2)])
     assert (len(won), len(refused)) == (8, 0)
+
+
+def test_nobody_takes_a_hold_while_a_locked_plan_reads_plans_and_holds(sessions):
+    events: list[str] = []
+    locked_in = threading.Event()
+
+    def locked_planner() -> None:
+        with sessions() as s:
+            lock_holds(session=s)
+            assert active_holds(session=s, start=hours(0), end=hours(2), now=T0) == []
+            locked_in.set()
+            time.sleep(0.5)  # planning on what it read: it must still be true when it holds
+            events.append("locked plan holds")
+            hold_plan(
+                session=s,
+                plan=PlanSpec(planner="waitr"),
+                agents=[agent("auv-1")],
+                holds=[hold("auv-1", "w1", 0, 2)],
+                ttl_s=3600,
+                now=T0,
+                locked=True,
+            )
+
+    def rival() -> None:
+        assert locked_in.wait(30)
+        with sessions() as s:
+            try:
+                make_plan(s, [hold("auv-2", "w1", 0, 2)])
+                events.append("rival holds")
+            except ReservationConflictError:
+                events.append("rival refused")
+
+    threads = [threading.Thread(target=locked_planner), threading.Thread(target=rival)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert events == ["locked plan holds", "rival refused"]
+    with sessions() as s:
+        assert [r.agent_id for r in list_reservations(session=s, active=True, now=T0)] == ["auv-1"]
 
 
 @pytest.mark.parametrize("empty_db_url", ["postgresql"], indirect=True)

@@ -15,7 +15,11 @@ from tests.api.test_plans import agents, top_waypoints
 
 class RivalBetween(PlanningService):
     """The service, with another client's plan committed after each of its first `rivals`
-    plans is made and before it is held: what a concurrent request does at worst."""
+    plans is made and before it is held: what a concurrent request does at worst.
+
+    Only while the request plans optimistically: its last attempt locks others out (a rival
+    there would wait for it, here in the same thread for ever).
+    """
 
     def __init__(self, service: PlanningService, rivals: int) -> None:
         super().__init__(store=service.store, sessions=service.sessions, settings=service.settings)
@@ -23,10 +27,10 @@ class RivalBetween(PlanningService):
         self.attempts = 0
         self.taken: list[tuple[str, datetime]] = []
 
-    def _make_plan(self, request, now, replaces):
-        plan, window = super()._make_plan(request, now, replaces)
+    def _make_plan(self, request, now, replaces, session=None):
+        plan, window = super()._make_plan(request, now, replaces, session)
         self.attempts += 1
-        if self.attempts <= self.rivals:
+        if self.attempts <= self.rivals and session is None:
             step = plan.agents[0].steps[1]
             with self.sessions() as session:
                 rsv.hold_plan(
@@ -61,21 +65,28 @@ def test_a_plan_that_loses_a_waypoint_is_planned_again(served):
     assert len(held) == 8
 
 
-def test_after_the_last_attempt_the_conflict_is_reported(served):
+def test_the_last_attempt_locks_others_out_and_cannot_lose(served):
     base = served.app.state.planning
-    base.settings = base.settings.model_copy(update={"plan_attempts": 2})
-    service = RivalBetween(base, rivals=2)
-    with pytest.raises(ReservationConflictError) as caught:
-        service.create_plan(request_for(served.url))
-    assert service.attempts == 2
-    assert {(d["waypoint"], d["start"]) for d in caught.value.details} == {
-        (w, t.isoformat().replace("+00:00", "Z")) for w, t in service.taken[-1:]
-    }
+    service = RivalBetween(base, rivals=5)
+    plan = service.create_plan(request_for(served.url))
+    # Two optimistic plans lost their waypoint; the third, locked, could not.
+    assert service.attempts == base.settings.plan_attempts == 3
+    assert len(service.taken) == 2
+    held = {(r.waypoint, r.start) for r in plan.reservations}
+    assert not held & set(service.taken)
     with base.sessions() as session:
-        mine = [
-            r for r in rsv.list_reservations(session=session) if not r.agent_id.startswith("rival")
-        ]
-    assert mine == []
+        stored = {
+            r.id for r in rsv.list_reservations(session=session, plan_id=plan.id, active=True)
+        }
+    assert stored == {r.id for r in plan.reservations}
+
+
+def test_with_one_attempt_every_plan_is_locked(served):
+    base = served.app.state.planning
+    base.settings = base.settings.model_copy(update={"plan_attempts": 1})
+    service = RivalBetween(base, rivals=5)
+    service.create_plan(request_for(served.url))
+    assert service.attempts == 1 and service.taken == []
 
 
 def test_a_start_where_every_node_near_is_held_is_a_conflict():
