@@ -29,6 +29,7 @@ from app.errors import (
     NotFoundError,
     ReservationConflictError,
     StoreError,
+    WaitrError,
 )
 from app.ingest.geo import haversine_km
 from app.kg.dataset_state import DatasetState, read_state
@@ -103,11 +104,24 @@ class PlanningService:
         first response back (its `replayed` set) and holds nothing more.
         """
         now = now or datetime.now(UTC)
-        digest = _request_hash(request) if idempotency_key is not None else None
-        if idempotency_key is not None:
+        if idempotency_key is None:
+            return self._plan_and_hold(request, now, replaces)
+        digest = _request_hash(request)
+        first = self._replay(idempotency_key, digest)
+        if first is not None:
+            return first
+        try:
+            return self._plan_and_hold(request, now, replaces, idempotency_key, digest)
+        except WaitrError:
+            # A twin request with the key may have been stored meanwhile, and taken what
+            # this one needed: then its plan is the answer.
             first = self._replay(idempotency_key, digest)
             if first is not None:
                 return first
+            raise
+
+    def _plan_and_hold(self, request, now, replaces, idempotency_key=None, digest=None):
+        """Plan and hold, planning again when concurrent plans take the waypoints first."""
         # Optimistic first: plan without locking anyone out, and hold if nobody took one of
         # the waypoints meanwhile. Another request that did wins; plan again around it.
         for _ in range(self.settings.plan_attempts - 1):

@@ -5,7 +5,8 @@ The rule: no two *held, unexpired* reservations of one waypoint have overlapping
 transaction that starts by taking the write lock on SQLite (BEGIN IMMEDIATE), which makes the
 check-then-insert of hold_plan atomic across threads and processes. On PostgreSQL, where
 transactions run concurrently, the exclusion constraint of migration 0001 is the guarantee
-and a violation of it is reported as the same ReservationConflictError.
+and a violation of it is reported as the same ReservationConflictError; hold_plan first takes
+an advisory lock per waypoint (sorted), so plans taking one waypoint write one after the other.
 
 Write functions commit. A write needs a transaction of its own (on SQLite it must start with
 BEGIN IMMEDIATE), so one that finds the session inside a transaction, normally the read of
@@ -14,6 +15,7 @@ active_holds, commits that transaction first.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -219,8 +221,11 @@ def hold_plan(
             raise _conflict_error(conflicts) from exc
         except DBAPIError as exc:
             session.rollback()
-            if _sqlstate(exc) != _DEADLOCK_DETECTED or attempt == _HOLD_ATTEMPTS or locked:
+            if _sqlstate(exc) != _DEADLOCK_DETECTED:
                 raise
+            if attempt == _HOLD_ATTEMPTS or locked:
+                # Still losing to concurrent plans: the caller plans again around them.
+                raise _conflict_error([]) from exc
         except BaseException:
             session.rollback()
             raise
@@ -477,6 +482,7 @@ def _hold_once(
     if not locked:
         _begin_write(session)
         _share_holds_lock(session)
+    _lock_waypoints(session, holds)
     first = _first_with_key(session, plan)
     if first is not None:
         session.commit()
@@ -594,6 +600,25 @@ def _share_holds_lock(session: Session) -> None:
     """Wait for a lock_holds transaction in progress (PostgreSQL; SQLite's write lock does it)."""
     if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock_shared(:key)"), {"key": HOLDS_LOCK_KEY})
+
+
+def _lock_waypoints(session: Session, holds: Sequence[HoldRequest]) -> None:
+    """PostgreSQL: lock each waypoint to hold until commit, in one order for everybody.
+
+    Two transactions inserting overlapping rows under an exclusion constraint can each wait
+    for the other's row (a deadlock); with the lock, the second inserts after the first has
+    committed, and the constraint reports a plain conflict.
+    """
+    if session.get_bind().dialect.name != "postgresql":
+        return
+    for key in sorted({_waypoint_key(h.waypoint) for h in holds}):
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
+
+
+def _waypoint_key(waypoint: str) -> int:
+    """A signed 64-bit advisory lock key for a waypoint IRI."""
+    digest = hashlib.blake2b(waypoint.encode(), digest_size=8, person=b"waitr-wp").digest()
+    return int.from_bytes(digest, "big", signed=True)
 
 
 def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:

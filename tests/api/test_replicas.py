@@ -68,9 +68,9 @@ CONTENDED = 4  # top waypoints every client starts its agents on
 
 # What a request may legitimately get when others hold the waypoints (app/planning.py): every
 # node near an agent's start is held by other plans at frame 0 (_place_agents: a
-# ReservationConflictError); the planner finds no path around the nodes held in later frames
-# (NoFeasiblePlanError); or concurrent plans kept taking its waypoints between its read of the
-# holds and its commit, attempt after attempt (ReservationConflictError). _place_agents' 422
+# ReservationConflictError); or the planner finds no path around the nodes held in later
+# frames (NoFeasiblePlanError). Losing races cannot refuse a plan: the last attempt locks
+# other holds out. _place_agents' 422
 # for a crowded start cannot happen here: it is for nodes taken by the request's own agents,
 # and the contended waypoints lie much farther apart than two agents' snapping distance.
 REFUSALS = {(409, "reservation_conflict"), (409, "no_feasible_plan")}
