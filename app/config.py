@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     reservation_sweep_s: float = Field(
         30.0, gt=0, description="how often expired holds are marked expired in the background"
     )
+    plan_concurrency: int = Field(
+        1, ge=1, description="plans made at once in one process (more processes plan in parallel)"
+    )
     plan_attempts: int = Field(
         3,
         ge=1,

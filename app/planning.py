@@ -87,6 +87,7 @@ class PlanningService:
         # Data set, frames and state by graph version: each request would read them again.
         self.contexts = PathletCache(size=16)
         self._filling = threading.Lock()
+        self._lane = threading.Semaphore(settings.plan_concurrency)
 
     def create_plan(
         self,
@@ -105,13 +106,13 @@ class PlanningService:
         """
         now = now or datetime.now(UTC)
         if idempotency_key is None:
-            return self._plan_and_hold(request, now, replaces)
+            return self._plan_hold_and_copy(request, now, replaces)
         digest = _request_hash(request)
         first = self._replay(idempotency_key, digest)
         if first is not None:
             return first
         try:
-            return self._plan_and_hold(request, now, replaces, idempotency_key, digest)
+            return self._plan_hold_and_copy(request, now, replaces, idempotency_key, digest)
         except WaitrError:
             # A twin request with the key may have been stored meanwhile, and taken what
             # this one needed: then its plan is the answer.
@@ -120,23 +121,36 @@ class PlanningService:
                 return first
             raise
 
-    def _plan_and_hold(self, request, now, replaces, idempotency_key=None, digest=None):
-        """Plan and hold, planning again when concurrent plans take the waypoints first."""
+    def _plan_hold_and_copy(self, request, now, replaces, idempotency_key=None, digest=None):
+        """Plan and hold in this process's planning lane, then copy the plan to its graph."""
+        # One plan at a time per process: planning is CPU-bound and holds the GIL, so plans
+        # interleaved in threads only finish later, and then lose more races for waypoints.
+        # Replicas (processes) are what plans in parallel.
+        with self._lane:
+            plan, revision = self._plan_and_hold(request, now, replaces, idempotency_key, digest)
+        if revision is not None:
+            self._write_plan_graph(plan, revision)
+        return plan
+
+    def _plan_and_hold(self, request, now, replaces, key, digest) -> tuple[PlanOut, int | None]:
+        """Plan and hold, planning again when concurrent plans take the waypoints first.
+
+        Returns the plan and its revision, or a replayed plan (of a twin with the same
+        Idempotency-Key) and None.
+        """
         # Optimistic first: plan without locking anyone out, and hold if nobody took one of
         # the waypoints meanwhile. Another request that did wins; plan again around it.
         for _ in range(self.settings.plan_attempts - 1):
             plan, window = self._make_plan(request, now, replaces)
             try:
-                return self._commit(request, window, plan, now, replaces, idempotency_key, digest)
+                return self._commit(request, window, plan, now, replaces, key, digest)
             except ReservationConflictError as exc:
                 log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
         # The last attempt cannot lose: nobody takes holds between its read and its write, so
         # a conflict now means no plan remains (every node near a start is held).
         with self.sessions() as session:
             plan, window = self._make_plan(request, now, replaces, session)
-            return self._commit(
-                request, window, plan, now, replaces, idempotency_key, digest, session
-            )
+            return self._commit(request, window, plan, now, replaces, key, digest, session)
 
     def _replay(self, key: str, digest: str | None) -> PlanOut | None:
         """The first response to a request with this Idempotency-Key, or None."""
@@ -304,10 +318,11 @@ class PlanningService:
 
     def _commit(
         self, request, window, plan: PlanOut, now, replaces=None, key=None, digest=None, locked=None
-    ) -> PlanOut:
-        """Record the plan and hold its steps in one transaction; copy it to the graph.
+    ) -> tuple[PlanOut, int | None]:
+        """Record the plan and hold its steps in one transaction: the plan and its revision.
 
         locked: a session whose transaction holds rsv.lock_holds; the plan is held in it.
+        A twin request with the same key stored first: its plan, and None.
         """
         lease_s = self.settings.reservation_ttl_s
         ttl = request.reservation_ttl_s or lease_s
@@ -386,9 +401,8 @@ class PlanningService:
             )
         if row.id != plan.id:
             # A concurrent request with the same key stored its plan first.
-            return _first_response(row)
-        self._write_plan_graph(plan, row.revision)
-        return plan
+            return _first_response(row), None
+        return plan, row.revision
 
     def get_plan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
         """A stored plan with its reservations as they stand now."""

@@ -105,8 +105,7 @@ class SharedStore:
         Returns the number of quads written.
         """
         with self._write_lock:
-            existing = set(self.graphs())
-            replaced = (set(graphs) | set(drop)) & existing
+            replaced = self._existing(set(graphs) | set(drop))
             if bump_version:
                 replaced.add(self.meta_graph)
             lines = _merge(graphs, append or {})
@@ -119,6 +118,20 @@ class SharedStore:
                 replaced = set()
             self._replace(sorted(replaced), lines, patches)
             return written
+
+    def _existing(self, graphs: set[str]) -> set[str]:
+        """Which of graphs exist, each by an index lookup (listing every graph instead would
+        grow with the plans, one graph each)."""
+        wanted, found = sorted(graphs), set()
+        for start in range(0, len(wanted), 200):
+            values = " ".join(f"<{g}>" for g in wanted[start : start + 200])
+            rows = self.select(
+                f"SELECT ?g WHERE {{ VALUES ?g {{ {values} }} "
+                "FILTER EXISTS { GRAPH ?g { } } }",
+                union_default=False,
+            )
+            found.update(row["g"] for row in rows)
+        return found
 
     def staging(self, run_id: str) -> Staging:
         """Where a big write gathers its new graphs before one commit (see app.kg.staging)."""

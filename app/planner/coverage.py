@@ -88,12 +88,18 @@ class Coverage:
 
     def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:
         """Make the events of frame k within radius_km of a (lat, lon) point worth nothing."""
-        if not len(self.event_xyz[k]):
+        self.claim_points(k, np.array([latlon], dtype=float), radius_km)
+
+    def claim_points(self, k: int, latlon: np.ndarray, radius_km: float) -> None:
+        """Make the events of frame k within radius_km of any (lat, lon) row worth nothing."""
+        if not len(self.event_xyz[k]) or not len(latlon):
             return
         if k not in self._trees:
             self._trees[k] = cKDTree(self.event_xyz[k])
-        hits = self._trees[k].query_ball_point(unit_vectors(np.array(latlon))[0], chord(radius_km))
-        self.value[k][np.asarray(hits, dtype=np.int64)] = 0.0
+        # One query for all points: others' holds can number hundreds per frame.
+        hits = self._trees[k].query_ball_point(unit_vectors(latlon), chord(radius_km))
+        claimed = [i for near in hits for i in near]
+        self.value[k][np.asarray(claimed, dtype=np.int64)] = 0.0
 
 
 def node_xyz(problem: Problem) -> np.ndarray:
@@ -111,9 +117,12 @@ def belief_coverage(problem: Problem) -> Coverage:
         shared=problem.reach_cache,
     )
     horizon = len(problem.frames)
+    by_frame_radius: dict[tuple[int, float], list[tuple[float, float]]] = {}
     for k, lat, lon, radius_km in problem.claims:
         if 0 <= k < horizon:
-            cov.claim_point(k, (lat, lon), radius_km)
+            by_frame_radius.setdefault((k, radius_km), []).append((lat, lon))
+    for (k, radius_km), points in by_frame_radius.items():
+        cov.claim_points(k, np.array(points, dtype=float), radius_km)
     for k, indices in problem.claimed.items():
         # Indices name frame k's true events, so they only apply to a belief that is exactly those.
         if 0 <= k < horizon and beliefs[k].is_truth and indices:
