@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     plan_concurrency: int = Field(
         1, ge=1, description="plans made at once in one process (more processes plan in parallel)"
     )
+    plan_queue_timeout_s: float = Field(
+        60.0, gt=0, description="how long a plan request waits for its turn before a 503"
+    )
     plan_attempts: int = Field(
         3,
         ge=1,

@@ -24,11 +24,11 @@ from app.api.schemas import (
 )
 from app.config import Settings
 from app.errors import (
+    BusyError,
     InvalidRequestError,
     NoDataError,
     NotFoundError,
     ReservationConflictError,
-    StoreError,
     WaitrError,
 )
 from app.ingest.geo import haversine_km
@@ -126,10 +126,17 @@ class PlanningService:
         # One plan at a time per process: planning is CPU-bound and holds the GIL, so plans
         # interleaved in threads only finish later, and then lose more races for waypoints.
         # Replicas (processes) are what plans in parallel.
-        with self._lane:
+        if not self._lane.acquire(timeout=self.settings.plan_queue_timeout_s):
+            raise BusyError(
+                f"no plan could start within {self.settings.plan_queue_timeout_s:g} s: this "
+                "replica is busy with others; retry (with an Idempotency-Key) or use another"
+            )
+        try:
             plan, revision = self._plan_and_hold(request, now, replaces, idempotency_key, digest)
+        finally:
+            self._lane.release()
         if revision is not None:
-            self._write_plan_graph(plan, revision)
+            self._sync_plan_graph(plan.id)
         return plan
 
     def _plan_and_hold(self, request, now, replaces, key, digest) -> tuple[PlanOut, int | None]:
@@ -408,10 +415,14 @@ class PlanningService:
         """A stored plan with its reservations as they stand now."""
         return self._read_plan(plan_id, now)[0]
 
-    def _read_plan(self, plan_id: str, now: datetime | None = None) -> tuple[PlanOut, int]:
+    def _read_plan(
+        self, plan_id: str, now: datetime | None = None, session: Session | None = None
+    ) -> tuple[PlanOut, int]:
         """A stored plan as get_plan shows it, and the revision it is at least as new as."""
         now = now or datetime.now(UTC)
-        with self.sessions() as session:
+        with ExitStack() as stack:
+            if session is None:
+                session = stack.enter_context(self.sessions())
             row = rsv.get_plan(session=session, plan_id=plan_id)
             # Read before the reservations: what follows is this revision or newer.
             revision = row.revision
@@ -508,28 +519,27 @@ class PlanningService:
         return len(behind)
 
     def _sync_plan_graph(self, plan_id: str, now: datetime | None = None) -> None:
-        """Copy a plan as the database has it now to its graph."""
-        self._write_plan_graph(*self._read_plan(plan_id, now))
+        """Copy a plan as the database has it now to its graph, for analysts (best effort).
 
-    def _write_plan_graph(self, plan: PlanOut, revision: int) -> None:
-        """Copy the plan and its reservations to its graph for analysts (best effort).
-
-        The database records which revision the graph shows; one left behind (the store
-        failed, or the process died before writing) is written again by the sweep.
+        One writer per plan at a time (its row is locked from the read to the mark), so the
+        graph ends as the latest writer read it; the database records which revision that
+        is, and a copy left behind (the store failed, or the process died before writing)
+        is written again by the sweep.
         """
-        graph = graph_iri("plan", plan.id, base=self.store.base_iri)
+        graph = graph_iri("plan", plan_id, base=self.store.base_iri)
         try:
-            self.store.replace_graphs(
-                {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
-                bump_version=False,
-            )
-        except StoreError:
+            with self.sessions() as session:
+                rsv.lock_plan(session=session, plan_id=plan_id)
+                plan, revision = self._read_plan(plan_id, now, session)
+                self.store.replace_graphs(
+                    {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
+                    bump_version=False,
+                )
+                rsv.mark_graph_written(session=session, plan_id=plan_id, revision=revision)
+        except Exception:
             # The database holds the plan and its reservations; the graph is a copy, and a
-            # client must still learn the id of what it now holds.
-            log.exception("could not copy plan %s to its graph", plan.id)
-            return
-        with self.sessions() as session:
-            rsv.mark_graph_written(session=session, plan_id=plan.id, revision=revision)
+            # client must still learn what it now holds. The sweep tries again.
+            log.exception("could not copy plan %s to its graph", plan_id)
 
 
 class ExpirySweeper:

@@ -5,8 +5,8 @@ The rule: no two *held, unexpired* reservations of one waypoint have overlapping
 transaction that starts by taking the write lock on SQLite (BEGIN IMMEDIATE), which makes the
 check-then-insert of hold_plan atomic across threads and processes. On PostgreSQL, where
 transactions run concurrently, the exclusion constraint of migration 0001 is the guarantee
-and a violation of it is reported as the same ReservationConflictError; hold_plan first takes
-an advisory lock per waypoint (sorted), so plans taking one waypoint write one after the other.
+and a violation of it is reported as the same ReservationConflictError; writes of reservations
+take one advisory lock (lock_holds), so they run one after the other there too.
 
 Write functions commit. A write needs a transaction of its own (on SQLite it must start with
 BEGIN IMMEDIATE), so one that finds the session inside a transaction, normally the read of
@@ -15,7 +15,6 @@ active_holds, commits that transaction first.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -234,7 +233,7 @@ def hold_plan(
 
 def release_plan(*, session: Session, plan_id: str, now: datetime | None = None) -> Plan:
     """Mark a plan released and free its held reservations (idempotent)."""
-    _begin_write(session)
+    lock_holds(session=session)
     try:
         row = session.get(Plan, plan_id)
         if row is None:
@@ -314,7 +313,7 @@ def get_reservation(*, session: Session, reservation_id: str) -> Reservation:
 
 def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
     """Release one reservation (idempotent: released or expired ones are left as they are)."""
-    _begin_write(session)
+    lock_holds(session=session)
     try:
         row = session.get(Reservation, reservation_id)
         if row is None:
@@ -337,12 +336,12 @@ def expire_reservations(*, session: Session, now: datetime | None = None) -> int
 def expire_reservations_by_plan(*, session: Session, now: datetime | None = None) -> dict[str, int]:
     """Mark held reservations past their expiry as expired; how many, by plan id."""
     now = _aware(now or utcnow(), "now")
-    _begin_write(session)
+    lock_holds(session=session)
     try:
         rows = session.execute(
-            select(Reservation.id, Reservation.plan_id)
-            .where(Reservation.status == "held", Reservation.expires_at <= now)
-            .with_for_update(skip_locked=True)
+            select(Reservation.id, Reservation.plan_id).where(
+                Reservation.status == "held", Reservation.expires_at <= now
+            )
         ).all()
         for chunk in _chunks([r.id for r in rows]):
             session.execute(
@@ -480,17 +479,22 @@ def _hold_once(
 ) -> Plan:
     """One attempt of hold_plan; the caller rolls back on any error."""
     if not locked:
-        _begin_write(session)
-        _share_holds_lock(session)
-    _lock_waypoints(session, holds)
+        lock_holds(session=session)
     first = _first_with_key(session, plan)
     if first is not None:
         session.commit()
         return first
     if replaces_plan_id is not None:
-        old = session.get(Plan, replaces_plan_id)
+        old = session.get(Plan, replaces_plan_id, with_for_update=True)
         if old is None:
             raise NotFoundError(f"no plan {replaces_plan_id}")
+        if old.status != "active":
+            # Released (or re-planned) since the request read it: its agents are free now,
+            # or already hold the plan that replaced it.
+            raise InvalidRequestError(
+                f"plan {replaces_plan_id} is {old.status}: only an active plan can be "
+                "re-planned; POST /v1/plans to plan afresh"
+            )
         # Released before the check, so a re-plan may keep what its old plan held; if
         # the new plan is refused the rollback restores the old holds.
         _release(old)
@@ -585,49 +589,30 @@ def _begin_write(session: Session) -> None:
 
 
 def lock_holds(*, session: Session) -> None:
-    """Begin a transaction in which nobody else takes holds until it ends.
+    """Begin a transaction in which nobody else changes reservations until it ends.
 
-    For a plan that must not lose a race: read the holds, plan and hold_plan(locked=True) in
-    it. PostgreSQL: the exclusive advisory lock every hold-taking transaction shares. SQLite:
-    BEGIN IMMEDIATE, the database's write lock.
+    Every write of reservations takes it, so they run one after the other on PostgreSQL as
+    on SQLite: concurrent inserts under the exclusion constraint could deadlock, and so could
+    a release (plan row, then its reservations) against an expiry (the other way round).
+    They are short; a plan that must not lose a race reads the holds, plans and calls
+    hold_plan(locked=True) in it. PostgreSQL: an advisory lock; SQLite: BEGIN IMMEDIATE.
     """
     _begin_write(session)
     if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": HOLDS_LOCK_KEY})
 
 
-def _share_holds_lock(session: Session) -> None:
-    """Wait for a lock_holds transaction in progress (PostgreSQL; SQLite's write lock does it)."""
-    if session.get_bind().dialect.name == "postgresql":
-        session.execute(text("SELECT pg_advisory_xact_lock_shared(:key)"), {"key": HOLDS_LOCK_KEY})
-
-
-def _lock_waypoints(session: Session, holds: Sequence[HoldRequest]) -> None:
-    """PostgreSQL: lock each waypoint to hold until commit, in one order for everybody.
-
-    Two transactions inserting overlapping rows under an exclusion constraint can each wait
-    for the other's row (a deadlock); with the lock, the second inserts after the first has
-    committed, and the constraint reports a plain conflict.
-    """
-    if session.get_bind().dialect.name != "postgresql":
-        return
-    for key in sorted({_waypoint_key(h.waypoint) for h in holds}):
-        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
-
-
-def _waypoint_key(waypoint: str) -> int:
-    """A signed 64-bit advisory lock key for a waypoint IRI."""
-    digest = hashlib.blake2b(waypoint.encode(), digest_size=8, person=b"waitr-wp").digest()
-    return int.from_bytes(digest, "big", signed=True)
+def lock_plan(*, session: Session, plan_id: str) -> None:
+    """Begin a transaction that holds a plan's row until it ends: one writer of its graph."""
+    _begin_write(session)
+    session.execute(select(Plan.id).where(Plan.id == plan_id).with_for_update())
 
 
 def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:
-    """Record that a plan's graph shows revision; if the plan has moved on, that it is behind.
+    """Record, in the lock_plan transaction of the writer, the revision its graph shows.
 
-    Called after the graph was written: a writer whose copy is already old clears the mark,
-    so a later, newer write can never be hidden by an earlier, slower one.
+    If the plan has moved on meanwhile, the mark says the graph is behind instead.
     """
-    _begin_write(session)
     try:
         session.execute(
             update(Plan)
@@ -867,6 +852,7 @@ __all__ = [
     "hold_plan",
     "list_reservations",
     "lock_holds",
+    "lock_plan",
     "mark_graph_written",
     "mark_interrupted_jobs_failed",
     "plan_with_key",

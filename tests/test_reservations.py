@@ -264,6 +264,21 @@ def test_refused_replan_leaves_the_old_plan_holding(sessions):
         assert [r.status for r in plan.reservations] == ["held"]
 
 
+def test_a_plan_released_or_replaced_cannot_be_replanned(sessions):
+    with sessions() as s:
+        old = make_plan(s, [hold("auv-1", "w1", 0, 2)])
+        newer = make_plan(s, [hold("auv-1", "w2", 0, 2)], replaces_plan_id=old.id)
+    # A retried re-plan of the same plan must not give its agents a second active plan.
+    with sessions() as s, pytest.raises(InvalidRequestError, match="only an active plan"):
+        make_plan(s, [hold("auv-1", "w3", 0, 2)], replaces_plan_id=old.id)
+    with sessions() as s:
+        release_plan(session=s, plan_id=newer.id)
+    with sessions() as s, pytest.raises(InvalidRequestError, match="is released"):
+        make_plan(s, [hold("auv-1", "w3", 0, 2)], replaces_plan_id=newer.id)
+    with sessions() as s:
+        assert list_reservations(session=s, active=True, now=T0) == []
+
+
 def test_replan_of_unknown_plan_is_not_found(sessions):
     with sessions() as s, pytest.raises(NotFoundError):
         make_plan(s, [hold("auv-1", "w1", 0, 1)], replaces_plan_id="nope")

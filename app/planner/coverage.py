@@ -10,6 +10,9 @@ from app.planner.geo import chord, coverage_matrix, unit_vectors
 from app.planner.models import Problem
 from app.planner.predictors import predict
 
+# Coverage matrices one shared dict keeps at most (a few per frame, predictor and radius).
+SHARED_MATRICES = 256
+
 
 class Coverage:
     """Events of frames k = 0..T with a value each; claiming an event sets its value to 0.
@@ -66,7 +69,9 @@ class Coverage:
         matrix = self._shared.get(key)
         if matrix is None:
             matrix = coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
-            self._shared[key] = matrix
+            # Bounded: radii come from requests, and beliefs change with each planning step.
+            if sum(1 for key in self._shared if key[0] == "coverage") < SHARED_MATRICES:
+                self._shared[key] = matrix
         return matrix
 
     def covered(self, k: int, node: int, radius_km: float) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from app import reservations as rsv
 from app.api.schemas import PlanRequest
 from app.db import Reservation
-from app.errors import ReservationConflictError
+from app.errors import BusyError, ReservationConflictError
 from app.planner.models import Node
 from app.planning import PlanningService, _place_agents
 from tests.api.test_plans import agents, top_waypoints
@@ -112,3 +112,16 @@ def test_a_start_where_every_node_near_is_held_is_a_conflict():
     # One free node near: the agent starts on it.
     placed = _place_agents(request, nodes, {(0, 0)}, {"auv-0": 10.0}, 0.25, [], t1)
     assert placed[0].start == 1
+
+
+def test_a_request_that_waits_too_long_for_its_turn_is_a_503(served):
+    base = served.app.state.planning
+    base.settings = base.settings.model_copy(update={"plan_queue_timeout_s": 0.2})
+    service = PlanningService(store=base.store, sessions=base.sessions, settings=base.settings)
+    assert service._lane.acquire(timeout=1)  # another plan of this process, still planning
+    try:
+        with pytest.raises(BusyError, match="busy"):
+            service.create_plan(request_for(served.url))
+    finally:
+        service._lane.release()
+    assert service.create_plan(request_for(served.url)).reservations
