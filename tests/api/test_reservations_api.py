@@ -16,8 +16,11 @@ SELECT ?status (COUNT(?r) AS ?n) WHERE {
 
 
 @pytest.fixture
-def sweeping(live, ingested_kg, tmp_path, empty_db_url):
-    """A live server whose expiry sweep runs every 0.2 s, on SQLite and on PostgreSQL."""
+def sweeping(empty_db_url, live, ingested_kg, tmp_path):
+    """A live server whose expiry sweep runs every 0.2 s, on SQLite and on PostgreSQL.
+
+    empty_db_url first: set up first, it is torn down last, after the server has stopped.
+    """
     copy = tmp_path / "kg-copy"
     shutil.copytree(ingested_kg, copy)
     return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url, reservation_sweep_s=0.2)
@@ -172,9 +175,15 @@ def test_the_sweep_writes_plan_graphs_that_are_behind(sweeping):
         conn.execute(
             text("UPDATE plan SET graph_revision = NULL WHERE id = :id"), {"id": plan["id"]}
         )
-    wait_for(lambda: graph_statuses(url, plan["id"]) == {"held": 3})
-    with state.engine.connect() as conn:
-        row = conn.execute(
-            text("SELECT revision, graph_revision FROM plan WHERE id = :id"), {"id": plan["id"]}
-        ).one()
-    assert row.graph_revision == row.revision == 1
+
+    def revisions() -> tuple:
+        with state.engine.connect() as conn:
+            return tuple(
+                conn.execute(
+                    text("SELECT revision, graph_revision FROM plan WHERE id = :id"),
+                    {"id": plan["id"]},
+                ).one()
+            )
+
+    # The sweep writes the graph, then records it in the database: wait for both.
+    wait_for(lambda: graph_statuses(url, plan["id"]) == {"held": 3} and revisions() == (1, 1))
