@@ -1,4 +1,4 @@
-"""The `waitr` command: serve, synth, ingest, plan, evaluate, sparql, db."""
+"""The `waitr` command: serve, synth, ingest, plan, evaluate, sparql, keys, db."""
 
 import argparse
 import json
@@ -253,31 +253,89 @@ def cmd_db(args, settings: Settings) -> int:
     return 0
 
 
+def cmd_keys(args, settings: Settings) -> int:
+    """API keys: create one (printed once), list them, revoke one."""
+    from app import auth
+    from app.db import make_engine, session_factory, upgrade
+
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    try:
+        with session_factory(engine)() as session:
+            if args.action == "create":
+                if args.role is None:
+                    raise InvalidRequestError(
+                        "give the new key's role: --role analyst|planner|admin"
+                    )
+                row, key = auth.create_key(session=session, role=args.role, name=args.name)
+                if args.json:
+                    print(json.dumps({**_key_dict(row), "key": key}))
+                else:
+                    print(key)
+                    print(
+                        f"key {row.id} ({row.name}, {row.role}): store it now, it is not shown "
+                        "again",
+                        file=sys.stderr,
+                    )
+            elif args.action == "list":
+                rows = auth.list_keys(session=session)
+                if args.json:
+                    print(json.dumps([_key_dict(r) for r in rows]))
+                for r in rows if not args.json else []:
+                    state = f"revoked {r.revoked_at:%Y-%m-%d %H:%M}" if r.revoked_at else "active"
+                    print(f"{r.id}  {r.role:<8} {state:<24} {r.name}")
+            else:
+                if not args.key:
+                    raise InvalidRequestError("name the key to revoke: its id or its name")
+                row = auth.revoke_key(session=session, key=args.key)
+                print(json.dumps(_key_dict(row)) if args.json else f"revoked {row.id} ({row.name})")
+    finally:
+        engine.dispose()
+    return 0
+
+
+def _key_dict(row) -> dict:
+    """A key's row for --json: never the key, which is not stored."""
+    return {
+        "id": row.id,
+        "name": row.name,
+        "role": row.role,
+        "created_at": row.created_at.isoformat(),
+        "revoked_at": row.revoked_at.isoformat() if row.revoked_at else None,
+    }
+
+
 def cmd_serve(args, settings: Settings) -> int:
     """Run the HTTP service (optionally with demo data)."""
-    import logging
-
     import uvicorn
 
+    from app.auth import any_active_key
+    from app.db import make_engine, session_factory, upgrade
+    from app.logs import configure_logging
     from app.main import create_app
-
-    logging.basicConfig(
-        level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s %(message)s"
-    )
 
     updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = settings.model_copy(update={**updates, "demo": args.demo or settings.demo})
-    if not _loopback(settings.host) and not args.insecure:
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    with session_factory(engine)() as session:
+        keys = any_active_key(session=session)
+    engine.dispose()
+    if not keys and not _loopback(settings.host) and not args.insecure:
         raise InvalidRequestError(
-            f"refusing to listen on {settings.host}: this service has no authentication yet, "
-            "so it serves loopback only; pass --insecure to listen there anyway"
+            f"refusing to listen on {settings.host}: no API key exists, so anyone who reaches "
+            "it could change everything; make one with 'waitr keys create --role admin', or "
+            "pass --insecure to listen there open anyway"
         )
+    configure_logging(settings.log_level, settings.log_format)
     uvicorn.run(
         create_app(settings),
         host=settings.host,
         port=settings.port,
         log_level=settings.log_level.lower(),
-        access_log=settings.access_log,
+        # Our RequestLog writes the one line per request, with its id and role.
+        access_log=False,
+        log_config=None,
     )
     return 0
 
@@ -378,6 +436,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("query")
     p.add_argument("--format", default="json", choices=["json", "csv", "tsv", "xml", "turtle"])
     p.set_defaults(func=cmd_sparql)
+
+    p = sub.add_parser("keys", help="API keys: create, list, revoke")
+    p.add_argument("action", choices=["create", "list", "revoke"])
+    p.add_argument("key", nargs="?", help="revoke: the key's id or name")
+    p.add_argument("--role", choices=["analyst", "planner", "admin"], help="create: the role")
+    p.add_argument("--name", help="create: a name to know the key by (default: role-xxxxxx)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_keys)
 
     p = sub.add_parser("db", help="database maintenance")
     p.add_argument("action", choices=["upgrade"])

@@ -19,7 +19,6 @@ class Settings(BaseSettings):
     store_gsp_url: str | None = None
     database_url: str = "sqlite:///./var/waitr.db"
     base_iri: str = "https://w3id.org/waitr/"
-    api_keys: str = ""
     sparql_timeout_s: float = 30.0
     sparql_max_rows: int = 100_000
     sparql_max_concurrent: int = Field(2, ge=1, description="analyst queries running at once")
@@ -30,6 +29,23 @@ class Settings(BaseSettings):
     demo_dir: str = "./var/demo"
     host: str = "127.0.0.1"
     port: int = 8000
+
+    # Security (README "Security").
+    auth_cache_s: float = Field(
+        5.0, ge=0, description="how long a key's lookup is remembered (a revocation's delay)"
+    )
+    max_body_kb: int = Field(
+        1024, gt=0, description="largest request body (uploads have their own limits), KiB"
+    )
+    max_agents: int = Field(50, ge=1, description="agents in one plan request")
+    max_horizon: int = Field(48, ge=1, description="frames one plan may span")
+    sparql_max_query_chars: int = Field(
+        100_000, gt=0, description="longest SPARQL query or update text"
+    )
+    graph_store_max_upload_mb: float = Field(
+        256.0, gt=0, description="largest RDF body sent to /graph-store, in MiB"
+    )
+    log_format: str = Field("json", pattern="^(json|text)$", description="json or text logs")
 
     # Planner defaults (ALGORITHMS.md).
     horizon: int = Field(6, ge=1)
@@ -69,6 +85,12 @@ class Settings(BaseSettings):
     # Ingest jobs of POST /v1/ingest.
     ingest_upload_dir: str = Field("./var/uploads", description="where uploads wait for their job")
     ingest_max_upload_mb: float = Field(1024.0, gt=0, description="largest upload, in MiB")
+    ingest_allow_urls: bool = Field(
+        True, description="POST /v1/ingest may name http(s) and OPeNDAP sources"
+    )
+    ingest_source_roots: str = Field(
+        "", description="':'-separated folders POST /v1/ingest may read paths under (empty: any)"
+    )
     ingest_stale_after_s: float = Field(
         60.0, gt=0, description="a job whose heartbeat is this old has lost its process"
     )

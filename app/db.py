@@ -152,7 +152,8 @@ class Plan(Base):
     __tablename__ = "plan"
     __table_args__ = (
         _status_check(PLAN_STATUSES),
-        Index(None, "idempotency_key", unique=True),
+        # Keys are the client's choice: each caller's keys are their own.
+        Index(None, "owner_key_id", "idempotency_key", unique=True),
     )
 
     id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
@@ -166,6 +167,9 @@ class Plan(Base):
     # The client's Idempotency-Key, and a digest of the request first sent with it.
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_hash: Mapped[str | None] = mapped_column(String(64))
+    # The API key that made the plan ("" when the service is open): planners may change only
+    # their own plans.
+    owner_key_id: Mapped[str] = mapped_column(String(36), default="", server_default="")
     # Grows with every change of the plan or its holds; graph_revision is the revision its
     # plan graph shows (None: unknown), so a graph left behind by a crash is found and healed.
     revision: Mapped[int] = mapped_column(Integer, default=1, server_default=text("0"))
@@ -272,6 +276,10 @@ class IngestJob(Base):
     # worker has been silent for a while, not merely because some other process restarted.
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column()
+    # The process that runs the job (host, boot, pid namespace, pid, start time; None when
+    # unknown): a process starting on the same host fails a dead one's jobs without waiting
+    # for their heartbeat to go stale.
+    worker: Mapped[str | None] = mapped_column(String(200))
 
 
 class ApiKey(Base):

@@ -82,3 +82,21 @@ class ProtocolError(WaitrError):
     """A request breaks the HTTP protocol it uses (a missing or doubled parameter)."""
 
     code = "bad_request"
+
+
+class UnauthorizedError(WaitrError):
+    """A request without an API key, or with one that is unknown or revoked."""
+
+    code = "unauthorized"
+
+
+class ForbiddenError(WaitrError):
+    """The caller's role, or ownership, does not allow the request."""
+
+    code = "forbidden"
+
+
+class TooLargeError(WaitrError):
+    """A request body, upload or query text over its configured limit."""
+
+    code = "payload_too_large"

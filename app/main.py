@@ -5,12 +5,16 @@ import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from app.api import errors as api_errors
 from app.api import features, graph_store, health, ingest, plans, sparql
+from app.api.middleware import BodyLimit, RequestLog
+from app.api.openapi import document_security
+from app.api.security import KeyRing, authorize
+from app.auth import any_active_key
 from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
@@ -47,6 +51,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             ensure_demo_data(store, settings)
         upgrade(settings.database_url)
         engine = make_engine(settings.database_url)
+        app.state.keys = KeyRing(session_factory(engine), cache_s=settings.auth_cache_s)
+        with session_factory(engine)() as session:
+            if not any_active_key(session=session):
+                log.warning(
+                    "no API keys: the service is open to everyone who can reach it "
+                    "(make one with 'waitr keys create --role admin')"
+                )
         app.state.settings = settings
         app.state.store = store
         app.state.analyst = open_analyst(store, settings)
@@ -76,20 +87,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description="Knowledge-graph path planning for AUV fleets over HYCOM data (WAITR).",
         lifespan=lifespan,
+        # Every route checks its caller against security.ROUTE_ROLES.
+        dependencies=[Depends(authorize)],
     )
     api_errors.install(app)
     # Added first, so that it runs inside CORS (and every middleware added later).
     app.add_middleware(sparql.SparqlLane)
+    app.add_middleware(BodyLimit, settings=settings)
     origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
     if origins:
         app.add_middleware(
             CORSMiddleware,
             allow_origins=origins,
             allow_methods=["GET", "HEAD", "POST", "PUT", "DELETE", "OPTIONS"],
-            allow_headers=["Accept", "Authorization", "Content-Type"],
-            expose_headers=["X-Result-Rows"],
+            allow_headers=["Accept", "Authorization", "Content-Type", "Idempotency-Key"],
+            expose_headers=["X-Result-Rows", "X-Request-ID", "Location", "Idempotent-Replayed"],
             max_age=600,
         )
+    # Outermost: every request, refused ones too, gets an id and a line in the log.
+    app.add_middleware(RequestLog, enabled=settings.access_log)
     app.mount("/static", StaticFiles(directory=STATIC, check_dir=False), name="static")
     app.include_router(health.router)
     app.include_router(plans.router)
@@ -97,4 +113,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(sparql.router)
     app.include_router(graph_store.router)
     app.include_router(features.router)
+    document_security(app)
     return app

@@ -6,11 +6,12 @@ import logging
 import math
 import threading
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
 from global_land_mask import globe
+from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import reservations as rsv
@@ -22,9 +23,11 @@ from app.api.schemas import (
     StaleStep,
     StepOut,
 )
+from app.auth import OPEN, Caller
 from app.config import Settings
 from app.errors import (
     BusyError,
+    ForbiddenError,
     InvalidRequestError,
     NoDataError,
     NotFoundError,
@@ -64,6 +67,18 @@ PATHLET_SLACK = 1.2
 WIDEN_SHARE = 0.5
 
 
+@dataclass(frozen=True, kw_only=True)
+class _Ask:
+    """One plan request as it passes through the attempts: what, when, for whom."""
+
+    request: PlanRequest
+    now: datetime
+    replaces: str | None = None
+    owner: str = ""
+    key: str | None = None
+    digest: str | None = None
+
+
 @dataclass(frozen=True)
 class DatasetContext:
     """What every plan on a data set reads first: its frames, state and extent."""
@@ -96,6 +111,7 @@ class PlanningService:
         now: datetime | None = None,
         replaces: str | None = None,
         idempotency_key: str | None = None,
+        owner: str = "",
     ) -> PlanOut:
         """Plan for the request's agents around others' holds, then hold the plan's steps.
 
@@ -103,25 +119,45 @@ class PlanningService:
         plan, and they are released in the transaction that takes the new ones.
         idempotency_key: a request sent again with the key of a stored plan gets that plan's
         first response back (its `replayed` set) and holds nothing more.
+        owner: the id of the API key that asks ("" in an open service); keys are its own.
         """
+        self._check_limits(request)
         now = now or datetime.now(UTC)
+        ask = _Ask(request=request, now=now, replaces=replaces, owner=owner)
         if idempotency_key is None:
-            return self._plan_hold_and_copy(request, now, replaces)
-        digest = _request_hash(request)
-        first = self._replay(idempotency_key, digest)
+            return self._plan_hold_and_copy(ask)
+        ask = replace(ask, key=idempotency_key, digest=_request_hash(request))
+        first = self._replay(ask)
         if first is not None:
             return first
         try:
-            return self._plan_hold_and_copy(request, now, replaces, idempotency_key, digest)
+            return self._plan_hold_and_copy(ask)
         except WaitrError:
             # A twin request with the key may have been stored meanwhile, and taken what
             # this one needed: then its plan is the answer.
-            first = self._replay(idempotency_key, digest)
+            first = self._replay(ask)
             if first is not None:
                 return first
             raise
 
-    def _plan_hold_and_copy(self, request, now, replaces, idempotency_key=None, digest=None):
+    def _check_limits(self, request: PlanRequest) -> None:
+        """Refuse (422) more agents or a longer horizon than this service is set to plan."""
+        s = self.settings
+        problems = []
+        if len(request.agents) > s.max_agents:
+            message = f"{len(request.agents)} agents; at most {s.max_agents}"
+            problems.append({"field": "agents", "message": message})
+        if request.horizon is not None and request.horizon > s.max_horizon:
+            message = f"{request.horizon} frames; at most {s.max_horizon}"
+            problems.append({"field": "horizon", "message": message})
+        if problems:
+            summary = "; ".join(f"{p['field']}: {p['message']}" for p in problems)
+            raise InvalidRequestError(
+                f"over this service's limits: {summary} (WAITR_MAX_AGENTS, WAITR_MAX_HORIZON)",
+                details=problems,
+            )
+
+    def _plan_hold_and_copy(self, ask: _Ask) -> PlanOut:
         """Plan and hold in this process's planning lane, then copy the plan to its graph."""
         # One plan at a time per process: planning is CPU-bound and holds the GIL, so plans
         # interleaved in threads only finish later, and then lose more races for waypoints.
@@ -132,14 +168,14 @@ class PlanningService:
                 "replica is busy with others; retry (with an Idempotency-Key) or use another"
             )
         try:
-            plan, revision = self._plan_and_hold(request, now, replaces, idempotency_key, digest)
+            plan, revision = self._plan_and_hold(ask)
         finally:
             self._lane.release()
         if revision is not None:
             self._sync_plan_graph(plan.id)
         return plan
 
-    def _plan_and_hold(self, request, now, replaces, key, digest) -> tuple[PlanOut, int | None]:
+    def _plan_and_hold(self, ask: _Ask) -> tuple[PlanOut, int | None]:
         """Plan and hold, planning again when concurrent plans take the waypoints first.
 
         Returns the plan and its revision, or a replayed plan (of a twin with the same
@@ -148,26 +184,26 @@ class PlanningService:
         # Optimistic first: plan without locking anyone out, and hold if nobody took one of
         # the waypoints meanwhile. Another request that did wins; plan again around it.
         for _ in range(self.settings.plan_attempts - 1):
-            plan, window = self._make_plan(request, now, replaces)
+            plan, window = self._make_plan(ask.request, ask.now, ask.replaces)
             try:
-                return self._commit(request, window, plan, now, replaces, key, digest)
+                return self._commit(ask, window, plan)
             except ReservationConflictError as exc:
                 log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
         # The last attempt cannot lose: nobody takes holds between its read and its write, so
         # a conflict now means no plan remains (every node near a start is held).
         with self.sessions() as session:
-            plan, window = self._make_plan(request, now, replaces, session)
-            return self._commit(request, window, plan, now, replaces, key, digest, session)
+            plan, window = self._make_plan(ask.request, ask.now, ask.replaces, session)
+            return self._commit(ask, window, plan, session)
 
-    def _replay(self, key: str, digest: str | None) -> PlanOut | None:
+    def _replay(self, ask: _Ask) -> PlanOut | None:
         """The first response to a request with this Idempotency-Key, or None."""
         with self.sessions() as session:
-            row = rsv.plan_with_key(session=session, key=key)
+            row = rsv.plan_with_key(session=session, key=ask.key, owner_key_id=ask.owner)
             if row is None:
                 return None
-            if row.request_hash != digest:
+            if row.request_hash != ask.digest:
                 raise InvalidRequestError(
-                    f"Idempotency-Key {key!r} was used before with a different request: "
+                    f"Idempotency-Key {ask.key!r} was used before with a different request: "
                     "send a new key for a new request"
                 )
             return _first_response(row)
@@ -244,17 +280,31 @@ class PlanningService:
         plan.replaces = replaces
         return plan, window
 
-    def replan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
-        """Plan again what a plan asked for, over the graph as it is now; its holds pass on."""
+    def replan(
+        self, plan_id: str, *, now: datetime | None = None, caller: Caller = OPEN
+    ) -> PlanOut:
+        """Plan again what a plan asked for, over the graph as it is now; its holds pass on.
+
+        The new plan keeps the old one's owner, so whoever could change the old can change it.
+        """
         with self.sessions() as session:
             row = rsv.get_plan(session=session, plan_id=plan_id)
-            status, request = row.status, PlanRequest.model_validate(row.request)
+            _check_owner(caller, row.owner_key_id, f"plan {plan_id}")
+            status, owner = row.status, row.owner_key_id
+            try:
+                request = PlanRequest.model_validate(row.request)
+            except ValidationError as exc:
+                # Stored before today's rules (an agent id they now refuse, say).
+                raise InvalidRequestError(
+                    f"plan {plan_id} was asked for in a form this service no longer takes "
+                    f"({exc.error_count()} problems): POST /v1/plans to plan afresh"
+                ) from None
         if status != "active":
             raise InvalidRequestError(
                 f"plan {plan_id} is {status}: only an active plan can be re-planned; "
                 "POST /v1/plans to plan afresh"
             )
-        plan = self.create_plan(request, now=now, replaces=plan_id)
+        plan = self.create_plan(request, now=now, replaces=plan_id, owner=owner)
         self._sync_plan_graph(plan_id)
         return plan
 
@@ -323,14 +373,13 @@ class PlanningService:
             self.cache.put((prefix, tuple(boxes)), cached)
             return cached
 
-    def _commit(
-        self, request, window, plan: PlanOut, now, replaces=None, key=None, digest=None, locked=None
-    ) -> tuple[PlanOut, int | None]:
+    def _commit(self, ask: _Ask, window, plan: PlanOut, locked=None) -> tuple[PlanOut, int | None]:
         """Record the plan and hold its steps in one transaction: the plan and its revision.
 
         locked: a session whose transaction holds rsv.lock_holds; the plan is held in it.
         A twin request with the same key stored first: its plan, and None.
         """
+        request, now = ask.request, ask.now
         lease_s = self.settings.reservation_ttl_s
         ttl = request.reservation_ttl_s or lease_s
         steps, holds = [], []
@@ -395,14 +444,15 @@ class PlanningService:
                     kg_version=plan.kg_version,
                     request=request.model_dump(mode="json", by_alias=True),
                     response=plan.model_dump(mode="json"),
-                    idempotency_key=key,
-                    request_hash=digest,
+                    idempotency_key=ask.key,
+                    request_hash=ask.digest,
+                    owner_key_id=ask.owner,
                 ),
                 agents=agent_specs,
                 steps=steps,
                 holds=holds,
                 ttl_s=ttl,
-                replaces_plan_id=replaces,
+                replaces_plan_id=ask.replaces,
                 now=now,
                 locked=locked is not None,
             )
@@ -467,9 +517,11 @@ class PlanningService:
                 )
         return stale
 
-    def delete_plan(self, plan_id: str) -> None:
-        """Release a plan and its reservations."""
+    def delete_plan(self, plan_id: str, *, caller: Caller = OPEN) -> None:
+        """Release a plan and its reservations (the caller's own, unless an admin)."""
         with self.sessions() as session:
+            row = rsv.get_plan(session=session, plan_id=plan_id)
+            _check_owner(caller, row.owner_key_id, f"plan {plan_id}")
             rsv.release_plan(session=session, plan_id=plan_id)
         self._sync_plan_graph(plan_id)
 
@@ -488,9 +540,11 @@ class PlanningService:
                 datetime.now(UTC),
             )
 
-    def delete_reservation(self, reservation_id: str) -> None:
-        """Release one reservation and update its plan's graph."""
+    def delete_reservation(self, reservation_id: str, *, caller: Caller = OPEN) -> None:
+        """Release one reservation (of the caller's own plans, unless an admin)."""
         with self.sessions() as session:
+            row = rsv.get_reservation(session=session, reservation_id=reservation_id)
+            _check_owner(caller, row.plan.owner_key_id, f"reservation {reservation_id}")
             row = rsv.delete_reservation(session=session, reservation_id=reservation_id)
         self._sync_plan_graph(row.plan_id)
 
@@ -540,6 +594,14 @@ class PlanningService:
             # The database holds the plan and its reservations; the graph is a copy, and a
             # client must still learn what it now holds. The sweep tries again.
             log.exception("could not copy plan %s to its graph", plan_id)
+
+
+def _check_owner(caller: Caller, owner_key_id: str, what: str) -> None:
+    """Refuse (403) to let a caller change what another key made, unless an admin."""
+    if not caller.owns(owner_key_id):
+        raise ForbiddenError(
+            f"{what} was made with another API key: only its owner or an admin may change it"
+        )
 
 
 class ExpirySweeper:

@@ -15,7 +15,7 @@ active_holds, commits that transaction first.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -65,6 +65,8 @@ class PlanSpec:
     # A client's Idempotency-Key: a second plan with it is not stored, the first is returned.
     idempotency_key: str | None = None
     request_hash: str | None = None
+    # The API key that asked for the plan ("" in an open service); keys are scoped to it.
+    owner_key_id: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -362,9 +364,14 @@ def expire_reservations_by_plan(*, session: Session, now: datetime | None = None
 
 
 def create_job(
-    *, session: Session, source: str, dataset: str | None = None, now: datetime | None = None
+    *,
+    session: Session,
+    source: str,
+    dataset: str | None = None,
+    worker: str | None = None,
+    now: datetime | None = None,
 ) -> IngestJob:
-    """Record a new queued ingest job."""
+    """Record a new queued ingest job, with the process that will run it if known."""
     now = _aware(now or utcnow(), "now")
     _begin_write(session)
     try:
@@ -376,6 +383,7 @@ def create_job(
             dataset=dataset,
             created_at=now,
             updated_at=now,
+            worker=worker,
         )
         session.add(job)
         session.commit()
@@ -465,6 +473,40 @@ def mark_interrupted_jobs_failed(
     return result.rowcount
 
 
+def fail_jobs_of_dead_workers(
+    *, session: Session, is_dead: Callable[[str], bool], now: datetime | None = None
+) -> int:
+    """Fail queued or running jobs whose worker is_dead says has ended; return how many.
+
+    Sooner than mark_interrupted_jobs_failed: a service restarted where its predecessor ran
+    fails that one's jobs at start-up, without waiting for their heartbeat to go stale.
+    """
+    now = _aware(now or utcnow(), "now")
+    live = IngestJob.status.in_(("queued", "running"))
+    try:
+        rows = session.execute(
+            select(IngestJob.id, IngestJob.worker).where(live, IngestJob.worker.is_not(None))
+        ).all()
+    finally:
+        session.rollback()
+    dead = [row.id for row in rows if is_dead(row.worker)]
+    if not dead:
+        return 0
+    _begin_write(session)
+    try:
+        result = session.execute(
+            update(IngestJob)
+            .where(IngestJob.id.in_(dead), live)
+            .values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
+            execution_options={"synchronize_session": False},
+        )
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    return result.rowcount
+
+
 def _hold_once(
     *,
     session: Session,
@@ -523,6 +565,7 @@ def _hold_once(
         response=plan.response,
         idempotency_key=plan.idempotency_key,
         request_hash=plan.request_hash,
+        owner_key_id=plan.owner_key_id,
     )
     session.add(row)
     expires_at = now + timedelta(seconds=ttl_s)
@@ -562,16 +605,18 @@ def _hold_once(
     return row
 
 
-def plan_with_key(*, session: Session, key: str) -> Plan | None:
-    """The plan stored with an Idempotency-Key, or None."""
-    return session.scalar(select(Plan).where(Plan.idempotency_key == key))
+def plan_with_key(*, session: Session, key: str, owner_key_id: str = "") -> Plan | None:
+    """The plan an owner stored with an Idempotency-Key, or None."""
+    return session.scalar(
+        select(Plan).where(Plan.owner_key_id == owner_key_id, Plan.idempotency_key == key)
+    )
 
 
 def _first_with_key(session: Session, plan: PlanSpec) -> Plan | None:
     """The plan stored before with plan's idempotency key; refuse a different request."""
     if plan.idempotency_key is None:
         return None
-    first = plan_with_key(session=session, key=plan.idempotency_key)
+    first = plan_with_key(session=session, key=plan.idempotency_key, owner_key_id=plan.owner_key_id)
     if first is not None and first.request_hash != plan.request_hash:
         raise InvalidRequestError(
             f"Idempotency-Key {plan.idempotency_key!r} was used before with a different "

@@ -150,7 +150,7 @@ def test_migrations_upgrade_downgrade_upgrade(empty_db_url):
         assert current_revision(engine) is None
         upgrade(empty_db_url)
         assert _tables(engine) == TABLES
-        assert current_revision(engine) == "0002"
+        assert current_revision(engine) == "0004"
         indexes = {ix["name"] for ix in inspect(engine).get_indexes("reservation")}
         assert {
             "ix_reservation_waypoint_status",
@@ -159,7 +159,7 @@ def test_migrations_upgrade_downgrade_upgrade(empty_db_url):
             "ix_reservation_status_expires_at",
         } <= indexes
         plan_indexes = {ix["name"]: ix for ix in inspect(engine).get_indexes("plan")}
-        assert plan_indexes["ix_plan_idempotency_key"]["unique"]
+        assert plan_indexes["ix_plan_owner_key_id_idempotency_key"]["unique"]
         upgrade(empty_db_url)  # already at head: nothing to do
         downgrade(empty_db_url)
         assert _tables(engine) == set()
@@ -170,7 +170,7 @@ def test_migrations_upgrade_downgrade_upgrade(empty_db_url):
         engine.dispose()
 
 
-def test_migration_0002_keeps_plans_and_their_holds_both_ways(empty_db_url):
+def test_migrations_0002_0003_keep_plans_and_their_holds_both_ways(empty_db_url):
     engine = make_engine(empty_db_url)
     count = "SELECT (SELECT count(*) FROM plan), (SELECT count(*) FROM plan_step), " + (
         "(SELECT count(*) FROM reservation)"
@@ -212,9 +212,10 @@ def test_migration_0002_keeps_plans_and_their_holds_both_ways(empty_db_url):
         assert current_revision(engine) == "0001"
         with engine.connect() as conn:
             assert tuple(conn.execute(text(count)).one()) == (1, 1, 1)
-        assert "idempotency_key" not in {c["name"] for c in inspect(engine).get_columns("plan")}
+        columns = {c["name"] for c in inspect(engine).get_columns("plan")}
+        assert not {"idempotency_key", "owner_key_id"} & columns
         upgrade(empty_db_url)
-        assert current_revision(engine) == "0002"
+        assert current_revision(engine) == "0004"
     finally:
         engine.dispose()
 
@@ -244,7 +245,7 @@ def test_replicas_upgrading_together_all_succeed(empty_db_url):
         assert proc.returncode == 0, stderr
     engine = make_engine(empty_db_url)
     try:
-        assert current_revision(engine) == "0002"
+        assert current_revision(engine) == "0004"
         assert _tables(engine) == TABLES
     finally:
         engine.dispose()
@@ -271,7 +272,7 @@ def test_alembic_command_line_takes_x_url_then_settings(tmp_path):
     for path in (x_db, settings_db):
         engine = make_engine(f"sqlite:///{path}")
         try:
-            assert current_revision(engine) == "0002"
+            assert current_revision(engine) == "0004"
         finally:
             engine.dispose()
 

@@ -4,6 +4,8 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
+from app.api.security import authorize
+from app.auth import Caller
 from app.config import Settings
 from app.kg.remote import RemoteStore
 from app.kg.store import EmbeddedStore
@@ -28,3 +30,5 @@ def get_app_settings(request: Request) -> Settings:
 PlanningDep = Annotated[PlanningService, Depends(get_planning)]
 StoreDep = Annotated[EmbeddedStore | RemoteStore, Depends(get_store)]
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+# The app runs authorize on every route; FastAPI reuses its answer for this alias.
+CallerDep = Annotated[Caller, Depends(authorize)]

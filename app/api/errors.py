@@ -6,6 +6,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from app import errors
 
@@ -24,7 +25,12 @@ STATUS = {
     errors.BusyError: 503,
     errors.TooManyRowsError: 400,
     errors.ProtocolError: 400,
+    errors.UnauthorizedError: 401,
+    errors.ForbiddenError: 403,
+    errors.TooLargeError: 413,
 }
+# RFC 6750: a 401 names the scheme the client should use.
+HEADERS = {errors.UnauthorizedError: {"WWW-Authenticate": 'Bearer realm="waitr"'}}
 
 
 def error_response(status: int, code: str, message: str, details=None, headers=None):
@@ -35,13 +41,31 @@ def error_response(status: int, code: str, message: str, details=None, headers=N
 
 def domain_error(exc: errors.WaitrError):
     """A domain error as its status and the JSON error body."""
-    return error_response(STATUS.get(type(exc), 400), exc.code, exc.message, exc.details)
+    return error_response(
+        STATUS.get(type(exc), 400),
+        exc.code,
+        exc.message,
+        exc.details,
+        headers=HEADERS.get(type(exc)),
+    )
 
 
 def http_error(exc: StarletteHTTPException):
     """A framework HTTP error (404, 405, a form over its limits) as the JSON error body."""
-    code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+    code = {404: "not_found", 405: "method_not_allowed", 413: "payload_too_large"}.get(
+        exc.status_code, "http_error"
+    )
     return error_response(exc.status_code, code, str(exc.detail), headers=exc.headers)
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method the routes of this request's path take, sorted."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches(request.scope)
+        if match is not Match.NONE:
+            methods |= getattr(route, "methods", None) or set()
+    return sorted(methods)
 
 
 def _field(loc) -> str:
@@ -68,6 +92,10 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 405:
+            # Starlette's Allow names the methods of the first route of the path only.
+            allow = ", ".join(allowed_methods(request))
+            exc = StarletteHTTPException(405, exc.detail, {**(exc.headers or {}), "Allow": allow})
         return http_error(exc)
 
     @app.exception_handler(Exception)

@@ -14,6 +14,7 @@ from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.kg.pathlets import list_datasets, resolve_dataset
 from app.kg.store import AnyStore
+from app.kg.terms import NAME_PATTERN, check_name
 
 GEOJSON = "application/geo+json"
 
@@ -101,13 +102,22 @@ router = APIRouter(prefix="/v1", tags=["features"], responses=ERRORS)
 def list_waypoints(
     store: StoreDep,
     dataset: Annotated[
-        str | None, Query(max_length=64, description="default: the latest plannable data set")
+        str | None,
+        Query(
+            max_length=64,
+            # Shown in the schema; check_name refuses a misfit as invalid_request, naming it.
+            json_schema_extra={"pattern": NAME_PATTERN},
+            description="a data-set name (default: the latest plannable data set)",
+        ),
     ] = None,
     frame: Annotated[
         int | None, Query(ge=0, description="frame index: add that frame's node states")
     ] = None,
 ) -> GeoJSONResponse:
     """The waypoints of a data set with their PREP cluster tours, as GeoJSON."""
+    if dataset is not None:
+        # Before the store is asked anything: a bad name is refused the same with or without data.
+        check_name(dataset)
     name = resolve_dataset(store, dataset)
     return GeoJSONResponse(waypoint_collection(store, name, frame))
 

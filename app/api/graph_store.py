@@ -8,6 +8,7 @@ from app.api.errors import error_response
 from app.api.schemas import ErrorOut
 from app.api.sparql import GRAPH_MEDIA, GRAPH_WRITERS, GRAPHS, VARY, negotiate
 from app.errors import InvalidRequestError, ProtocolError
+from app.kg.terms import check_iri
 
 router = APIRouter(tags=["sparql"])
 
@@ -41,9 +42,10 @@ def _graph(request: Request) -> str | None:
     if has_default:
         return None
     try:
-        return ox.NamedNode(graphs[0]).value
-    except ValueError:
-        raise ProtocolError(f"graph {graphs[0]!r} is not an absolute IRI") from None
+        return check_iri(graphs[0], "graph")
+    except InvalidRequestError as exc:
+        # A malformed request in this protocol: 400, as for a missing graph parameter.
+        raise ProtocolError(exc.message, details=exc.details) from None
 
 
 def _missing(graph: str | None) -> Response:

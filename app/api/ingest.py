@@ -5,7 +5,10 @@ one at a time in the order they were created (every ingest writes the store), an
 thread that writes their progress (at most every PROGRESS_INTERVAL_S), keeps their heartbeat
 (updated_at) fresh and fails the jobs of processes that died. A job whose heartbeat is older
 than the ingest_stale_after_s setting has lost its process: any replica marks it failed, at
-start-up and periodically. Jobs are not resumed after a restart; they are reported as failed
+start-up and periodically. A job also names its worker process (app.ingest.jobs.this_worker),
+so one whose worker ran on this host and has ended is failed at once, heartbeat or not: a
+service restarted after a crash reports its predecessor's jobs failed as it starts. Jobs are
+not resumed after a restart; they are reported as failed
 and can simply be posted again.
 """
 
@@ -30,16 +33,28 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from app.api.errors import error_response
-from app.api.schemas import ErrorOut
+from app.api.schemas import ErrorOut, JobIdPath
 from app.config import Settings
 from app.db import IngestJob, claim_job, list_jobs, touch_jobs
 from app.demo import ingest_options
 from app.errors import InvalidRequestError, NotFoundError, ProtocolError, WaitrError
-from app.ingest.jobs import default_dataset_name, failure_reason, run_ingest
+from app.ingest.jobs import (
+    default_dataset_name,
+    failure_reason,
+    run_ingest,
+    this_worker,
+    worker_is_dead,
+)
 from app.ingest.sources import make_subset
 from app.kg.store import AnyStore
-from app.kg.terms import check_name
-from app.reservations import create_job, get_job, mark_interrupted_jobs_failed, update_job
+from app.kg.terms import NAME_PATTERN, check_name
+from app.reservations import (
+    create_job,
+    fail_jobs_of_dead_workers,
+    get_job,
+    mark_interrupted_jobs_failed,
+    update_job,
+)
 
 log = logging.getLogger("waitr.ingest")
 
@@ -75,7 +90,11 @@ class IngestRequest(BaseModel):
         min_length=1, max_length=4096, description="a netCDF path on the server, or a URL"
     )
     dataset: str | None = Field(
-        None, max_length=64, description="data-set name (default: from the file name)"
+        None,
+        max_length=64,
+        # Shown in the schema; check_name refuses a misfit as invalid_request, naming it.
+        json_schema_extra={"pattern": NAME_PATTERN},
+        description="data-set name (default: from the file name)",
     )
     event_variable: str | None = Field(
         None,
@@ -120,15 +139,22 @@ class IngestJobOut(BaseModel):
     finished_at: datetime | None
 
 
+# The text fields have no "type": every part of a form is text on the wire, so a type says
+# nothing (and a fuzzer's "array" of one value is the same bytes as that value).
 UPLOAD_FORM = {
     "type": "object",
     "required": ["file"],
     "properties": {
         "file": {"type": "string", "format": "binary", "description": "a HYCOM netCDF file"},
-        **{
-            name: {"type": "string", "description": IngestRequest.model_fields[name].description}
-            for name in ("dataset", "event_variable", "replace")
+        "dataset": {
+            "pattern": NAME_PATTERN,
+            "description": IngestRequest.model_fields["dataset"].description,
         },
+        "event_variable": {
+            "pattern": VARIABLE_PATTERN,
+            "description": IngestRequest.model_fields["event_variable"].description,
+        },
+        "replace": {"description": IngestRequest.model_fields["replace"].description},
     },
 }
 
@@ -196,6 +222,7 @@ class IngestWorker:
         self.uploads = Path(settings.ingest_upload_dir)
         self.max_upload_bytes = int(settings.ingest_max_upload_mb * 1024**2)
         self.heartbeat_s = settings.ingest_stale_after_s / 4
+        self.worker = this_worker()
         self._queue: queue.Queue[IngestTask | None] = queue.Queue()
         self._lock = threading.Lock()
         self._waiting: set[str] = set()
@@ -246,7 +273,7 @@ class IngestWorker:
     ) -> IngestJob:
         """Record a queued job and hand it to the worker: a source, or an uploaded file."""
         with self.sessions() as session:
-            job = create_job(session=session, source=label, dataset=dataset)
+            job = create_job(session=session, source=label, dataset=dataset, worker=self.worker)
         folder = None
         if upload is not None:
             folder = self.uploads / job.id
@@ -391,7 +418,8 @@ class IngestWorker:
     def _fail_dead_jobs(self) -> None:
         stale_after_s = self.settings.ingest_stale_after_s
         with self.sessions() as session:
-            failed = mark_interrupted_jobs_failed(session=session, stale_after_s=stale_after_s)
+            failed = fail_jobs_of_dead_workers(session=session, is_dead=worker_is_dead)
+            failed += mark_interrupted_jobs_failed(session=session, stale_after_s=stale_after_s)
         if failed:
             log.warning("%d ingest job(s) lost their process: marked failed", failed)
             self._clear_uploads()
@@ -580,9 +608,35 @@ async def _read_json(request: Request, chunks) -> IngestRequest:
         if len(body) > MAX_JSON_BYTES:
             raise _TooLarge()
     try:
-        return IngestRequest.model_validate_json(bytes(body))
+        # Strict: JSON true is not 0.0, as lax validation would have it (forms stay lax:
+        # their fields are all strings).
+        return IngestRequest.model_validate_json(bytes(body), strict=True)
     except ValidationError as exc:
         raise RequestValidationError(exc.errors(include_url=False)) from None
+
+
+REMOTE_PREFIXES = ("http://", "https://", "dap2+http://", "dap2+https://")
+
+
+def check_source_allowed(source: str, settings: Settings) -> None:
+    """Refuse (422) a source this service is set not to read: a URL, or a path elsewhere."""
+    if source.lower().startswith(REMOTE_PREFIXES):
+        if not settings.ingest_allow_urls:
+            raise InvalidRequestError(
+                "this service does not fetch sources from URLs (WAITR_INGEST_ALLOW_URLS is "
+                "false): upload the file, or give a path on the server"
+            )
+        return
+    roots = [Path(r).resolve() for r in settings.ingest_source_roots.split(":") if r.strip()]
+    if not roots:
+        return
+    # resolve() takes "..", and symbolic links that exist, out of the path first.
+    path = Path(source).resolve()
+    if not any(path.is_relative_to(root) for root in roots):
+        raise InvalidRequestError(
+            "this service reads server paths only under WAITR_INGEST_SOURCE_ROOTS "
+            f"({settings.ingest_source_roots}): upload the file, or move it there"
+        )
 
 
 def _form_request(form: _UploadForm) -> IngestRequest:
@@ -675,11 +729,16 @@ async def create_ingest_job(request: Request, response: Response):
             raise InvalidRequestError("the source is empty: give a path or URL")
         if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in label):
             raise InvalidRequestError("the source holds control characters: give a path or URL")
+        if not upload:
+            check_source_allowed(label, request.app.state.settings)
         make_subset(**body.source_options())
         job = await run_in_threadpool(
             worker.submit,
             label=label,
-            dataset=check_name(body.dataset or default_dataset_name(label)),
+            # "" is a name given, and refused as the schema's pattern says: not a default.
+            dataset=check_name(
+                default_dataset_name(label) if body.dataset is None else body.dataset
+            ),
             event_variable=body.event_variable,
             source=None if upload else label,
             upload=upload,
@@ -711,8 +770,12 @@ def list_ingest_jobs(
         return [job_out(job) for job in list_jobs(session=session, limit=limit)]
 
 
-@router.get("/ingest/{job_id}", response_model=IngestJobOut, responses={404: ERRORS[404]})
-def get_ingest_job(job_id: str, request: Request) -> IngestJobOut:
+@router.get(
+    "/ingest/{job_id}",
+    response_model=IngestJobOut,
+    responses={404: ERRORS[404], 422: ERRORS[422]},
+)
+def get_ingest_job(job_id: JobIdPath, request: Request) -> IngestJobOut:
     """One ingest job: its status, progress 0..1, counts once done, or why it failed."""
     with _worker(request).sessions() as session:
         return job_out(get_job(session=session, job_id=job_id))

@@ -3,10 +3,20 @@
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Header, Query, Response, status
-from pydantic import AwareDatetime
 
-from app.api.deps import PlanningDep
-from app.api.schemas import ErrorOut, PlanOut, PlanRequest, ReservationOut
+from app.api.deps import CallerDep, PlanningDep
+from app.api.schemas import (
+    AgentIdQuery,
+    AwareIsoTime,
+    ErrorOut,
+    IriQuery,
+    PlanIdPath,
+    PlanIdQuery,
+    PlanOut,
+    PlanRequest,
+    ReservationIdPath,
+    ReservationOut,
+)
 
 ERRORS = {
     404: {"model": ErrorOut, "description": "no such plan or reservation"},
@@ -32,10 +42,14 @@ IdempotencyKey = Annotated[
 
 @router.post("/plans", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
 def create_plan(
-    body: PlanRequest, response: Response, planning: PlanningDep, key: IdempotencyKey = None
+    body: PlanRequest,
+    response: Response,
+    planning: PlanningDep,
+    caller: CallerDep,
+    key: IdempotencyKey = None,
 ) -> PlanOut:
     """Plan for the agents and hold each step's waypoint for its frame."""
-    plan = planning.create_plan(body, idempotency_key=key)
+    plan = planning.create_plan(body, idempotency_key=key, owner=caller.key_id)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     if plan.replayed:
         response.headers["Idempotent-Replayed"] = "true"
@@ -43,42 +57,44 @@ def create_plan(
 
 
 @router.get("/plans/{plan_id}", response_model=PlanOut)
-def get_plan(plan_id: str, planning: PlanningDep) -> PlanOut:
+def get_plan(plan_id: PlanIdPath, planning: PlanningDep) -> PlanOut:
     """A plan with its reservations as they stand now."""
     return planning.get_plan(plan_id)
 
 
 @router.post("/plans/{plan_id}/replan", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
-def replan(plan_id: str, response: Response, planning: PlanningDep) -> PlanOut:
+def replan(
+    plan_id: PlanIdPath, response: Response, planning: PlanningDep, caller: CallerDep
+) -> PlanOut:
     """Plan again over the graph as it is now; the old plan's holds are released atomically."""
-    plan = planning.replan(plan_id)
+    plan = planning.replan(plan_id, caller=caller)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return plan
 
 
 @router.delete("/plans/{plan_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_plan(plan_id: str, planning: PlanningDep) -> Response:
-    """Release a plan and its reservations."""
-    planning.delete_plan(plan_id)
+def delete_plan(plan_id: PlanIdPath, planning: PlanningDep, caller: CallerDep) -> Response:
+    """Release a plan and its reservations (a planner's own; any plan for an admin)."""
+    planning.delete_plan(plan_id, caller=caller)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get("/reservations", response_model=list[ReservationOut])
 def list_reservations(
     planning: PlanningDep,
-    agent_id: str | None = None,
-    waypoint: str | None = None,
-    plan_id: str | None = None,
+    agent_id: AgentIdQuery = None,
+    waypoint: IriQuery = None,
+    plan_id: PlanIdQuery = None,
     active: bool | None = None,
     state: Annotated[
         Literal["held", "released", "expired"] | None,
         Query(alias="status", description="as it stands now: held past expiry counts as expired"),
     ] = None,
     start: Annotated[
-        AwareDatetime | None, Query(description="reservations ending after this time")
+        AwareIsoTime | None, Query(description="reservations ending after this time")
     ] = None,
     end: Annotated[
-        AwareDatetime | None, Query(description="reservations starting before this time")
+        AwareIsoTime | None, Query(description="reservations starting before this time")
     ] = None,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
 ) -> list[ReservationOut]:
@@ -96,13 +112,15 @@ def list_reservations(
 
 
 @router.get("/reservations/{reservation_id}", response_model=ReservationOut)
-def get_reservation(reservation_id: str, planning: PlanningDep) -> ReservationOut:
+def get_reservation(reservation_id: ReservationIdPath, planning: PlanningDep) -> ReservationOut:
     """One reservation as it stands now."""
     return planning.get_reservation(reservation_id)
 
 
 @router.delete("/reservations/{reservation_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_reservation(reservation_id: str, planning: PlanningDep) -> Response:
+def delete_reservation(
+    reservation_id: ReservationIdPath, planning: PlanningDep, caller: CallerDep
+) -> Response:
     """Release one reservation; the rest of its plan keeps holding."""
-    planning.delete_reservation(reservation_id)
+    planning.delete_reservation(reservation_id, caller=caller)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

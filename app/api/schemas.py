@@ -1,18 +1,80 @@
 """Request and response bodies of the v1 API (pydantic v2)."""
 
 from datetime import datetime
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from fastapi import Path, Query
+from pydantic import (
+    AfterValidator,
+    AwareDatetime,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
+
+from app.errors import InvalidRequestError
+from app.kg.terms import ID_PATTERN, IRI_MAX_LENGTH, IRI_PATTERN, NAME_PATTERN, check_iri
 
 PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
 PredictorName = Literal["forecast", "persistence", "ted", "oracle"]
+
+ID_RULE = "letters, digits, '.', '_', '~', '-' (1-100, the first a letter or digit)"
+NAME_RULE = "letters, digits, '_', '.', '-' (1-64, the first a letter or digit)"
+
+
+def _absolute_iri(value: str | None) -> str | None:
+    """The value if it is an absolute IRI (pyoxigraph agrees); a ValueError otherwise."""
+    if value is None:
+        return None
+    try:
+        return check_iri(value)
+    except InvalidRequestError as exc:
+        raise ValueError(exc.message) from None
+
+
+def _not_a_number(value):
+    """The value unless it is a number: pydantic would read one as a Unix time."""
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return value
+    raise ValueError("a time is ISO 8601 with a time zone, such as 2024-01-02T00:00:00Z")
+
+
+# A time as the API takes it: an ISO 8601 string, as the schema says (never a number).
+IsoTime = Annotated[datetime, BeforeValidator(_not_a_number)]
+AwareIsoTime = Annotated[AwareDatetime, BeforeValidator(_not_a_number)]
+
+
+# Ids and IRIs in paths and query strings; the same patterns as the bodies (app.kg.terms).
+PlanIdPath = Annotated[str, Path(pattern=ID_PATTERN, description=f"a plan id: {ID_RULE}")]
+ReservationIdPath = Annotated[
+    str, Path(pattern=ID_PATTERN, description=f"a reservation id: {ID_RULE}")
+]
+JobIdPath = Annotated[str, Path(pattern=ID_PATTERN, description=f"an ingest job id: {ID_RULE}")]
+AgentIdQuery = Annotated[
+    str | None, Query(pattern=ID_PATTERN, description=f"an agent id: {ID_RULE}")
+]
+PlanIdQuery = Annotated[str | None, Query(pattern=ID_PATTERN, description=f"a plan id: {ID_RULE}")]
+IriQuery = Annotated[
+    str | None,
+    Query(
+        pattern=IRI_PATTERN,
+        max_length=IRI_MAX_LENGTH,
+        description="an absolute IRI (RFC 3987)",
+    ),
+    AfterValidator(_absolute_iri),
+]
 
 
 class Position(BaseModel):
     """A point in WGS 84 degrees."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     lat: float = Field(ge=-90, le=90)
     lon: float = Field(ge=-180, le=180)
@@ -21,9 +83,9 @@ class Position(BaseModel):
 class AgentIn(BaseModel):
     """One AUV to plan for."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    id: str = Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$")
+    id: str = Field(pattern=ID_PATTERN, description=f"the agent's id: {ID_RULE}")
     position: Position
     speed_mps: float = Field(gt=0, le=10)
     observation_radius_km: float | None = Field(None, gt=0, le=500)
@@ -36,13 +98,18 @@ class AgentIn(BaseModel):
 class PlanRequest(BaseModel):
     """POST /v1/plans."""
 
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    # Strict: JSON true is not 1, nor "2" a number, as the schema says (FastAPI validates the
+    # parsed body in Python mode, whose lax rules would take them).
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, strict=True)
 
-    agents: list[AgentIn] = Field(min_length=1, max_length=50)
+    # Hard ceilings; the service's own limits (WAITR_MAX_AGENTS, WAITR_MAX_HORIZON) are lower.
+    agents: list[AgentIn] = Field(min_length=1, max_length=1000)
     planner: PlannerName = "waitr"
-    dataset: str | None = Field(None, max_length=64)
-    start: datetime | None = None
-    horizon: int | None = Field(None, ge=1, le=48)
+    dataset: str | None = Field(
+        None, pattern=NAME_PATTERN, description=f"a data-set name: {NAME_RULE}"
+    )
+    start: IsoTime | None = Field(None, strict=False)  # an ISO 8601 string, as JSON has it
+    horizon: int | None = Field(None, ge=1, le=1000)
     gamma: float | None = Field(None, gt=0, le=1)
     lambda_: float | None = Field(None, ge=0, alias="lambda")
     alpha: float | None = Field(None, ge=0)

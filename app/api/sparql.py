@@ -18,11 +18,13 @@ from starlette.exceptions import HTTPException
 
 from app.api.errors import domain_error, error_response, http_error
 from app.api.schemas import ErrorOut
+from app.api.security import authorize_async, caller_of, check_role
 from app.api.sparql_page import yasgui_page
-from app.errors import QueryError, WaitrError
+from app.errors import InvalidRequestError, QueryError, TooLargeError, WaitrError
 from app.kg.analyst import QueryJob
 from app.kg.service_description import describe
 from app.kg.sparql_text import query_shape, with_using
+from app.kg.terms import check_iri
 
 router = APIRouter(tags=["sparql"])
 
@@ -160,6 +162,13 @@ def _collect(url_items: list[tuple[str, str]], body_items: list[tuple[str, str]]
                 f"{name} is given in the URL and in the body with different graphs; give it once"
             )
         params.lists[name] = in_body or in_url
+    # Checked here, for every request: the engines take these as given.
+    for name in ("default-graph-uri", "named-graph-uri"):
+        for graph in params.lists[name]:
+            try:
+                check_iri(graph, name)
+            except InvalidRequestError as exc:
+                raise QueryError(exc.message, details=exc.details) from None
     return params
 
 
@@ -175,6 +184,11 @@ def _timeout(request: Request, params: Params) -> float:
     if not math.isfinite(asked) or asked <= 0:
         raise QueryError(f"timeout must be a positive number of seconds, got {params.timeout!r}")
     return min(asked, limit)
+
+
+def _check_unused(request: Request, params: Params) -> None:
+    """Refuse (400) a malformed timeout even where no query will use it."""
+    _timeout(request, params)
 
 
 def _named_format(value: str, graph: bool) -> str | None:
@@ -206,6 +220,7 @@ def _choose_format(request: Request, params: Params, graph: bool) -> str | None:
 async def _query(request: Request, params: Params) -> Response:
     """Run one query through the analyst engine and answer with its results."""
     text = params.query
+    _check_length(request, text, "query")
     shape = query_shape(text)
     if shape.uses_service:
         # Federated queries would make this server fetch any URL an anonymous caller names.
@@ -251,6 +266,8 @@ async def _query(request: Request, params: Params) -> Response:
 
 async def _update(request: Request, params: Params) -> Response:
     """Run one update on the store (one transaction) and answer 204."""
+    check_role(caller_of(request), "admin", "a SPARQL update")
+    _check_length(request, params.update, "update")
     text = with_using(
         params.update,
         params.lists["using-graph-uri"],
@@ -258,6 +275,16 @@ async def _update(request: Request, params: Params) -> Response:
     )
     await run_in_threadpool(request.app.state.store.update, text)
     return Response(status_code=204)
+
+
+def _check_length(request: Request, text: str, what: str) -> None:
+    """Refuse (413) a query or update text over the configured length."""
+    limit = request.app.state.settings.sparql_max_query_chars
+    if len(text) > limit:
+        raise TooLargeError(
+            f"the {what} is {len(text)} characters, over this endpoint's {limit} "
+            "(WAITR_SPARQL_MAX_QUERY_CHARS); load data through /graph-store instead"
+        )
 
 
 async def _description(request: Request) -> Response:
@@ -274,6 +301,8 @@ async def _description(request: Request) -> Response:
             max_rows=settings.sparql_max_rows,
         )
         return HTMLResponse(page, headers=VARY)
+    # The page is public (its queries are not); the description lists the graphs.
+    await authorize_async(request, "analyst", "the service description")
     fmt = negotiate(accept, GRAPHS) if chosen is None else chosen
     if fmt is None:
         return error_response(406, "not_acceptable", "no RDF format matches", headers=VARY)
@@ -313,13 +342,17 @@ async def sparql_get(request: Request):
             headers={"Allow": "GET, POST"},
         )
     if params.query is None:
+        _check_unused(request, params)
         return await _description(request)
+    await authorize_async(request, "analyst", "a SPARQL query")
     return await _query(request, params)
 
 
 @router.post("/sparql", responses=RESPONSES)
 async def sparql_post(request: Request):
     """A query or update, form-encoded or sent directly (application/sparql-query|update)."""
+    # Before the body is read: strangers get nothing, not even a parse. Updates need admin.
+    await authorize_async(request, "analyst", "a SPARQL request")
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     url_items = list(request.query_params.multi_items())
     if media in (QUERY_MEDIA, UPDATE_MEDIA):

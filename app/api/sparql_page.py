@@ -20,6 +20,7 @@ PAGE = Template("""<!doctype html>
   header p { margin: 0.25rem 0; max-width: 70rem; line-height: 1.4; font-size: 0.92rem; }
   header code { background: #eef2f5; padding: 0 0.2rem; border-radius: 3px; }
   #yasgui { padding: 0 0.5rem; }
+  #waitr-key { width: 22rem; font-family: monospace; }
 </style>
 </head>
 <body>
@@ -41,6 +42,9 @@ PAGE = Template("""<!doctype html>
   Federated queries (<code>SERVICE</code>) are refused. Each tab below is an example to run
   (Ctrl-Enter) and edit; edits are not kept when the page is reloaded, so use a tab's share
   link to keep one.</p>
+  <p><label>API key (analyst or above, when the service has keys):
+  <input id="waitr-key" type="password" autocomplete="off" spellcheck="false"></label>
+  kept in this browser tab only.</p>
 </header>
 <div id="yasgui"></div>
 <script id="waitr-examples" type="application/json">$examples</script>
@@ -55,6 +59,22 @@ PAGE = Template("""<!doctype html>
   // bundled prefix list and the query's own variables. Yasqe merges its defaults into every
   // editor's configuration, so they are changed here rather than passed in.
   Yasgui.Yasqe.defaults.autocompleters = ["variables", "prefixes"];
+  // The API key: typed in, or handed over in the link's fragment (#key=...), which browsers
+  // never send to a server; it is then taken out of the address bar and history.
+  var keyInput = document.getElementById("waitr-key");
+  var linked = new URLSearchParams(window.location.hash.slice(1)).get("key");
+  if (linked) {
+    sessionStorage.setItem("waitr-key", linked);
+    history.replaceState(null, "", window.location.pathname + window.location.search);
+  }
+  keyInput.value = sessionStorage.getItem("waitr-key") || "";
+  keyInput.addEventListener("change", function () {
+    sessionStorage.setItem("waitr-key", keyInput.value.trim());
+  });
+  function authorization() {
+    var key = keyInput.value.trim();
+    return key ? { Authorization: "Bearer " + key } : {};
+  }
   var yasgui = new Yasgui(document.getElementById("yasgui"), {
     persistenceId: null,
     autoAddOnInit: false,
@@ -63,7 +83,8 @@ PAGE = Template("""<!doctype html>
       endpoint: endpoint,
       method: "POST",
       acceptHeaderSelect: "application/sparql-results+json",
-      acceptHeaderGraph: "text/turtle"
+      acceptHeaderGraph: "text/turtle",
+      headers: authorization
     },
     endpointCatalogueOptions: {
       getData: function () { return [{ endpoint: endpoint }]; },
@@ -76,7 +97,7 @@ PAGE = Template("""<!doctype html>
     yasgui.addTab(!shared && i === 0, {
       name: tab.title,
       yasqe: { value: tab.query },
-      requestConfig: { endpoint: endpoint }
+      requestConfig: { endpoint: endpoint, headers: authorization }
     });
   });
   // ?run=1 runs the selected tab at once (for links into the page, and for tests).

@@ -5,7 +5,13 @@ import threading
 
 from app.config import Settings
 from app.db import claim_job, make_engine, session_factory, upgrade
-from app.reservations import create_job, mark_interrupted_jobs_failed, update_job
+from app.ingest.jobs import this_worker, worker_is_dead
+from app.reservations import (
+    create_job,
+    fail_jobs_of_dead_workers,
+    mark_interrupted_jobs_failed,
+    update_job,
+)
 
 log = logging.getLogger(__name__)
 
@@ -23,10 +29,13 @@ class RecordedRun:
         self.sessions = session_factory(self._engine)
         with self.sessions() as session:
             # What a service does at start-up: jobs whose process died are failed, not left.
+            fail_jobs_of_dead_workers(session=session, is_dead=worker_is_dead)
             mark_interrupted_jobs_failed(
                 session=session, stale_after_s=settings.ingest_stale_after_s
             )
-            self.job_id = create_job(session=session, source=source, dataset=dataset).id
+            self.job_id = create_job(
+                session=session, source=source, dataset=dataset, worker=this_worker()
+            ).id
             claim_job(session=session, job_id=self.job_id)
         self.fraction = 0.0
         self._beat_s = settings.ingest_stale_after_s / 4

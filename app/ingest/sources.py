@@ -119,7 +119,11 @@ def open_source(
             return _open_opendap(source, source, reading, timeout_s)
         return _open_url(source, reading, max_download_bytes, timeout_s)
     path = Path(source)
-    if path.is_dir() or (not path.exists() and _GLOB_CHARS & set(source)):
+    try:
+        is_dir, exists = path.is_dir(), path.exists()
+    except OSError as exc:  # a name too long for the file system, say
+        _fail(source, f"cannot be read: {_one_line(exc)}")
+    if is_dir or (not exists and _GLOB_CHARS & set(source)):
         return _open_files(source, reading)
     return _open_file(path, source, reading)
 

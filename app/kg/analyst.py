@@ -197,6 +197,10 @@ class LocalAnalyst:
 
     def __init__(self, store, *, workers: int, folder: str | None = None) -> None:
         self.root = Path(folder or tempfile.mkdtemp(prefix="waitr-analyst-"))
+        if folder:
+            # Left by a process that was killed: only the holder of the store's lock gets here.
+            for leftover in ("spool", "snapshots"):
+                shutil.rmtree(self.root / leftover, ignore_errors=True)
         self.spool = self.root / "spool"
         self.spool.mkdir(parents=True, exist_ok=True)
         self.snapshots = _Snapshots(store, self.root / "snapshots")

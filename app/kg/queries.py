@@ -1,6 +1,13 @@
-"""SPARQL text of the service's own queries; only validated terms and numbers go in."""
+"""SPARQL text of the service's own queries; only validated terms and numbers go in.
+
+Every IRI goes in through safe_iri (pyoxigraph validates and serialises it) even when the
+code built it: a data-set name that slipped past its check must fail here, not change the query.
+"""
+
+import math
 
 from app.kg.namespace import WAITR
+from app.kg.terms import safe_iri
 
 PREFIXES = f"""PREFIX waitr: <{WAITR._NS}>
 PREFIX xsd: <http://www.w3.org/2001/XMLSchema#>
@@ -27,11 +34,12 @@ ORDER BY ?label"""
 
 def frames(dataset_iri: str) -> str:
     """The frames of one data set in time order."""
+    d = safe_iri(dataset_iri)
     return (
         PREFIXES
         + f"""SELECT ?frame ?index ?start ?end ?duration ?graph WHERE {{
-  <{dataset_iri}> waitr:hasFrame ?frame .
-  ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex ?index ;
+  {d} waitr:hasFrame ?frame .
+  ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
          waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
          waitr:frameGraph ?graph .
 }} ORDER BY ?index"""
@@ -42,7 +50,7 @@ def top_waypoints(static_graph: str, count: int) -> str:
     """The best-ranked waypoints of a data set's static graph."""
     return (
         PREFIXES
-        + f"""SELECT ?rank ?lat ?lon WHERE {{ GRAPH <{static_graph}> {{
+        + f"""SELECT ?rank ?lat ?lon WHERE {{ GRAPH {safe_iri(static_graph)} {{
   ?w a waitr:Waypoint ; waitr:rank ?rank ; waitr:lat ?lat ; waitr:lon ?lon .
 }} }} ORDER BY ?rank LIMIT {int(count)}"""
     )
@@ -56,17 +64,18 @@ def waypoint_features(static_graph: str, dataset_iri: str, frame: int | None = N
     gives the frame (?fg, ?start) and, where it has them, each waypoint's state in it: no
     ?fg row at all means the data set has no such frame.
     """
+    static, d = safe_iri(static_graph), safe_iri(dataset_iri)
     frame_branch = ""
     if frame is not None:
         frame_branch = f"""
   UNION {{
-    <{dataset_iri}> waitr:hasFrame ?frame .
-    ?frame a waitr:TimeFrame ; waitr:dataset <{dataset_iri}> ; waitr:frameIndex {int(frame)} ;
+    {d} waitr:hasFrame ?frame .
+    ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex {int(frame)} ;
            waitr:frameGraph ?fg ; waitr:startTime ?start .
     OPTIONAL {{
       GRAPH ?fg {{ ?s waitr:stateOf ?sw ; waitr:eventDensity ?density ;
                    waitr:hazardSeverity ?severity ; waitr:active ?active . }}
-      GRAPH <{static_graph}> {{ ?sw a waitr:Waypoint }}
+      GRAPH {static} {{ ?sw a waitr:Waypoint }}
     }}
   }}"""
     return (
@@ -75,7 +84,7 @@ def waypoint_features(static_graph: str, dataset_iri: str, frame: int | None = N
        ?fg ?start ?sw ?density ?severity ?active
 WHERE {{
   {{
-    GRAPH <{static_graph}> {{
+    GRAPH {static} {{
       ?w a waitr:Waypoint ; waitr:rank ?rank ; waitr:lat ?lat ; waitr:lon ?lon ;
          waitr:prScore ?pr ; waitr:wprScore ?wpr ; waitr:coveredEvents ?covered .
       OPTIONAL {{ ?w waitr:tourLengthKm ?tour }}
@@ -96,7 +105,7 @@ def node_extent(static_graph: str) -> str:
         PREFIXES
         + f"""SELECT (MIN(?y) AS ?south) (MIN(?x) AS ?west) (MAX(?y) AS ?north) (MAX(?x) AS ?east)
 WHERE {{
-  GRAPH <{static_graph}> {{ ?a a ?t ; waitr:lat ?y ; waitr:lon ?x . }}
+  GRAPH {safe_iri(static_graph)} {{ ?a a ?t ; waitr:lat ?y ; waitr:lon ?x . }}
   FILTER(?t IN (waitr:Waypoint, waitr:BridgeNode))
 }}"""
     )
@@ -105,6 +114,9 @@ WHERE {{
 def _box(lat: str, lon: str, box: tuple[float, float, float, float]) -> str:
     """A FILTER clause keeping (lat, lon) inside (south, west, north, east)."""
     south, west, north, east = (float(x) for x in box)
+    if not all(math.isfinite(x) for x in (south, west, north, east)):
+        # repr() of NaN or infinity is no SPARQL number: refuse rather than write it.
+        raise ValueError(f"refusing a box with a non-finite bound: {box}")
     return (
         f"FILTER({lat} >= {south!r} && {lat} <= {north!r} && "
         f"{lon} >= {west!r} && {lon} <= {east!r})"
@@ -123,20 +135,21 @@ def pathlet(
 
     Rows are tagged by ?kind; ?g is the frame graph (the static graph for nodes).
     """
-    graphs = " ".join(f"<{g}>" for g in frame_graphs)
+    graphs = " ".join(safe_iri(g) for g in frame_graphs)
+    static, temporal = safe_iri(static_graph), safe_iri(temporal_graph)
     return (
         PREFIXES
         + f"""SELECT ?kind ?g ?a ?b ?x ?y ?z WHERE {{
   {{
-    BIND("node" AS ?kind) BIND(<{static_graph}> AS ?g)
-    GRAPH <{static_graph}> {{ ?a a ?b ; waitr:lat ?y ; waitr:lon ?z . }}
+    BIND("node" AS ?kind) BIND({static} AS ?g)
+    GRAPH {static} {{ ?a a ?b ; waitr:lat ?y ; waitr:lon ?z . }}
     FILTER(?b IN (waitr:Waypoint, waitr:BridgeNode))
     {_box("?y", "?z", box)}
   }} UNION {{
     BIND("edge" AS ?kind)
     # The static part first: Oxigraph then looks each edge up in the frame graphs.
     {{ SELECT ?e ?a ?b ?x WHERE {{
-      GRAPH <{static_graph}> {{
+      GRAPH {static} {{
         ?e waitr:source ?a ; waitr:target ?b ; waitr:distanceKm ?x .
         ?a waitr:lat ?alat ; waitr:lon ?alon . ?b waitr:lat ?blat ; waitr:lon ?blon .
       }}
@@ -151,7 +164,7 @@ def pathlet(
     GRAPH ?g {{ ?s waitr:stateOf ?a ; waitr:hazardSeverity ?x . FILTER(?x > 0) }}
   }} UNION {{
     BIND("significant" AS ?kind)
-    GRAPH <{temporal_graph}> {{ ?t waitr:target ?s ; waitr:dynamicallySignificant true . }}
+    GRAPH {temporal} {{ ?t waitr:target ?s ; waitr:dynamicallySignificant true . }}
     VALUES ?g {{ {graphs} }}
     GRAPH ?g {{ ?s waitr:stateOf ?a . }}
   }} UNION {{

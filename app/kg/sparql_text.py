@@ -9,7 +9,8 @@ IRIs and comments are skipped, so a keyword inside them never counts.
 import re
 from dataclasses import dataclass
 
-from app.errors import QueryError
+from app.errors import InvalidRequestError, QueryError
+from app.kg.terms import check_iri
 
 # Longest alternatives first: long strings before short ones.
 _TOKEN = re.compile(
@@ -137,7 +138,8 @@ def with_using(text: str, using: list[str], using_named: list[str]) -> str:
         return text
     toks = tokens(text)
     clauses = " ".join(
-        [f"USING <{g}>" for g in using] + [f"USING NAMED <{g}>" for g in using_named]
+        [f"USING {_graph_term(g, 'using-graph-uri')}" for g in using]
+        + [f"USING NAMED {_graph_term(g, 'using-named-graph-uri')}" for g in using_named]
     )
     inserts = []
     for i, t in enumerate(toks):
@@ -159,3 +161,11 @@ def with_using(text: str, using: list[str], using_named: list[str]) -> str:
     for start in reversed(inserts):
         text = text[:start] + clauses + " " + text[start:]
     return text
+
+
+def _graph_term(graph: str, parameter: str) -> str:
+    """A graph IRI from a protocol parameter as a SPARQL term; QueryError if it is not one."""
+    try:
+        return f"<{check_iri(graph, parameter)}>"
+    except InvalidRequestError as exc:
+        raise QueryError(exc.message, details=exc.details) from None

@@ -12,7 +12,20 @@ from app.errors import InvalidRequestError
 XSD = "http://www.w3.org/2001/XMLSchema#"
 RDF_TYPE = "<http://www.w3.org/1999/02/22-rdf-syntax-ns#type>"
 WKT = "<http://www.opengis.net/ont/geosparql#wktLiteral>"
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+# What outside values may look like; the API declares these (so OpenAPI shows them) and the
+# code below checks them again with fullmatch (Python's "$" would let a final newline in).
+# A name that becomes part of IRIs (data sets).
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+# An id that a client chooses (agents) or that names a record (plans, reservations, jobs).
+ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._~-]{0,99}$"
+# An absolute IRI: a scheme, then none of what RFC 3987 forbids: space, <>"{}|\^`, C0 and C1
+# controls, and the bidirectional formatting characters (LRM, RLM, LRE..RLO).
+IRI_PATTERN = r'^[A-Za-z][A-Za-z0-9+.-]*:[^\x00-\x20<>"{}|\\^`\x7f-\x9f\u200e\u200f\u202a-\u202e]+$'
+IRI_MAX_LENGTH = 4096
+_NAME = re.compile(NAME_PATTERN)
+_ID = re.compile(ID_PATTERN)
+_IRI = re.compile(IRI_PATTERN)
 
 
 def u(iri: str) -> str:
@@ -26,6 +39,26 @@ def safe_iri(iri: str) -> str:
         return str(ox.NamedNode(iri))
     except ValueError as exc:
         raise InvalidRequestError(f"not a valid IRI: {iri!r}") from exc
+
+
+def check_iri(value: str, what: str = "IRI") -> str:
+    """An absolute IRI from outside, or InvalidRequestError: IRI_PATTERN, then pyoxigraph."""
+    valid = (
+        isinstance(value, str)
+        and len(value) <= IRI_MAX_LENGTH
+        and _IRI.fullmatch(value) is not None
+    )
+    if valid:
+        try:
+            ox.NamedNode(value)
+        except ValueError:
+            valid = False
+    if not valid:
+        raise InvalidRequestError(
+            f"{what} {_shown(value)} is not an absolute IRI (RFC 3987)",
+            details={"field": what, "pattern": IRI_PATTERN},
+        )
+    return value
 
 
 def string(value: str) -> str:
@@ -77,8 +110,27 @@ def stamp(value: datetime | np.datetime64) -> str:
 
 def check_name(name: str, what: str = "dataset") -> str:
     """A name that becomes part of IRIs: letters, digits, '_', '.', '-' (at most 64)."""
-    if not isinstance(name, str) or not NAME_PATTERN.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise InvalidRequestError(
-            f"invalid {what} name {name!r}: use letters, digits, '_', '.', '-' (1-64 characters)"
+            f"invalid {what} name {_shown(name)}: use letters, digits, '_', '.', '-' "
+            "(1-64 characters, the first a letter or digit)",
+            details={"field": what, "pattern": NAME_PATTERN},
         )
     return name
+
+
+def check_id(value: str, what: str = "id") -> str:
+    """An agent, plan, reservation or job id: letters, digits, '.', '_', '~', '-' (at most 100)."""
+    if not isinstance(value, str) or not _ID.fullmatch(value):
+        raise InvalidRequestError(
+            f"invalid {what} {_shown(value)}: use letters, digits, '.', '_', '~', '-' "
+            "(1-100 characters, the first a letter or digit)",
+            details={"field": what, "pattern": ID_PATTERN},
+        )
+    return value
+
+
+def _shown(value: object) -> str:
+    """A refused value as an error message shows it: escaped, and cut when long."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."

@@ -242,6 +242,29 @@ def test_malformed_requests_are_refused_before_any_job(service, tmp_path, small_
     assert uploads_of(tmp_path) == []
 
 
+def test_sources_outside_the_allowed_roots_and_urls_are_refused(service, tmp_path, small_synth):
+    allowed = tmp_path / "sources"
+    allowed.mkdir()
+    shutil.copy(small_synth, allowed / "small.nc")
+    server = service(ingest_source_roots=str(allowed), ingest_allow_urls=False)
+    url = server.url + "/v1/ingest"
+    for source in (
+        str(small_synth),  # a real file, outside the roots
+        str(allowed / ".." / small_synth.name),
+        "/etc/passwd",
+    ):
+        r = httpx.post(url, json={"source": source})
+        assert "WAITR_INGEST_SOURCE_ROOTS" in assert_error(r, 422, "invalid_request"), source
+    for source in ("https://example.org/x.nc", "dap2+http://example.org/dodsC/x", "HTTP://a/b"):
+        r = httpx.post(url, json={"source": source})
+        assert "WAITR_INGEST_ALLOW_URLS" in assert_error(r, 422, "invalid_request"), source
+    assert httpx.get(url).json() == []
+    # Under the root it is ingested; uploads are never restricted by the roots.
+    job = httpx.post(url, json={"source": str(allowed / "small.nc"), "dataset": "kept"})
+    assert job.status_code == 202, job.text
+    assert wait_for(server.url, job.json()["id"])[0]["status"] == "succeeded"
+
+
 def test_an_unknown_job_is_404(service):
     server = service()
     r = httpx.get(server.url + "/v1/ingest/no-such-job")

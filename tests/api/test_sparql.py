@@ -219,11 +219,27 @@ def test_forms_past_the_parser_limits_are_400_with_the_error_body(url):
     graphs = [f"urn:g:{i}" for i in range(1000)]
     many = httpx.post(url, data={"query": COUNT_FRAMES, "named-graph-uri": graphs})
     assert "fields" in _error(many, 400, "http_error")
+
+
+def test_bodies_and_queries_over_their_limits_are_413(url):
     huge = COUNT_FRAMES + " #" + "x" * (1 << 20)
-    assert "size" in _error(httpx.post(url, data={"query": huge}), 400, "http_error")
-    # Sent directly, the same query has no form to parse and runs.
-    direct = httpx.post(url, content=huge, headers={"content-type": "application/sparql-query"})
-    assert _count(direct) == 6
+    assert "limit" in _error(httpx.post(url, data={"query": huge}), 413, "payload_too_large")
+    direct = {"content-type": "application/sparql-query"}
+    assert "limit" in _error(
+        httpx.post(url, content=huge, headers=direct), 413, "payload_too_large"
+    )
+    # Under the body limit (1 MiB) but over the text limit (100,000 characters).
+    long = COUNT_FRAMES + " #" + "x" * 100_000
+    refused = httpx.post(url, content=long, headers=direct)
+    assert "WAITR_SPARQL_MAX_QUERY_CHARS" in _error(refused, 413, "payload_too_large")
+    update = {"content-type": "application/sparql-update"}
+    refused = httpx.post(
+        url, content="CLEAR SILENT GRAPH <urn:x> #" + "x" * 100_000, headers=update
+    )
+    assert "update" in _error(refused, 413, "payload_too_large")
+    # Just under the text limit, the query runs.
+    fits = COUNT_FRAMES + " #" + "x" * (99_990 - len(COUNT_FRAMES))
+    assert _count(httpx.post(url, content=fits, headers=direct)) == 6
 
 
 def test_federated_queries_and_bad_bytes_are_refused(url):
@@ -435,7 +451,7 @@ def test_plans_are_visible_to_analysts(served):
     position = {"lat": float(tops["lat"]["value"]), "lon": float(tops["lon"]["value"])}
     plan = httpx.post(
         served.url + "/v1/plans",
-        json={"agents": [{"id": 'analyst\'s "AUV"', "position": position, "speed_mps": 1.0}]},
+        json={"agents": [{"id": "analyst.auv-1", "position": position, "speed_mps": 1.0}]},
         timeout=120,
     ).json()
     query = (

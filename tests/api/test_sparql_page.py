@@ -10,6 +10,7 @@ import pytest
 from app.api.sparql_page import yasgui_page
 from app.kg.examples import EXAMPLE_QUERIES
 from app.main import create_app
+from tests.api.test_auth import make_key
 from tests.conftest import REPO, LiveServer, make_settings
 from tests.kg.test_examples import DEMO_AGENTS, demo_copy
 
@@ -88,16 +89,11 @@ def test_examples_through_the_endpoint_as_yasgui_sends_them(server, title, query
     assert r.json()["results"]["bindings"], f"{title!r} returned no rows"
 
 
-def test_headless_chromium_runs_the_first_tab(request, tmp_path):
+def run_in_chromium(url: str, profile) -> str:
+    """The DOM of url after headless Chromium ran its scripts (15 s of virtual time)."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         pytest.skip("no chromium binary on PATH (apt-get install -y chromium)")
-    server = request.getfixturevalue("server")
-    title, query = EXAMPLE_QUERIES[0]
-    answer = httpx.post(
-        server.url + "/sparql", data={"query": query}, headers={"accept": YASGUI_ACCEPT}
-    ).json()
-    pois = [b["poi"]["value"] for b in answer["results"]["bindings"][:10]]
     done = subprocess.run(
         [
             chromium,
@@ -105,20 +101,46 @@ def test_headless_chromium_runs_the_first_tab(request, tmp_path):
             "--disable-gpu",
             "--no-sandbox",
             "--no-first-run",
-            f"--user-data-dir={tmp_path / 'chromium'}",
+            f"--user-data-dir={profile}",
             "--virtual-time-budget=15000",
             "--dump-dom",
-            server.url + "/sparql?run=1",
+            url,
         ],
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    dom = done.stdout
+    return done.stdout
+
+
+def test_headless_chromium_runs_the_first_tab(request, tmp_path):
+    if not (shutil.which("chromium") or shutil.which("chromium-browser")):
+        pytest.skip("no chromium binary on PATH (apt-get install -y chromium)")
+    server = request.getfixturevalue("server")
+    title, query = EXAMPLE_QUERIES[0]
+    answer = httpx.post(
+        server.url + "/sparql", data={"query": query}, headers={"accept": YASGUI_ACCEPT}
+    ).json()
+    pois = [b["poi"]["value"] for b in answer["results"]["bindings"][:10]]
+    dom = run_in_chromium(server.url + "/sparql?run=1", tmp_path / "chromium")
     # The tabs are drawn, the first is selected, and YASR has drawn its results table.
     assert 'aria-selected="true" tabindex="0"><span>' + title in dom
     assert 'class="dataTable' in dom
     assert "results in" in dom
     # Ties in event value may come in any order: one of the first rows is enough.
     assert any(f">{poi}</a>" in dom for poi in pois), dom[-3000:]
+
+
+def test_headless_chromium_sends_the_pages_api_key(tmp_path_factory, tmp_path):
+    if not (shutil.which("chromium") or shutil.which("chromium-browser")):
+        pytest.skip("no chromium binary on PATH (apt-get install -y chromium)")
+    folder = tmp_path_factory.mktemp("sparql-page-keyed")
+    demo_copy(tmp_path_factory, folder)
+    settings = make_settings(folder)
+    key = make_key(settings.database_url, "analyst")
+    with LiveServer(create_app(settings)) as live:
+        refused = run_in_chromium(live.url + "/sparql?run=1", tmp_path / "a")
+        assert 'class="dataTable' not in refused
+        dom = run_in_chromium(live.url + f"/sparql?run=1#key={key}", tmp_path / "b")
+        assert 'class="dataTable' in dom and "results in" in dom, dom[-3000:]

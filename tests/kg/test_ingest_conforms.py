@@ -62,7 +62,7 @@ def test_plan_graphs_conform(tmp_path, small_synth):
         store=store, sessions=session_factory(make_engine(settings.database_url)), settings=settings
     )
     agents = service.default_agents(2)
-    agents[0]["id"] = 'odd "id" <with> {braces} # and ünïcode'
+    agents[0]["id"] = "odd.id~1_-"
     plan = service.create_plan(PlanRequest.model_validate({"agents": agents, "horizon": 3}))
     name = f"https://w3id.org/waitr/graph/plan/{plan.id}"
     check_graphs(store, [name])

@@ -1,0 +1,137 @@
+"""ASGI middleware: request ids and the request log; request body limits."""
+
+import logging
+import re
+import time
+import uuid
+
+from starlette.datastructures import Headers
+from starlette.exceptions import HTTPException
+
+from app.api.errors import error_response
+from app.api.security import CALLER_SCOPE_KEY
+from app.config import Settings
+from app.logs import request_id
+
+log = logging.getLogger("waitr.http")
+
+# A client's X-Request-ID is kept if it is a plain token; anything else is replaced.
+CLIENT_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
+
+
+class RequestLog:
+    """Gives each request an id (echoed as X-Request-ID) and logs one line when it ends.
+
+    An exception no handler took is logged here with its traceback, and the client gets the
+    JSON error body with the request id, so that an operator can find the traceback.
+    """
+
+    def __init__(self, app, *, enabled: bool = True) -> None:
+        self.app = app
+        self.enabled = enabled
+
+    async def __call__(self, scope, receive, send) -> None:
+        """Serve the request with its id in the log context and in the response."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        given = Headers(scope=scope).get("x-request-id")
+        rid = given if given is not None and CLIENT_REQUEST_ID.match(given) else uuid.uuid4().hex
+        token = request_id.set(rid)
+        started = time.perf_counter()
+        status = None
+
+        async def send_with_id(message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+                message["headers"] = [*message.get("headers", []), (b"x-request-id", rid.encode())]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception:
+            log.exception("unhandled error on %s %s", scope["method"], scope["path"])
+            if status is not None:
+                raise  # the response has begun: the server can only drop the connection
+            response = error_response(500, "internal_error", f"internal server error ({rid})")
+            await response(scope, receive, send_with_id)
+        finally:
+            if self.enabled:
+                self._log(scope, status, time.perf_counter() - started)
+            request_id.reset(token)
+
+    def _log(self, scope, status: int | None, seconds: float) -> None:
+        """The request's line: never its key, nor its query string (it may hold a query)."""
+        caller = scope.get(CALLER_SCOPE_KEY)
+        client = scope.get("client")
+        log.info(
+            "%s %s %s",
+            scope["method"],
+            scope["path"],
+            status,
+            extra={
+                "method": scope["method"],
+                "path": scope["path"],
+                "status": status,
+                "duration_ms": round(seconds * 1000, 2),
+                "role": caller.role if caller else None,
+                "key_name": caller.name or None if caller else None,
+                "client": client[0] if client else None,
+            },
+        )
+
+
+class BodyTooLarge(HTTPException):
+    """Raised from receive when a body grows past its limit (handled as the JSON 413)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"the request body is over this service's limit of {limit} bytes")
+
+
+class BodyLimit:
+    """Refuses (413) request bodies over their limit, before or while they are read.
+
+    Graph Store writes have their own (larger) limit; ingest uploads are streamed to disk by
+    their route, which enforces WAITR_INGEST_MAX_UPLOAD_MB itself.
+    """
+
+    def __init__(self, app, *, settings: Settings) -> None:
+        self.app = app
+        self.body_bytes = settings.max_body_kb * 1024
+        self.graph_bytes = int(settings.graph_store_max_upload_mb * 1024**2)
+
+    def limit(self, method: str, path: str) -> int | None:
+        """The largest body this request may send, or None for no limit here."""
+        if path == "/v1/ingest":
+            return None
+        if path == "/graph-store" and method in ("PUT", "POST"):
+            return self.graph_bytes
+        return self.body_bytes
+
+    async def __call__(self, scope, receive, send) -> None:
+        """Pass the request on with a receive that counts its body."""
+        limit = self.limit(scope.get("method", ""), scope.get("path", ""))
+        if scope["type"] != "http" or limit is None:
+            await self.app(scope, receive, send)
+            return
+        declared = Headers(scope=scope).get("content-length")
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            response = error_response(
+                413,
+                "payload_too_large",
+                f"the request body is {declared} bytes, over this service's limit of {limit}",
+            )
+            await response(scope, receive, send)
+            return
+        seen = 0
+
+        async def counted():
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > limit:
+                raise BodyTooLarge(limit)
+            return message
+
+        await self.app(scope, counted, send)
