@@ -33,8 +33,8 @@ class Caller:
     name: str = ""
 
     def may(self, role: str) -> bool:
-        """True if this caller's role is role or above it."""
-        return ROLES.index(self.role) >= ROLES.index(role)
+        """True if this caller's role is role or above it (never for the anonymous caller)."""
+        return self.role in ROLES and ROLES.index(self.role) >= ROLES.index(role)
 
     def owns(self, owner_key_id: str) -> bool:
         """True if this caller may change what owner_key_id made (admins may change anything)."""
@@ -43,6 +43,8 @@ class Caller:
 
 # Everyone, when no key exists: the service is open (and then listens on loopback only).
 OPEN = Caller(role="admin")
+# Whoever calls a public route: it may do nothing that needs a role.
+ANONYMOUS = Caller(role="anonymous")
 
 
 def key_digest(key: str) -> str:
@@ -93,8 +95,8 @@ def find_caller(*, session: Session, key: str) -> Caller | None:
     """The caller a key proves, or None for an unknown or revoked key."""
     digest = key_digest(key)
     row = session.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
-    # The lookup goes by digest, so its timing tells nothing about the key; the comparison
-    # is constant-time all the same.
+    # The lookup goes by digest, so its timing tells nothing about the key; the final
+    # comparison is constant-time all the same.
     if row is None or row.revoked_at is not None or not hmac.compare_digest(row.key_hash, digest):
         return None
     return Caller(role=row.role, key_id=row.id, name=row.name)

@@ -24,7 +24,7 @@ class Settings(BaseSettings):
     sparql_max_concurrent: int = Field(2, ge=1, description="analyst queries running at once")
     cors_origins: str = ""
     log_level: str = "INFO"
-    access_log: bool = Field(True, description="log every HTTP request (uvicorn's access log)")
+    access_log: bool = Field(True, description="log one line per HTTP request (the request log)")
     demo: bool = Field(False, description="ingest the demo scenario at start if the store is empty")
     demo_dir: str = "./var/demo"
     host: str = "127.0.0.1"

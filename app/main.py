@@ -2,17 +2,20 @@
 
 import asyncio
 import logging
+import re
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError
 
 from app.api import errors as api_errors
 from app.api import features, graph_store, health, ingest, plans, sparql
 from app.api.middleware import BodyLimit, RequestLog
-from app.api.openapi import document_security
+from app.api.openapi import complete_schema
 from app.api.security import KeyRing, authorize
 from app.auth import any_active_key
 from app.config import Settings, get_settings
@@ -38,6 +41,15 @@ def open_analyst(store, settings: Settings):
     return LocalAnalyst(store, workers=settings.sparql_max_concurrent, folder=folder)
 
 
+def _shown(url: str) -> str:
+    """A URL fit for the log: any password in it masked."""
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        # Not a database URL (a store's oxigraph:PATH or http URL): mask user:password@.
+        return re.sub(r"//[^/@]*@", "//***@", url)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service; its lifespan opens the store and migrates the database."""
     settings = settings or get_settings()
@@ -51,13 +63,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             ensure_demo_data(store, settings)
         upgrade(settings.database_url)
         engine = make_engine(settings.database_url)
-        app.state.keys = KeyRing(session_factory(engine), cache_s=settings.auth_cache_s)
         with session_factory(engine)() as session:
-            if not any_active_key(session=session):
-                log.warning(
-                    "no API keys: the service is open to everyone who can reach it "
-                    "(make one with 'waitr keys create --role admin')"
-                )
+            closed = any_active_key(session=session)
+        app.state.keys = KeyRing(
+            session_factory(engine), cache_s=settings.auth_cache_s, closed=closed
+        )
+        if not closed:
+            log.warning(
+                "no API keys: the service is open to everyone who can reach it "
+                "(make one with 'waitr keys create --role admin')"
+            )
         app.state.settings = settings
         app.state.store = store
         app.state.analyst = open_analyst(store, settings)
@@ -71,7 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ingest.start()
         app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
         app.state.sweeper.start()
-        log.info("store %s, database %s", settings.store_url, settings.database_url)
+        log.info("store %s, database %s", _shown(settings.store_url), _shown(settings.database_url))
         try:
             yield
         finally:
@@ -113,5 +128,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(sparql.router)
     app.include_router(graph_store.router)
     app.include_router(features.router)
-    document_security(app)
+    complete_schema(app)
     return app

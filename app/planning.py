@@ -147,8 +147,9 @@ class PlanningService:
         if len(request.agents) > s.max_agents:
             message = f"{len(request.agents)} agents; at most {s.max_agents}"
             problems.append({"field": "agents", "message": message})
-        if request.horizon is not None and request.horizon > s.max_horizon:
-            message = f"{request.horizon} frames; at most {s.max_horizon}"
+        horizon = request.horizon or s.horizon  # the default counts too
+        if horizon > s.max_horizon:
+            message = f"{horizon} frames; at most {s.max_horizon}"
             problems.append({"field": "horizon", "message": message})
         if problems:
             summary = "; ".join(f"{p['field']}: {p['message']}" for p in problems)

@@ -1,7 +1,5 @@
 """Domain errors and framework errors as HTTP statuses with one JSON error body."""
 
-import logging
-
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -9,8 +7,6 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from app import errors
-
-log = logging.getLogger("waitr.api")
 
 STATUS = {
     errors.InvalidSourceError: 422,
@@ -61,11 +57,20 @@ def http_error(exc: StarletteHTTPException):
 def allowed_methods(request: Request) -> list[str]:
     """Every method the routes of this request's path take, sorted."""
     methods: set[str] = set()
-    for route in request.app.router.routes:
+    for route in _routes(request.app.router.routes):
         match, _ = route.matches(request.scope)
         if match is not Match.NONE:
             methods |= getattr(route, "methods", None) or set()
     return sorted(methods)
+
+
+def _routes(routes):
+    """The routes, with those of included routers in their place (FastAPI keeps them apart)."""
+    for route in routes:
+        if hasattr(route, "original_router"):
+            yield from _routes(route.original_router.routes)
+        else:
+            yield route
 
 
 def _field(loc) -> str:
@@ -97,9 +102,3 @@ def install(app: FastAPI) -> None:
             allow = ", ".join(allowed_methods(request))
             exc = StarletteHTTPException(405, exc.detail, {**(exc.headers or {}), "Allow": allow})
         return http_error(exc)
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception):
-        # The traceback goes to the log, never to the client.
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return error_response(500, "internal_error", "internal server error")

@@ -595,7 +595,7 @@ async def _drain(chunks) -> None:
 
 def _declared_length(request: Request) -> int | None:
     value = request.headers.get("content-length", "")
-    return int(value) if value.isdigit() else None
+    return int(value) if value.isascii() and value.isdigit() else None
 
 
 async def _read_json(request: Request, chunks) -> IngestRequest:

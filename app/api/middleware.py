@@ -7,6 +7,7 @@ import uuid
 
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
+from starlette.requests import ClientDisconnect
 
 from app.api.errors import error_response
 from app.api.security import CALLER_SCOPE_KEY
@@ -50,6 +51,10 @@ class RequestLog:
 
         try:
             await self.app(scope, receive, send_with_id)
+        except ClientDisconnect:
+            # The client hung up while its body was read: nobody is left to answer.
+            status = status or 499
+            log.info("client disconnected during %s %s", scope["method"], scope["path"])
         except Exception:
             log.exception("unhandled error on %s %s", scope["method"], scope["path"])
             if status is not None:
@@ -103,7 +108,7 @@ class BodyLimit:
 
     def limit(self, method: str, path: str) -> int | None:
         """The largest body this request may send, or None for no limit here."""
-        if path == "/v1/ingest":
+        if path == "/v1/ingest" and method == "POST":
             return None
         if path == "/graph-store" and method in ("PUT", "POST"):
             return self.graph_bytes
@@ -116,7 +121,12 @@ class BodyLimit:
             await self.app(scope, receive, send)
             return
         declared = Headers(scope=scope).get("content-length")
-        if declared is not None and declared.isdigit() and int(declared) > limit:
+        if (
+            declared is not None
+            and declared.isascii()
+            and declared.isdigit()
+            and int(declared) > limit
+        ):
             response = error_response(
                 413,
                 "payload_too_large",

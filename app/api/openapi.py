@@ -100,7 +100,7 @@ GRAPH_PARAMETERS = [
 ]
 
 
-def document_security(app: FastAPI) -> None:
+def complete_schema(app: FastAPI) -> None:
     """Make app.openapi() describe who may call each operation and every answer it may give."""
     plain = app.openapi
 

@@ -12,7 +12,7 @@ from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
 
 from app import auth
-from app.auth import OPEN, Caller
+from app.auth import ANONYMOUS, OPEN, Caller, key_digest
 from app.errors import ForbiddenError, UnauthorizedError
 
 PUBLIC = None
@@ -48,15 +48,16 @@ CALLER_SCOPE_KEY = "waitr.caller"
 class KeyRing:
     """Finds the caller of a key in the database, remembering answers for a few seconds.
 
-    Once a key has existed the ring stays closed: revoking the last key must not open the
-    service to everyone (a restart decides afresh, and refuses a public address then).
+    Once a key has existed the ring stays closed (closed: keys existed at start): revoking
+    the last key must not open the service to everyone (a restart decides afresh, and then
+    refuses a public address). Answers are kept by the key's digest, never the key.
     """
 
-    def __init__(self, sessions, *, cache_s: float) -> None:
+    def __init__(self, sessions, *, cache_s: float, closed: bool) -> None:
         self.sessions = sessions
         self.cache_s = cache_s
         self._callers: dict[str, tuple[float, Caller | None]] = {}
-        self._closed = False
+        self._closed = closed
         self._closed_checked = float("-inf")
         self._lock = threading.Lock()
 
@@ -69,8 +70,7 @@ class KeyRing:
             if now - self._closed_checked < self.cache_s:
                 return OPEN
             return None
-        key = _bearer(authorization)
-        hit = self._callers.get(key)
+        hit = self._callers.get(key_digest(_bearer(authorization)))
         if hit is None or now - hit[0] >= self.cache_s:
             return None
         if hit[1] is None:
@@ -98,7 +98,7 @@ class KeyRing:
         with self._lock:
             if len(self._callers) > 10_000:
                 self._callers.clear()  # a flood of made-up keys must not grow memory
-            self._callers[key] = (now, found)
+            self._callers[key_digest(key)] = (now, found)
             self._closed = self._closed or found is not None
         if found is None:
             raise _unknown_key()
@@ -143,7 +143,7 @@ def authorize(request: Request) -> Caller:
     path = getattr(route, "path", request.url.path)
     role = ROUTE_ROLES.get((request.method, path), "admin")
     if role is PUBLIC:
-        return OPEN
+        return ANONYMOUS
     caller = _ring(request).caller(request.headers.get("authorization"))
     request.scope[CALLER_SCOPE_KEY] = caller
     check_role(caller, role, f"{request.method} {path}")
@@ -161,5 +161,5 @@ async def authorize_async(request: Request, role: str, action: str) -> Caller:
 
 
 def caller_of(request: Request) -> Caller:
-    """The caller that authorize found for this request."""
-    return request.scope.get(CALLER_SCOPE_KEY, OPEN)
+    """The caller that authorize found for this request (anonymous if none was asked for)."""
+    return request.scope.get(CALLER_SCOPE_KEY, ANONYMOUS)

@@ -23,7 +23,7 @@ from app.api.sparql_page import yasgui_page
 from app.errors import InvalidRequestError, QueryError, TooLargeError, WaitrError
 from app.kg.analyst import QueryJob
 from app.kg.service_description import describe
-from app.kg.sparql_text import query_shape, with_using
+from app.kg.sparql_text import fetching_keyword, query_shape, with_using
 from app.kg.terms import check_iri
 
 router = APIRouter(tags=["sparql"])
@@ -268,6 +268,13 @@ async def _update(request: Request, params: Params) -> Response:
     """Run one update on the store (one transaction) and answer 204."""
     check_role(caller_of(request), "admin", "a SPARQL update")
     _check_length(request, params.update, "update")
+    fetching = fetching_keyword(params.update)
+    if fetching is not None:
+        # The store would fetch whatever URL the update names, from inside the network.
+        raise QueryError(
+            f"{fetching} is not allowed in updates on this endpoint: it would make the server "
+            "fetch a URL; send the data to /graph-store instead"
+        )
     text = with_using(
         params.update,
         params.lists["using-graph-uri"],
@@ -287,23 +294,31 @@ def _check_length(request: Request, text: str, what: str) -> None:
         )
 
 
-async def _description(request: Request) -> Response:
-    """The service description (RDF by negotiation), or the YASGUI page for browsers."""
+def _wants_page(request: Request) -> bool:
+    """True for a browser's GET of the bare endpoint: it gets the YASGUI page."""
+    if "query" in request.query_params or "update" in request.query_params:
+        return False
     accept = request.headers.get("accept", "")
     offers = [("text/html", "html"), *[o for o in GRAPHS if o[0] != "text/plain"]]
     # Browsers list text/html first and */* last: HTML only when asked for by name.
-    chosen = negotiate(accept, offers) if "text/html" in accept.lower() else None
-    if chosen == "html":
-        settings = request.app.state.settings
-        page = yasgui_page(
-            str(request.url_for("sparql_get")),
-            timeout_s=settings.sparql_timeout_s,
-            max_rows=settings.sparql_max_rows,
-        )
-        return HTMLResponse(page, headers=VARY)
-    # The page is public (its queries are not); the description lists the graphs.
-    await authorize_async(request, "analyst", "the service description")
-    fmt = negotiate(accept, GRAPHS) if chosen is None else chosen
+    return "text/html" in accept.lower() and negotiate(accept, offers) == "html"
+
+
+def _page(request: Request) -> Response:
+    """The YASGUI page: public, for its queries carry the key themselves."""
+    settings = request.app.state.settings
+    page = yasgui_page(
+        str(request.url_for("sparql_get")),
+        timeout_s=settings.sparql_timeout_s,
+        max_rows=settings.sparql_max_rows,
+    )
+    return HTMLResponse(page, headers=VARY)
+
+
+async def _description(request: Request) -> Response:
+    """The service description, in an RDF format by negotiation."""
+    accept = request.headers.get("accept", "")
+    fmt = negotiate(accept, GRAPHS)
     if fmt is None:
         return error_response(406, "not_acceptable", "no RDF format matches", headers=VARY)
     settings = request.app.state.settings
@@ -333,6 +348,10 @@ RESPONSES = {
 @router.get("/sparql", responses=RESPONSES, name="sparql_get")
 async def sparql_get(request: Request):
     """A query in the URL; no query: the service description (or YASGUI for browsers)."""
+    if _wants_page(request):
+        return _page(request)
+    # Strangers get nothing else, not even a parse of their parameters.
+    await authorize_async(request, "analyst", "a SPARQL request")
     params = _collect(list(request.query_params.multi_items()), [])
     if params.update is not None:
         return error_response(
@@ -344,7 +363,6 @@ async def sparql_get(request: Request):
     if params.query is None:
         _check_unused(request, params)
         return await _description(request)
-    await authorize_async(request, "analyst", "a SPARQL query")
     return await _query(request, params)
 
 

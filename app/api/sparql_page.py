@@ -73,8 +73,32 @@ PAGE = Template("""<!doctype html>
   });
   function authorization() {
     var key = keyInput.value.trim();
-    return key ? { Authorization: "Bearer " + key } : {};
+    if (!key) return {};
+    // Only to this page's own origin: never to an endpoint a tab (or a link) points elsewhere.
+    var tab = yasgui && yasgui.getTab();
+    var target = new URL((tab && tab.getEndpoint()) || endpoint, window.location.href);
+    return target.origin === window.location.origin ? { Authorization: "Bearer " + key } : {};
   }
+  // A share link carries a tab's request headers: keep the key out of it.
+  function withoutHeaders(link) {
+    var url = new URL(link, window.location.href);
+    [url.searchParams].concat(url.hash ? [new URLSearchParams(url.hash.slice(1))] : [])
+      .forEach(function (params, i) {
+        params.delete("headers");
+        if (i === 1) url.hash = params.toString();
+      });
+    return url.toString();
+  }
+  var shareLink = Yasgui.Tab.prototype.getShareableLink;
+  Yasgui.Tab.prototype.getShareableLink = function (base) {
+    return withoutHeaders(shareLink.call(this, base));
+  };
+  var shareObject = Yasgui.Tab.prototype.getShareObject;
+  Yasgui.Tab.prototype.getShareObject = function () {
+    var config = shareObject.call(this);
+    delete config.headers;
+    return config;
+  };
   var yasgui = new Yasgui(document.getElementById("yasgui"), {
     persistenceId: null,
     autoAddOnInit: false,

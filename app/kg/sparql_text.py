@@ -105,6 +105,14 @@ def _scan(text: str) -> tuple[str | None, bool, bool]:
     return first, names_dataset, uses_service
 
 
+def fetching_keyword(update: str) -> str | None:
+    """LOAD or SERVICE if an update uses one (each makes the store fetch a URL), else None."""
+    for match in _TOKEN.finditer(update):
+        if match.lastgroup == "word" and match.group().upper() in ("LOAD", "SERVICE"):
+            return match.group().upper()
+    return None
+
+
 def query_shape(text: str) -> QueryShape:
     """The form of a query, whether it names its dataset and whether it uses SERVICE."""
     first, names_dataset, uses_service = _scan(text)

@@ -24,7 +24,6 @@ ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._~-]{0,99}$"
 IRI_PATTERN = r'^[A-Za-z][A-Za-z0-9+.-]*:[^\x00-\x20<>"{}|\\^`\x7f-\x9f\u200e\u200f\u202a-\u202e]+$'
 IRI_MAX_LENGTH = 4096
 _NAME = re.compile(NAME_PATTERN)
-_ID = re.compile(ID_PATTERN)
 _IRI = re.compile(IRI_PATTERN)
 
 
@@ -117,17 +116,6 @@ def check_name(name: str, what: str = "dataset") -> str:
             details={"field": what, "pattern": NAME_PATTERN},
         )
     return name
-
-
-def check_id(value: str, what: str = "id") -> str:
-    """An agent, plan, reservation or job id: letters, digits, '.', '_', '~', '-' (at most 100)."""
-    if not isinstance(value, str) or not _ID.fullmatch(value):
-        raise InvalidRequestError(
-            f"invalid {what} {_shown(value)}: use letters, digits, '.', '_', '~', '-' "
-            "(1-100 characters, the first a letter or digit)",
-            details={"field": what, "pattern": ID_PATTERN},
-        )
-    return value
 
 
 def _shown(value: object) -> str:

@@ -128,6 +128,36 @@ def test_every_route_refuses_strangers_and_roles_below_its_own(keyed):
                 assert r.status_code not in (401, 403), (method, path, role, r.text)
 
 
+def test_a_wrong_method_is_405_naming_the_methods_of_the_path(served):
+    r = httpx.put(served.url + "/v1/plans/x")
+    assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET"
+    assert r.json()["error"]["code"] == "method_not_allowed"
+    assert httpx.patch(served.url + "/v1/ingest").headers["allow"] == "GET, POST"
+
+
+def test_a_service_started_with_keys_stays_closed_when_they_are_all_revoked(
+    live, tmp_path, empty_db_url
+):
+    make_key(empty_db_url, "admin", name="only")
+    server = live(database_url=empty_db_url, auth_cache_s=0)
+    engine = make_engine(empty_db_url)
+    try:
+        with session_factory(engine)() as session:
+            auth.revoke_key(session=session, key="only")
+    finally:
+        engine.dispose()
+    # No request with a key came first: the ring knows from its start that keys exist.
+    assert httpx.get(server.url + "/v1/reservations").status_code == 401
+    assert httpx.get(server.url + "/sparql", params={"query": "ASK {}"}).status_code == 401
+
+
+def test_strangers_get_401_before_any_parameter_is_parsed(keyed):
+    server, _ = keyed
+    for params in ({"timeout": "soon"}, {"update": "CLEAR ALL"}, {"default-graph-uri": "x y"}):
+        r = httpx.get(server.url + "/sparql", params=params)
+        assert r.status_code == 401, (params, r.text)
+
+
 def test_sparql_queries_need_analyst_and_updates_admin(keyed):
     server, keys = keyed
     url = server.url + "/sparql"

@@ -85,8 +85,9 @@ def test_each_request_gets_one_line_with_its_id_role_and_duration(server):
     [entry] = request_lines(log, rid)
     assert entry["status"] == 401 and entry["role"] is None
     # The key is never logged, not even in a query string; queries are not logged either.
-    httpx.get(url + "/sparql", params={"query": "ASK {}", "secret": key}, headers=bearer(key))
-    time.sleep(0.5)
+    headers = {**bearer(key), "X-Request-ID": "asked"}
+    httpx.get(url + "/sparql", params={"query": "ASK {}", "secret": key}, headers=headers)
+    assert request_lines(log, "asked")[0]["path"] == "/sparql"
     text = log.read_text()
     assert key not in text and "ASK" not in text
 

@@ -251,6 +251,20 @@ def test_federated_queries_and_bad_bytes_are_refused(url):
     assert "UTF-8" in _error(r, 400, "query_error")
 
 
+def test_updates_that_would_fetch_urls_are_refused(url):
+    update = {"content-type": "application/sparql-update"}
+    for text in (
+        "LOAD <http://127.0.0.1:9/x.ttl>",
+        "load silent <http://127.0.0.1:9/x.ttl> INTO GRAPH <urn:g>",
+        "INSERT { ?s ?p ?o } WHERE { SERVICE <http://127.0.0.1:9/sparql> { ?s ?p ?o } }",
+    ):
+        r = httpx.post(url, content=text, headers=update)
+        assert "fetch a URL" in _error(r, 400, "query_error"), text
+    # The words inside strings, IRIs and names are data, not keywords.
+    fine = 'INSERT DATA { GRAPH <urn:load> { <urn:SERVICE> <urn:p> "LOAD SERVICE" } }'
+    assert httpx.post(url, content=fine, headers=update).status_code == 204
+
+
 # --- service description -----------------------------------------------------------------------
 
 
