@@ -36,8 +36,8 @@ class RequestLog:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        given = Headers(scope=scope).get("x-request-id")
-        rid = given if given is not None and CLIENT_REQUEST_ID.match(given) else uuid.uuid4().hex
+        given = Headers(scope=scope).get("x-request-id") or ""
+        rid = given if CLIENT_REQUEST_ID.fullmatch(given) else uuid.uuid4().hex
         token = request_id.set(rid)
         started = time.perf_counter()
         status = None

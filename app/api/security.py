@@ -115,6 +115,7 @@ def _bearer(authorization: str) -> str:
 
 
 def _missing_key() -> UnauthorizedError:
+    """The 401 for a request without a key to a service that has keys."""
     return UnauthorizedError(
         "this service needs an API key: send 'Authorization: Bearer <key>' "
         "(an admin makes one with 'waitr keys create')"
@@ -122,10 +123,12 @@ def _missing_key() -> UnauthorizedError:
 
 
 def _unknown_key() -> UnauthorizedError:
+    """The 401 for a key the database does not know, or knows as revoked."""
     return UnauthorizedError("the API key is unknown or revoked")
 
 
 def _ring(request: Request) -> KeyRing:
+    """The app's KeyRing."""
     return request.app.state.keys
 
 
