@@ -57,18 +57,18 @@ def http_error(exc: StarletteHTTPException):
 def allowed_methods(request: Request) -> list[str]:
     """Every method the routes of this request's path take, sorted."""
     methods: set[str] = set()
-    for route in _routes(request.app.router.routes):
+    for route in flat_routes(request.app.router.routes):
         match, _ = route.matches(request.scope)
         if match is not Match.NONE:
             methods |= getattr(route, "methods", None) or set()
     return sorted(methods)
 
 
-def _routes(routes):
+def flat_routes(routes):
     """The routes, with those of included routers in their place (FastAPI keeps them apart)."""
     for route in routes:
         if hasattr(route, "original_router"):
-            yield from _routes(route.original_router.routes)
+            yield from flat_routes(route.original_router.routes)
         else:
             yield route
 

@@ -1,9 +1,12 @@
 """A store with the small synthetic scenario ingested by the real CLI, copied per test."""
 
 import shutil
+from collections.abc import Iterator
 
 import pytest
+import sqlalchemy as sa
 
+from app.db import make_engine, upgrade
 from tests.conftest import run_waitr
 
 
@@ -25,3 +28,12 @@ def served(live, ingested_kg, tmp_path, empty_db_url):
     copy = tmp_path / "kg-copy"
     shutil.copytree(ingested_kg, copy)
     return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url)
+
+
+@pytest.fixture
+def database(empty_db_url) -> Iterator[tuple[str, sa.Engine]]:
+    """A database migrated before any server starts (SQLite, PostgreSQL): its URL, an engine."""
+    upgrade(empty_db_url)
+    engine = make_engine(empty_db_url)
+    yield empty_db_url, engine
+    engine.dispose()

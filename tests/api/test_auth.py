@@ -8,6 +8,7 @@ import sqlalchemy as sa
 from fastapi.routing import APIRoute
 
 from app import auth
+from app.api.errors import flat_routes
 from app.api.security import PUBLIC, ROUTE_ROLES
 from app.db import make_engine, session_factory, upgrade
 from app.main import create_app
@@ -269,20 +270,11 @@ def test_a_revoked_key_is_refused_and_the_last_revocation_does_not_open_the_serv
         engine.dispose()
 
 
-def api_routes(routes):
-    """Every route of the app, inside included routers too."""
-    for route in routes:
-        if hasattr(route, "original_router"):
-            yield from api_routes(route.original_router.routes)
-        else:
-            yield route
-
-
 def test_every_route_has_a_role_and_the_schema_documents_it():
     app = create_app()
     routes = {
         (method, route.path)
-        for route in api_routes(app.routes)
+        for route in flat_routes(app.routes)
         if isinstance(route, APIRoute)
         for method in route.methods
     }

@@ -23,7 +23,7 @@ import httpx
 import pytest
 import sqlalchemy as sa
 
-from app.db import claim_job, make_engine, session_factory, upgrade, utcnow
+from app.db import claim_job, session_factory, utcnow
 from app.ingest.jobs import this_worker, worker_is_dead
 from app.kg.namespace import WAITR, graph_iri, iri
 from app.reservations import create_job, fail_jobs_of_dead_workers, get_job, update_job
@@ -113,15 +113,6 @@ class Service:
             return httpx.get(self.url + path, timeout=2).status_code == 200
         except httpx.TransportError:
             return False
-
-
-@pytest.fixture
-def database(empty_db_url) -> Iterator[tuple[str, sa.Engine]]:
-    """A migrated database (SQLite file, or PostgreSQL schema): its URL and an engine on it."""
-    upgrade(empty_db_url)
-    engine = make_engine(empty_db_url)
-    yield empty_db_url, engine
-    engine.dispose()
 
 
 @contextmanager

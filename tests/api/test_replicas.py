@@ -28,7 +28,7 @@ import pytest
 import sqlalchemy as sa
 
 from app.config import Settings
-from app.db import UTCDateTime, make_engine, upgrade, utcnow
+from app.db import UTCDateTime, utcnow
 from app.ingest.geo import haversine_km
 from app.kg.pathlets import KM_PER_DEG_LAT
 from tests.conftest import REPO, OxigraphServer, free_port
@@ -176,15 +176,6 @@ def graph(ingested_kg, tmp_path) -> Iterator[OxigraphServer]:
     shutil.copytree(ingested_kg, copy)
     with OxigraphServer(copy) as server:
         yield server
-
-
-@pytest.fixture
-def database(empty_db_url) -> Iterator[tuple[str, sa.Engine]]:
-    """A database migrated once, before any replica starts: its URL and an engine on it."""
-    upgrade(empty_db_url)
-    engine = make_engine(empty_db_url)
-    yield empty_db_url, engine
-    engine.dispose()
 
 
 def scalar(engine: sa.Engine, query, **params) -> int:
