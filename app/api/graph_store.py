@@ -41,11 +41,8 @@ def _graph(request: Request) -> str | None:
         raise ProtocolError("name one graph: ?graph=IRI, or ?default for the default graph")
     if has_default:
         return None
-    try:
-        return check_iri(graphs[0], "graph")
-    except InvalidRequestError as exc:
-        # A malformed request in this protocol: 400, as for a missing graph parameter.
-        raise ProtocolError(exc.message, details=exc.details) from None
+    # A malformed request in this protocol: 400, as for a missing graph parameter.
+    return check_iri(graphs[0], "graph", ProtocolError)
 
 
 def _missing(graph: str | None) -> Response:

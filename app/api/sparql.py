@@ -20,7 +20,7 @@ from app.api.errors import domain_error, error_response, http_error
 from app.api.schemas import ErrorOut
 from app.api.security import authorize_async, caller_of, check_role
 from app.api.sparql_page import yasgui_page
-from app.errors import InvalidRequestError, QueryError, TooLargeError, WaitrError
+from app.errors import QueryError, TooLargeError, WaitrError
 from app.kg.analyst import QueryJob
 from app.kg.service_description import describe
 from app.kg.sparql_text import fetching_keyword, query_shape, with_using
@@ -165,10 +165,7 @@ def _collect(url_items: list[tuple[str, str]], body_items: list[tuple[str, str]]
     # Checked here, for every request: the engines take these as given.
     for name in ("default-graph-uri", "named-graph-uri"):
         for graph in params.lists[name]:
-            try:
-                check_iri(graph, name)
-            except InvalidRequestError as exc:
-                raise QueryError(exc.message, details=exc.details) from None
+            check_iri(graph, name, QueryError)
     return params
 
 
@@ -184,11 +181,6 @@ def _timeout(request: Request, params: Params) -> float:
     if not math.isfinite(asked) or asked <= 0:
         raise QueryError(f"timeout must be a positive number of seconds, got {params.timeout!r}")
     return min(asked, limit)
-
-
-def _check_unused(request: Request, params: Params) -> None:
-    """Refuse (400) a malformed timeout even where no query will use it."""
-    _timeout(request, params)
 
 
 def _named_format(value: str, graph: bool) -> str | None:
@@ -361,7 +353,7 @@ async def sparql_get(request: Request):
             headers={"Allow": "GET, POST"},
         )
     if params.query is None:
-        _check_unused(request, params)
+        _timeout(request, params)  # a malformed timeout is refused even here
         return await _description(request)
     return await _query(request, params)
 

@@ -9,7 +9,7 @@ IRIs and comments are skipped, so a keyword inside them never counts.
 import re
 from dataclasses import dataclass
 
-from app.errors import InvalidRequestError, QueryError
+from app.errors import QueryError
 from app.kg.terms import check_iri
 
 # Longest alternatives first: long strings before short ones.
@@ -173,7 +173,4 @@ def with_using(text: str, using: list[str], using_named: list[str]) -> str:
 
 def _graph_term(graph: str, parameter: str) -> str:
     """A graph IRI from a protocol parameter as a SPARQL term; QueryError if it is not one."""
-    try:
-        return f"<{check_iri(graph, parameter)}>"
-    except InvalidRequestError as exc:
-        raise QueryError(exc.message, details=exc.details) from None
+    return f"<{check_iri(graph, parameter, QueryError)}>"

@@ -7,7 +7,7 @@ from datetime import UTC, datetime
 import numpy as np
 import pyoxigraph as ox
 
-from app.errors import InvalidRequestError
+from app.errors import InvalidRequestError, WaitrError
 
 XSD = "http://www.w3.org/2001/XMLSchema#"
 RDF_TYPE = "<http://www.w3.org/1999/02/22-rdf-syntax-ns#type>"
@@ -40,8 +40,8 @@ def safe_iri(iri: str) -> str:
         raise InvalidRequestError(f"not a valid IRI: {iri!r}") from exc
 
 
-def check_iri(value: str, what: str = "IRI") -> str:
-    """An absolute IRI from outside, or InvalidRequestError: IRI_PATTERN, then pyoxigraph."""
+def check_iri(value: str, what: str = "IRI", error: type[WaitrError] = InvalidRequestError) -> str:
+    """An absolute IRI from outside (IRI_PATTERN, then pyoxigraph), or error naming what."""
     valid = (
         isinstance(value, str)
         and len(value) <= IRI_MAX_LENGTH
@@ -53,7 +53,7 @@ def check_iri(value: str, what: str = "IRI") -> str:
         except ValueError:
             valid = False
     if not valid:
-        raise InvalidRequestError(
+        raise error(
             f"{what} {_shown(value)} is not an absolute IRI (RFC 3987)",
             details={"field": what, "pattern": IRI_PATTERN},
         )
