@@ -12,6 +12,8 @@ import numpy as np
 
 from app.config import Settings, get_settings
 from app.errors import InvalidRequestError, NoDataError
+from app.kg.pathlets import FrameInfo
+from app.kg.store import AnyStore
 from app.planner.evaluate import (
     Evaluation,
     PlannerSpec,
@@ -66,7 +68,7 @@ def load_scenario(
     """
     from app.demo import ingest_options
     from app.ingest.jobs import run_ingest
-    from app.kg.pathlets import fetch_pathlet, list_frames, to_planner_input, top_waypoints
+    from app.kg.pathlets import list_frames
     from app.kg.store import EmbeddedStore
 
     store = EmbeddedStore(None, base_iri=settings.base_iri)
@@ -83,14 +85,40 @@ def load_scenario(
         raise NoDataError(
             f"{source} has {len(frames)} time step(s): there is nothing to move through"
         )
-    pathlet = fetch_pathlet(store, DATASET, frames, WORLD_BOX, radius_km)
+    scenario = store_scenario(
+        store,
+        DATASET,
+        frames,
+        agents=agents,
+        radius_km=radius_km,
+        waypoints=waypoints,
+        settings=settings,
+    )
+    return scenario, report, frames
+
+
+def store_scenario(
+    store: AnyStore,
+    dataset: str,
+    frames: list[FrameInfo],
+    *,
+    agents: int,
+    radius_km: float,
+    waypoints: int,
+    settings: Settings,
+) -> Scenario:
+    """The whole region of a data set already in a store, over the given frames, as a Scenario."""
+    from app.kg.pathlets import fetch_pathlet, to_planner_input, top_waypoints
+
+    pathlet = fetch_pathlet(store, dataset, frames, WORLD_BOX, radius_km)
     nodes, planner_frames = to_planner_input(pathlet, frames)
-    ranked = _waypoint_nodes(nodes, top_waypoints(store, DATASET, waypoints))
+    ranked = _waypoint_nodes(nodes, top_waypoints(store, dataset, waypoints))
     if len(ranked) < agents:
         raise InvalidRequestError(
-            f"{agents} agents need as many waypoints to start on; the data set has {len(ranked)}"
+            f"{agents} agents need as many waypoints to start on; the data set has {len(ranked)}",
+            details={"field": "agents", "value": agents},
         )
-    scenario = Scenario(
+    return Scenario(
         nodes=nodes,
         frames=planner_frames,
         waypoints=ranked,
@@ -98,7 +126,32 @@ def load_scenario(
         speed_mps=settings.nominal_speed_mps,
         radius_km=radius_km,
     )
-    return scenario, report, frames
+
+
+def run_protocol(
+    scenario: Scenario,
+    specs: Sequence[PlannerSpec],
+    *,
+    horizon: int,
+    gamma: float,
+    predictor: str,
+    oracle_time_limit_s: float,
+    settings: Settings,
+) -> Evaluation:
+    """The paper's protocol on a scenario, with the objective's weights from the settings."""
+    return evaluate_scenario(
+        scenario,
+        specs,
+        horizon=horizon,
+        gamma=gamma,
+        predictor=predictor,
+        oracle_time_limit_s=oracle_time_limit_s,
+        lam=settings.lambda_,
+        alpha=settings.alpha,
+        beta=settings.beta,
+        mu=settings.mu,
+        confidence_decay=settings.confidence_decay,
+    )
 
 
 def evaluate_source(
@@ -140,18 +193,14 @@ def evaluate_source(
         frame_hours=frame_hours,
         settings=settings,
     )
-    evaluation = evaluate_scenario(
+    evaluation = run_protocol(
         scenario,
         specs,
         horizon=horizon,
         gamma=gamma,
         predictor=predictor,
         oracle_time_limit_s=oracle_time_limit_s,
-        lam=settings.lambda_,
-        alpha=settings.alpha,
-        beta=settings.beta,
-        mu=settings.mu,
-        confidence_decay=settings.confidence_decay,
+        settings=settings,
     )
     result = report_dict(evaluation, scenario)
     result.update(

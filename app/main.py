@@ -12,8 +12,8 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError
 
+from app.api import comparison, features, graph_store, health, ingest, map_page, ogc, plans, sparql
 from app.api import errors as api_errors
-from app.api import features, graph_store, health, ingest, plans, sparql
 from app.api.middleware import BodyLimit, RequestLog
 from app.api.openapi import complete_schema
 from app.api.security import KeyRing, authorize
@@ -26,6 +26,7 @@ from app.kg.dataset_state import link_committed_frames
 from app.kg.ontology import ensure_tbox
 from app.kg.remote import RemoteStore
 from app.kg.store import open_configured_store
+from app.metrics import Metrics
 from app.planning import ExpirySweeper, PlanningService
 
 log = logging.getLogger("waitr")
@@ -78,10 +79,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.analyst = open_analyst(store, settings)
         app.state.engine = engine
         app.state.planning = PlanningService(
-            store=store, sessions=session_factory(engine), settings=settings
+            store=store, sessions=session_factory(engine), settings=settings, metrics=metrics
         )
+        metrics.watch_active_reservations(app.state.planning.count_active_reservations)
         app.state.ingest = ingest.IngestWorker(
-            store=store, sessions=session_factory(engine), settings=settings
+            store=store, sessions=session_factory(engine), settings=settings, metrics=metrics
         )
         app.state.ingest.start()
         app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
@@ -105,6 +107,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Every route checks its caller against security.ROUTE_ROLES.
         dependencies=[Depends(authorize)],
     )
+    # Before the lifespan: the request log counts requests from the first one on.
+    metrics = app.state.metrics = Metrics()
     api_errors.install(app)
     # Added first, so that it runs inside CORS (and every middleware added later).
     app.add_middleware(sparql.SparqlLane)
@@ -120,7 +124,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_age=600,
         )
     # Outermost: every request, refused ones too, gets an id and a line in the log.
-    app.add_middleware(RequestLog, enabled=settings.access_log)
+    app.add_middleware(RequestLog, enabled=settings.access_log, metrics=metrics)
     app.mount("/static", StaticFiles(directory=STATIC, check_dir=False), name="static")
     app.include_router(health.router)
     app.include_router(plans.router)
@@ -128,5 +132,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(sparql.router)
     app.include_router(graph_store.router)
     app.include_router(features.router)
+    app.include_router(map_page.router)
+    app.include_router(comparison.router)
+    app.include_router(ogc.router)
     complete_schema(app)
+    features.document_geojson(app)
     return app

@@ -5,6 +5,7 @@ import json
 import logging
 import math
 import threading
+import time
 from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
@@ -56,6 +57,7 @@ from app.kg.pathlets import (
 )
 from app.kg.store import AnyStore
 from app.kg.terms import stamp as frame_stamp
+from app.metrics import NO_METRICS, Recorder
 from app.planner import run_planner
 from app.planner.models import Agent, Problem
 
@@ -93,11 +95,17 @@ class PlanningService:
     """What POST/GET/DELETE /v1/plans and `waitr plan` do, over one store and one database."""
 
     def __init__(
-        self, *, store: AnyStore, sessions: sessionmaker[Session], settings: Settings
+        self,
+        *,
+        store: AnyStore,
+        sessions: sessionmaker[Session],
+        settings: Settings,
+        metrics: Recorder = NO_METRICS,
     ) -> None:
         self.store = store
         self.sessions = sessions
         self.settings = settings
+        self.metrics = metrics
         self.cache = PathletCache()
         # Data set, frames and state by graph version: each request would read them again.
         self.contexts = PathletCache(size=16)
@@ -121,6 +129,23 @@ class PlanningService:
         first response back (its `replayed` set) and holds nothing more.
         owner: the id of the API key that asks ("" in an open service); keys are its own.
         """
+        started = time.perf_counter()
+        outcome = "error"
+        try:
+            plan = self._create_plan(request, now, replaces, idempotency_key, owner)
+        except WaitrError as exc:
+            outcome = exc.code
+            raise
+        else:
+            outcome = "replayed" if plan.replayed else "ok"
+            return plan
+        finally:
+            self.metrics.plan_finished(
+                planner=request.planner, outcome=outcome, seconds=time.perf_counter() - started
+            )
+
+    def _create_plan(self, request, now, replaces, idempotency_key, owner) -> PlanOut:
+        """create_plan, unmeasured."""
         self._check_limits(request)
         now = now or datetime.now(UTC)
         ask = _Ask(request=request, now=now, replaces=replaces, owner=owner)
@@ -182,19 +207,24 @@ class PlanningService:
         Returns the plan and its revision, or a replayed plan (of a twin with the same
         Idempotency-Key) and None.
         """
-        # Optimistic first: plan without locking anyone out, and hold if nobody took one of
-        # the waypoints meanwhile. Another request that did wins; plan again around it.
-        for _ in range(self.settings.plan_attempts - 1):
-            plan, window = self._make_plan(ask.request, ask.now, ask.replaces)
-            try:
-                return self._commit(ask, window, plan)
-            except ReservationConflictError as exc:
-                log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
-        # The last attempt cannot lose: nobody takes holds between its read and its write, so
-        # a conflict now means no plan remains (every node near a start is held).
-        with self.sessions() as session:
-            plan, window = self._make_plan(ask.request, ask.now, ask.replaces, session)
-            return self._commit(ask, window, plan, session)
+        try:
+            # Optimistic first: plan without locking anyone out, and hold if nobody took one
+            # of the waypoints meanwhile. Another request that did wins; plan again around it.
+            for _ in range(self.settings.plan_attempts - 1):
+                plan, window = self._make_plan(ask.request, ask.now, ask.replaces)
+                try:
+                    return self._commit(ask, window, plan)
+                except ReservationConflictError as exc:
+                    self.metrics.reservation_conflict()
+                    log.info("plan %s lost a waypoint (%s); planning again", plan.id, exc)
+            # The last attempt cannot lose: nobody takes holds between its read and its write,
+            # so a conflict now means no plan remains (every node near a start is held).
+            with self.sessions() as session:
+                plan, window = self._make_plan(ask.request, ask.now, ask.replaces, session)
+                return self._commit(ask, window, plan, session)
+        except ReservationConflictError:
+            self.metrics.reservation_conflict()
+            raise
 
     def _replay(self, ask: _Ask) -> PlanOut | None:
         """The first response to a request with this Idempotency-Key, or None."""
@@ -460,6 +490,7 @@ class PlanningService:
         if row.id != plan.id:
             # A concurrent request with the same key stored its plan first.
             return _first_response(row), None
+        self.metrics.reservations_held(len(holds))
         return plan, row.revision
 
     def get_plan(self, plan_id: str, *, now: datetime | None = None) -> PlanOut:
@@ -532,6 +563,11 @@ class PlanningService:
         with self.sessions() as session:
             rows = rsv.list_reservations(session=session, now=now, limit=limit, **filters)
             return [_reservation_out(r, now) for r in rows]
+
+    def count_active_reservations(self) -> int:
+        """How many reservations are held and unexpired now, over every replica."""
+        with self.sessions() as session:
+            return rsv.count_active_holds(session=session)
 
     def get_reservation(self, reservation_id: str) -> ReservationOut:
         """One reservation as it stands now."""

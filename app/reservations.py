@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, case, or_, select, text, update
+from sqlalchemy import ColumnElement, and_, case, func, or_, select, text, update
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
@@ -151,6 +151,13 @@ def active_holds(
     return sorted(found, key=lambda r: (r.start, r.waypoint, r.id))
 
 
+def count_active_holds(*, session: Session, now: datetime | None = None) -> int:
+    """How many reservations are held and unexpired now (one indexed COUNT)."""
+    now = _aware(now or utcnow(), "now")
+    query = select(func.count()).select_from(Reservation).where(_live(now))
+    return session.scalar(query) or 0
+
+
 def hold_plan(
     *,
     session: Session,
@@ -255,6 +262,16 @@ def get_plan(*, session: Session, plan_id: str) -> Plan:
     if row is None:
         raise NotFoundError(f"no plan {plan_id}")
     return row
+
+
+def list_plan_responses(*, session: Session, limit: int) -> list[tuple[str, str, dict | None]]:
+    """The newest plans' (id, status, stored response), newest first, without their rows."""
+    query = (
+        select(Plan.id, Plan.status, Plan.response)
+        .order_by(Plan.created_at.desc(), Plan.id)
+        .limit(limit)
+    )
+    return [tuple(row) for row in session.execute(query)]
 
 
 def get_agents(*, session: Session, agent_ids: Iterable[str]) -> dict[str, Agent]:

@@ -48,6 +48,7 @@ from app.ingest.jobs import (
 from app.ingest.sources import make_subset
 from app.kg.store import AnyStore
 from app.kg.terms import NAME_PATTERN, check_name
+from app.metrics import NO_METRICS, Recorder
 from app.reservations import (
     create_job,
     fail_jobs_of_dead_workers,
@@ -214,11 +215,17 @@ class IngestWorker:
     """Runs this process's ingest jobs one at a time, in the order they were created."""
 
     def __init__(
-        self, *, store: AnyStore, sessions: sessionmaker[Session], settings: Settings
+        self,
+        *,
+        store: AnyStore,
+        sessions: sessionmaker[Session],
+        settings: Settings,
+        metrics: Recorder = NO_METRICS,
     ) -> None:
         self.store = store
         self.sessions = sessions
         self.settings = settings
+        self.metrics = metrics
         self.uploads = Path(settings.ingest_upload_dir)
         self.max_upload_bytes = int(settings.ingest_max_upload_mb * 1024**2)
         self.heartbeat_s = settings.ingest_stale_after_s / 4
@@ -305,6 +312,7 @@ class IngestWorker:
             try:
                 if self._stopping.is_set():
                     self._forget(task)
+                    self.metrics.ingest_finished(status="failed", seconds=None)
                     self._fail(task.job_id, STOPPED)
                 else:
                     self._run(task)
@@ -326,6 +334,7 @@ class IngestWorker:
             self._forget(task)
             return
         log.info("ingest job %s: %s as data set %s", task.job_id, task.source, task.dataset)
+        started = time.perf_counter()
         try:
             report = run_ingest(
                 self.store,
@@ -341,6 +350,7 @@ class IngestWorker:
                 },
             )
         except Exception as exc:
+            self.metrics.ingest_finished(status="failed", seconds=time.perf_counter() - started)
             if isinstance(exc, WaitrError):
                 log.info("ingest job %s failed: %s", task.job_id, exc.message)
             else:
@@ -349,6 +359,12 @@ class IngestWorker:
             # Users know an upload by its name, not by where it waited on this server.
             self._fail(task.job_id, failure_reason(exc).replace(task.source, task.label))
             return
+        # Counted before the job is marked: whoever sees it succeeded sees it counted too.
+        self.metrics.ingest_finished(
+            status="succeeded",
+            seconds=time.perf_counter() - started,
+            quads=report.counts.get("quads", 0),
+        )
         self._forget(task)
         with self.sessions() as session:
             update_job(

@@ -1,4 +1,4 @@
-"""ASGI middleware: request ids and the request log; request body limits."""
+"""ASGI middleware: request ids, the request log and request metrics; request body limits."""
 
 import logging
 import re
@@ -8,28 +8,53 @@ import uuid
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
+from starlette.routing import Match
 
 from app.api.errors import error_response
 from app.api.security import CALLER_SCOPE_KEY
 from app.config import Settings
 from app.logs import request_id
+from app.metrics import Metrics
 
 log = logging.getLogger("waitr.http")
 
 # A client's X-Request-ID is kept if it is a plain token; anything else is replaced.
 CLIENT_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
+# Where a handler that bypasses routing (the /sparql lane) names its route for the metrics.
+ROUTE_SCOPE_KEY = "waitr.route"
+UNMATCHED = "unmatched"
+
+
+def route_of(scope) -> str:
+    """The route template a request went to (never its raw path), or 'unmatched'."""
+    named = scope.get(ROUTE_SCOPE_KEY)
+    if named is not None:
+        return named
+    route = scope.get("route")
+    if route is not None:
+        return route.path
+    if "router" in scope:
+        return UNMATCHED  # the router ran and found nothing
+    # Refused before routing (a body over its limit, a CORS preflight): the route it was for.
+    app = scope.get("app")
+    for candidate in getattr(getattr(app, "router", None), "routes", ()):
+        if candidate.matches(scope)[0] is not Match.NONE:
+            return getattr(candidate, "path", UNMATCHED)
+    return UNMATCHED
 
 
 class RequestLog:
     """Gives each request an id (echoed as X-Request-ID) and logs one line when it ends.
 
     An exception no handler took is logged here with its traceback, and the client gets the
-    JSON error body with the request id, so that an operator can find the traceback.
+    JSON error body with the request id, so that an operator can find the traceback. With
+    metrics, it counts and times every request by route template and status.
     """
 
-    def __init__(self, app, *, enabled: bool = True) -> None:
+    def __init__(self, app, *, enabled: bool = True, metrics: Metrics | None = None) -> None:
         self.app = app
         self.enabled = enabled
+        self.metrics = metrics
 
     async def __call__(self, scope, receive, send) -> None:
         """Serve the request with its id in the log context and in the response."""
@@ -62,8 +87,13 @@ class RequestLog:
             response = error_response(500, "internal_error", f"internal server error ({rid})")
             await response(scope, receive, send_with_id)
         finally:
+            seconds = time.perf_counter() - started
+            if self.metrics is not None:
+                self.metrics.request_finished(
+                    method=scope["method"], route=route_of(scope), status=status, seconds=seconds
+                )
             if self.enabled:
-                self._log(scope, status, time.perf_counter() - started)
+                self._log(scope, status, seconds)
             request_id.reset(token)
 
     def _log(self, scope, status: int | None, seconds: float) -> None:

@@ -18,7 +18,8 @@ BEARER = {"bearerAuth": {"type": "http", "scheme": "bearer", "description": "an 
 # /sparql decides in its handler: queries need analyst, updates admin; the bare page is public.
 SPARQL_ROLES = "a query needs the analyst role, an update admin; the bare page is public"
 # The process answers /healthz from memory: it needs neither the store nor the database.
-NEEDS_NOTHING = {"/healthz"}
+# /metrics leaves out only its database gauge when the database does not answer.
+NEEDS_NOTHING = {"/healthz", "/metrics"}
 
 # A plan the schema's readers can send as it is (the demo data and tests' data cover it).
 PLAN_EXAMPLE = {

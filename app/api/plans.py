@@ -1,10 +1,17 @@
-"""/v1/plans and /v1/reservations."""
+"""/v1/plans and /v1/reservations; plans as JSON, or as GeoJSON for Accept: application/geo+json."""
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query, Response, status
+from fastapi import APIRouter, Header, Query, Request, Response, status
 
 from app.api.deps import CallerDep, PlanningDep
+from app.api.features import (
+    GeoJSONResponse,
+    PlanCollection,
+    geojson_content,
+    plan_collection,
+    wants_geojson,
+)
 from app.api.schemas import (
     AgentIdQuery,
     AwareIsoTime,
@@ -40,9 +47,29 @@ IdempotencyKey = Annotated[
 ]
 
 
-@router.post("/plans", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
+# The plan routes answer JSON (PlanOut), or GeoJSON (PlanCollection) when Accept asks for it.
+NEGOTIATED = "a plan: JSON by default, a FeatureCollection for Accept: application/geo+json"
+
+
+def _negotiated(plan: PlanOut, request: Request, response: Response, code: int):
+    """The plan as the request's Accept header asks: PlanOut, or its GeoJSON with the headers."""
+    # Caches must keep the two forms of one URL apart.
+    response.headers["Vary"] = "Accept"
+    if not wants_geojson(request.headers.get("accept")):
+        return plan
+    headers = {k: v for k, v in response.headers.items() if k != "content-length"}
+    return GeoJSONResponse(plan_collection(plan), status_code=code, headers=headers)
+
+
+@router.post(
+    "/plans",
+    status_code=status.HTTP_201_CREATED,
+    response_model=PlanOut,
+    responses={201: geojson_content(PlanCollection, NEGOTIATED)},
+)
 def create_plan(
     body: PlanRequest,
+    request: Request,
     response: Response,
     planning: PlanningDep,
     caller: CallerDep,
@@ -53,23 +80,38 @@ def create_plan(
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     if plan.replayed:
         response.headers["Idempotent-Replayed"] = "true"
-    return plan
+    return _negotiated(plan, request, response, status.HTTP_201_CREATED)
 
 
-@router.get("/plans/{plan_id}", response_model=PlanOut)
-def get_plan(plan_id: PlanIdPath, planning: PlanningDep) -> PlanOut:
+@router.get(
+    "/plans/{plan_id}",
+    response_model=PlanOut,
+    responses={200: geojson_content(PlanCollection, NEGOTIATED)},
+)
+def get_plan(
+    plan_id: PlanIdPath, request: Request, response: Response, planning: PlanningDep
+) -> PlanOut:
     """A plan with its reservations as they stand now."""
-    return planning.get_plan(plan_id)
+    return _negotiated(planning.get_plan(plan_id), request, response, status.HTTP_200_OK)
 
 
-@router.post("/plans/{plan_id}/replan", status_code=status.HTTP_201_CREATED, response_model=PlanOut)
+@router.post(
+    "/plans/{plan_id}/replan",
+    status_code=status.HTTP_201_CREATED,
+    response_model=PlanOut,
+    responses={201: geojson_content(PlanCollection, NEGOTIATED)},
+)
 def replan(
-    plan_id: PlanIdPath, response: Response, planning: PlanningDep, caller: CallerDep
+    plan_id: PlanIdPath,
+    request: Request,
+    response: Response,
+    planning: PlanningDep,
+    caller: CallerDep,
 ) -> PlanOut:
     """Plan again over the graph as it is now; the old plan's holds are released atomically."""
     plan = planning.replan(plan_id, caller=caller)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
-    return plan
+    return _negotiated(plan, request, response, status.HTTP_201_CREATED)
 
 
 @router.delete("/plans/{plan_id}", status_code=status.HTTP_204_NO_CONTENT)

@@ -21,6 +21,8 @@ PUBLIC = None
 ROUTE_ROLES: dict[tuple[str, str], str | None] = {
     ("GET", "/healthz"): PUBLIC,
     ("GET", "/readyz"): PUBLIC,
+    ("GET", "/metrics"): "analyst",
+    ("GET", "/"): PUBLIC,  # the live map page; its data requests carry the key
     ("GET", "/sparql"): PUBLIC,  # checked in the handler: query analyst, update admin
     ("POST", "/sparql"): PUBLIC,  # likewise
     ("GET", "/v1/plans/{plan_id}"): "analyst",
@@ -29,6 +31,18 @@ ROUTE_ROLES: dict[tuple[str, str], str | None] = {
     ("GET", "/v1/ingest"): "analyst",
     ("GET", "/v1/ingest/{job_id}"): "analyst",
     ("GET", "/v1/waypoints"): "analyst",
+    ("GET", "/v1/datasets"): "analyst",
+    ("GET", "/v1/frames"): "analyst",
+    ("GET", "/v1/hazards"): "analyst",
+    ("GET", "/v1/events"): "analyst",
+    ("GET", "/v1/pathlet"): "analyst",
+    ("GET", "/v1/comparison"): "analyst",
+    ("GET", "/ogc"): "analyst",
+    ("GET", "/ogc/conformance"): "analyst",
+    ("GET", "/ogc/collections"): "analyst",
+    ("GET", "/ogc/collections/{collection_id}"): "analyst",
+    ("GET", "/ogc/collections/{collection_id}/items"): "analyst",
+    ("GET", "/ogc/collections/{collection_id}/items/{feature_id}"): "analyst",
     ("GET", "/graph-store"): "analyst",
     ("HEAD", "/graph-store"): "analyst",
     ("POST", "/v1/plans"): "planner",

@@ -7,6 +7,7 @@ description, or the YASGUI page for browsers.
 
 import math
 import os
+import time
 from dataclasses import dataclass, field
 
 import pyoxigraph as ox
@@ -17,6 +18,7 @@ from starlette.background import BackgroundTask
 from starlette.exceptions import HTTPException
 
 from app.api.errors import domain_error, error_response, http_error
+from app.api.middleware import ROUTE_SCOPE_KEY
 from app.api.schemas import ErrorOut
 from app.api.security import authorize_async, caller_of, check_role
 from app.api.sparql_page import yasgui_page
@@ -243,7 +245,7 @@ async def _query(request: Request, params: Params) -> Response:
         timeout_s=_timeout(request, params),
         max_rows=settings.sparql_max_rows,
     )
-    answer = await request.app.state.analyst.run(job)
+    answer = await _measured(request, job.form.lower(), request.app.state.analyst.run(job))
     media = (GRAPH_MEDIA if shape.is_graph else SOLUTION_MEDIA)[fmt]
     headers = {**VARY, "X-Result-Rows": str(answer.rows)}
     if answer.body is not None:
@@ -272,8 +274,28 @@ async def _update(request: Request, params: Params) -> Response:
         params.lists["using-graph-uri"],
         params.lists["using-named-graph-uri"],
     )
-    await run_in_threadpool(request.app.state.store.update, text)
+    await _measured(request, "update", run_in_threadpool(request.app.state.store.update, text))
     return Response(status_code=204)
+
+
+async def _measured(request: Request, kind: str, work):
+    """Await a query's or update's work in its engine, counted and timed in the metrics."""
+    started = time.perf_counter()
+    outcome = "cancelled"  # the client hung up, and the work with it
+    try:
+        result = await work
+        outcome = "ok"
+        return result
+    except WaitrError as exc:
+        outcome = exc.code
+        raise
+    except Exception:
+        outcome = "error"
+        raise
+    finally:
+        request.app.state.metrics.sparql_finished(
+            kind=kind, outcome=outcome, seconds=time.perf_counter() - started
+        )
 
 
 def _check_length(request: Request, text: str, what: str) -> None:
@@ -413,6 +435,7 @@ class SparqlLane:
         if scope["type"] != "http" or scope["path"] != "/sparql":
             await self.app(scope, receive, send)
             return
+        scope[ROUTE_SCOPE_KEY] = "/sparql"  # routing, which would name it, is skipped
         request = Request(scope, receive)
         try:
             if request.method == "GET":

@@ -175,3 +175,120 @@ def pathlet(
   }}
 }}"""
     )
+
+
+def dataset_features() -> str:
+    """Per data set with committed frames: its frames' span and durations, waypoint count and
+    the box around its nodes (south, west, north, east; unbound when it has no nodes)."""
+    return (
+        PREFIXES
+        + """SELECT ?dataset ?label ?frames ?first ?last ?shortest ?longest ?waypoints
+       ?south ?west ?north ?east
+WHERE {
+  { SELECT ?dataset ?label (COUNT(DISTINCT ?frame) AS ?frames) (MIN(?start) AS ?first)
+           (MAX(?end) AS ?last) (MIN(?duration) AS ?shortest) (MAX(?duration) AS ?longest)
+    WHERE {
+      ?dataset a waitr:Dataset ; rdfs:label ?label ; waitr:hasFrame ?frame .
+      ?frame a waitr:TimeFrame ; waitr:startTime ?start ; waitr:endTime ?end ;
+             waitr:durationS ?duration .
+    } GROUP BY ?dataset ?label }
+  OPTIONAL { SELECT ?dataset (COUNT(DISTINCT ?w) AS ?waypoints) WHERE {
+    ?w a waitr:Waypoint ; waitr:dataset ?dataset .
+  } GROUP BY ?dataset }
+  OPTIONAL { SELECT ?dataset (MIN(?y) AS ?south) (MIN(?x) AS ?west) (MAX(?y) AS ?north)
+                    (MAX(?x) AS ?east) WHERE {
+    VALUES ?type { waitr:Waypoint waitr:BridgeNode }
+    ?n a ?type ; waitr:dataset ?dataset ; waitr:lat ?y ; waitr:lon ?x .
+  } GROUP BY ?dataset }
+} ORDER BY ?label"""
+    )
+
+
+def frame_features(dataset_iri: str) -> str:
+    """The frames of one data set in time order, with their event and hazard counts."""
+    d = safe_iri(dataset_iri)
+    return (
+        PREFIXES
+        + f"""SELECT ?frame ?index ?start ?end ?duration ?graph ?events ?hazards WHERE {{
+  {d} waitr:hasFrame ?frame .
+  ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
+         waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
+         waitr:frameGraph ?graph .
+  # Counted by type and severity alone (every POI and hazard has its place), ten times
+  # faster than joining lat and lon too.
+  OPTIONAL {{ SELECT ?graph (COUNT(?p) AS ?events) WHERE {{
+    {d} waitr:hasFrame ?f . ?f waitr:frameGraph ?graph .
+    GRAPH ?graph {{ ?p a waitr:PointOfInterest }}
+  }} GROUP BY ?graph }}
+  OPTIONAL {{ SELECT ?graph (COUNT(?h) AS ?hazards) WHERE {{
+    {d} waitr:hasFrame ?f . ?f waitr:frameGraph ?graph .
+    GRAPH ?graph {{ ?h waitr:severity ?severity }}
+  }} GROUP BY ?graph }}
+}} ORDER BY ?index"""
+    )
+
+
+def _top(order: str, limit: int | None) -> str:
+    """ORDER BY ... LIMIT for the first limit rows, or nothing: all rows, in any order."""
+    return "" if limit is None else f"ORDER BY {order} LIMIT {int(limit)}"
+
+
+def hazard_features(frame_graph: str, limit: int | None = None) -> str:
+    """The hazards of one frame graph: the limit worst (by severity), or all of them."""
+    return (
+        PREFIXES
+        + f"""SELECT ?h ?type ?lat ?lon ?severity ?speed ?cells ?wkt WHERE {{
+  GRAPH {safe_iri(frame_graph)} {{
+    ?h waitr:severity ?severity ; waitr:lat ?lat ; waitr:lon ?lon .
+    OPTIONAL {{ ?h a ?type }}
+    OPTIONAL {{ ?h waitr:maxSpeedMps ?speed }}
+    OPTIONAL {{ ?h waitr:cellCount ?cells }}
+    OPTIONAL {{ ?h geo:hasGeometry/geo:asWKT ?wkt }}
+  }}
+}} {_top("DESC(?severity) ?h", limit)}"""
+    )
+
+
+def hazard_count(frame_graph: str) -> str:
+    """How many hazards one frame graph holds (counted as frame_features counts them)."""
+    return (
+        PREFIXES
+        + f"""SELECT (COUNT(?h) AS ?n) WHERE {{
+  GRAPH {safe_iri(frame_graph)} {{ ?h waitr:severity ?severity }}
+}}"""
+    )
+
+
+def event_features(frame_graph: str, limit: int | None = None) -> str:
+    """The events (POIs) of one frame graph: the limit largest (by value), or all of them."""
+    return (
+        PREFIXES
+        + f"""SELECT ?p ?lat ?lon ?value WHERE {{
+  GRAPH {safe_iri(frame_graph)} {{
+    ?p a waitr:PointOfInterest ; waitr:lat ?lat ; waitr:lon ?lon .
+    OPTIONAL {{ ?p waitr:eventValue ?value }}
+  }}
+}} {_top("DESC(?value) ?p", limit)}"""
+    )
+
+
+def event_count(frame_graph: str) -> str:
+    """How many events (POIs) one frame graph holds (counted as frame_features counts them)."""
+    return (
+        PREFIXES
+        + f"""SELECT (COUNT(?p) AS ?n) WHERE {{
+  GRAPH {safe_iri(frame_graph)} {{ ?p a waitr:PointOfInterest }}
+}}"""
+    )
+
+
+def nodes_in_box(static_graph: str, box: tuple[float, float, float, float]) -> str:
+    """How many waypoints and bridge nodes of a static graph lie in (south, west, north, east)."""
+    return (
+        PREFIXES
+        + f"""SELECT (COUNT(?a) AS ?nodes) WHERE {{
+  GRAPH {safe_iri(static_graph)} {{ ?a a ?b ; waitr:lat ?y ; waitr:lon ?z . }}
+  FILTER(?b IN (waitr:Waypoint, waitr:BridgeNode))
+  {_box("?y", "?z", box)}
+}}"""
+    )

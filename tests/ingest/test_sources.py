@@ -8,11 +8,9 @@ import functools
 import http.server
 import shutil
 import socket
-import socketserver
 import tempfile
 import threading
 from pathlib import Path
-from wsgiref.simple_server import WSGIRequestHandler, WSGIServer, make_server
 
 import netCDF4
 import numpy as np
@@ -25,6 +23,7 @@ from app.ingest.jobs import run_ingest
 from app.ingest.sources import open_source
 from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_SERIES, REAL_SMALL, free_port
+from tests.dap_support import serve_dap
 
 STEPS = 44  # of REAL_SERIES
 LFS_POINTER = (
@@ -400,73 +399,14 @@ def test_a_download_can_be_subset(http_url, temp_dir):
 # --- OPeNDAP -----------------------------------------------------------------------------------
 
 
-class _QuietWSGI(WSGIRequestHandler):
-    def log_message(self, *args) -> None:
-        pass
-
-
-class _ThreadingWSGIServer(socketserver.ThreadingMixIn, WSGIServer):
-    daemon_threads = True
-
-
-def _dap_site(root: Path):
-    """pydap's DAP2 server for the files in root, at /thredds/dodsC/ and at /hyrax/.
-
-    /hyrax/NAME (no DAP suffix) answers an HTML page, as some servers do, so only its .dds says
-    that it is a DAP data set.
-    """
-    from pydap.handlers.netcdf_handler import NetCDFHandler
-    from pydap.wsgi.app import DapServer
-
-    class InMemoryNetCDF(NetCDFHandler):
-        """pydap's netCDF handler with each variable's stored values in memory.
-
-        pydap 3.5's lazy reader reshapes every slice to the whole variable's shape, so it cannot
-        answer a hyperslab (pydap issue #130); the same stored (packed) values from memory can.
-        """
-
-        def __init__(self, filepath) -> None:
-            super().__init__(filepath)
-            with netCDF4.Dataset(filepath) as nc:
-                nc.set_auto_maskandscale(False)
-                for name, var in self.dataset.items():
-                    var.data = np.asarray(nc[name][:])
-
-    dap = DapServer(str(root))
-    dap.handlers = [InMemoryNetCDF]
-
-    def site(environ, start_response):
-        path = environ.get("PATH_INFO", "")
-        for prefix in ("/thredds/dodsC", "/hyrax"):
-            if path.startswith(prefix + "/"):
-                rest = path.removeprefix(prefix)
-                if prefix == "/hyrax" and (root / rest.lstrip("/")).is_file():
-                    start_response("200 OK", [("Content-Type", "text/html")])
-                    return [b"<html><body>OPeNDAP data request form</body></html>"]
-                return dap({**environ, "PATH_INFO": rest}, start_response)
-        start_response("404 Not Found", [("Content-Type", "text/plain")])
-        return [b"not found"]
-
-    return site
-
-
 @pytest.fixture(scope="module")
 def dap_url(tmp_path_factory, hycom_dir):
     """A pydap DAP2 server on a free loopback port, serving the real extracts: its base URL."""
-    pytest.importorskip(
-        "pydap.wsgi.app", reason="pydap is not installed (pip install 'pydap[server,netcdf]')"
-    )
     root = tmp_path_factory.mktemp("dap")
     for path in (REAL_SMALL, REAL_SERIES):
         shutil.copy(path, root / path.name)
-    server = make_server(
-        "127.0.0.1", 0, _dap_site(root), server_class=_ThreadingWSGIServer, handler_class=_QuietWSGI
-    )
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield f"http://127.0.0.1:{server.server_port}"
-    server.shutdown()
-    thread.join(timeout=10)
+    with serve_dap(root) as url:
+        yield url
 
 
 def _sliced(path: Path, lat_range, lon_range, start, end) -> dict[str, np.ndarray]:
