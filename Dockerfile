@@ -18,12 +18,15 @@ RUN --mount=type=secret,id=pipca \
     if [ -s /run/secrets/pipca ]; then export PIP_CERT=/run/secrets/pipca; fi; \
     mkdir app && touch app/__init__.py README.md; \
     python3 -m venv /opt/venv; \
-    /opt/venv/bin/pip install --no-compile -e '.[postgres]'; \
+    /opt/venv/bin/pip install -e '.[postgres]'; \
     rm -rf app README.md
 # The service finds migrations/ and ontology/ beside app/, so it runs from this source tree
 # (installed editable above).
 # One layer: .dockerignore lets in only app/, migrations/, ontology/ and three files.
 COPY . ./
+# Bytecode now: at run time the tree belongs to root and the service may not write it, so every
+# start (and every SPARQL worker) would compile the app again.
+RUN python3 -m compileall -q app migrations
 
 # Fetches the Oxigraph server, a single binary.
 FROM ${BASE_IMAGE} AS oxigraph-builder

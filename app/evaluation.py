@@ -12,7 +12,7 @@ import numpy as np
 
 from app.config import Settings, get_settings
 from app.errors import InvalidRequestError, NoDataError
-from app.kg.pathlets import FrameInfo
+from app.kg.pathlets import FrameInfo, fetch_pathlet, to_planner_input, top_waypoints
 from app.kg.store import AnyStore
 from app.planner.evaluate import (
     Evaluation,
@@ -108,8 +108,6 @@ def store_scenario(
     settings: Settings,
 ) -> Scenario:
     """The whole region of a data set already in a store, over the given frames, as a Scenario."""
-    from app.kg.pathlets import fetch_pathlet, to_planner_input, top_waypoints
-
     pathlet = fetch_pathlet(store, dataset, frames, WORLD_BOX, radius_km)
     nodes, planner_frames = to_planner_input(pathlet, frames)
     ranked = _waypoint_nodes(nodes, top_waypoints(store, dataset, waypoints))

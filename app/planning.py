@@ -45,7 +45,9 @@ from app.kg.pathlets import (
     PathletCache,
     box_area,
     clip_box,
+    current_index,
     fetch_pathlet,
+    first_open,
     list_frames,
     merge_boxes,
     merge_pathlets,
@@ -519,7 +521,34 @@ class PlanningService:
         plan.stale = bool(plan.stale_steps)
         return plan, revision
 
-    def _stale_steps(self, plan: PlanOut) -> list[StaleStep]:
+    def list_plans(self, limit: int) -> list[PlanOut]:
+        """The newest plans, newest first, stale computed, without their reservations."""
+        with self.sessions() as session:
+            rows = rsv.list_plan_responses(session=session, limit=limit)
+        # One graph version for all: not one store query per plan.
+        version = self.store.version()
+        plans = []
+        for plan_id, status, response in rows:
+            if not response:
+                continue
+            try:
+                plan = PlanOut.model_validate({**response, "status": status, "reservations": []})
+            except ValidationError as exc:
+                # A row stored by an older version: one bad plan must not hide the others.
+                log.warning("plan %s does not validate, left out: %s", plan_id, exc)
+                continue
+            plan.stale_steps = self._stale_steps(plan, version)
+            plan.stale = bool(plan.stale_steps)
+            plans.append(plan)
+        return plans
+
+    def plans_version(self) -> tuple:
+        """A key that changes whenever list_plans could answer otherwise (plans or graph)."""
+        with self.sessions() as session:
+            state = rsv.plans_state(session=session)
+        return (self.store.version(), *state)
+
+    def _stale_steps(self, plan: PlanOut, version: int | None = None) -> list[StaleStep]:
         """The plan's steps whose node gained or lost events since it was made."""
         recorded = [
             (agent, step)
@@ -530,7 +559,9 @@ class PlanningService:
         if not recorded:
             return []
         try:
-            state = self._context(self.store.version(), plan.dataset).state
+            if version is None:
+                version = self.store.version()
+            state = self._context(version, plan.dataset).state
         except (NotFoundError, NoDataError):
             state = None  # the data set is gone: every recorded step has changed
         stale = []
@@ -771,14 +802,14 @@ def _window(
 
     A horizon the request asks for must fit the data; the default one is cut where they end.
     """
+    ends = [f.end for f in frames]
     if start is not None:
-        first = next((i for i, f in enumerate(frames) if f.end > start), None)
+        first = first_open(ends, start)
         if first is None:
             last = frames[-1].start.isoformat()
             raise InvalidRequestError(f"start {start.isoformat()} is after the last frame ({last})")
     else:
-        # The earliest frame not yet over; an archive wholly in the past plans from its start.
-        first = next((i for i, f in enumerate(frames) if f.end > now), 0)
+        first = current_index(ends, now)
     if first == len(frames) - 1:
         raise InvalidRequestError(
             f"the plan would start at the data set's last frame ({frames[first].start.isoformat()})"

@@ -274,6 +274,16 @@ def list_plan_responses(*, session: Session, limit: int) -> list[tuple[str, str,
     return [tuple(row) for row in session.execute(query)]
 
 
+def plans_state(*, session: Session) -> tuple:
+    """(count, newest created_at, sum of revisions) of the plans: any plan change changes it."""
+    # Revisions only grow, and every change of a plan or its holds bumps one.
+    query = select(
+        func.count(Plan.id), func.max(Plan.created_at), func.coalesce(func.sum(Plan.revision), 0)
+    )
+    count, newest, revisions = session.execute(query).one()
+    return (count, newest, int(revisions))
+
+
 def get_agents(*, session: Session, agent_ids: Iterable[str]) -> dict[str, Agent]:
     """The stored agents among agent_ids, by id (unknown ids are left out)."""
     found: dict[str, Agent] = {}

@@ -12,7 +12,7 @@ from pathlib import Path
 README = Path(__file__).resolve().parent.parent / "README.md"
 RUNNABLE = ("sh", "bash", "python")
 TAG = re.compile(r"<!--\s*test:\s*(?P<mode>[\w./:-]+)\s*-->")
-FENCE = re.compile(r"^```(?P<lang>\S*)\s*$")
+FENCE = re.compile(r"^\s*(?:```|~~~)(?P<lang>\S*)\s*$")
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ def all_blocks(text: str | None = None) -> list[Block]:
             continue
         start = index + 1
         index = start
-        while index < len(lines) and not lines[index].startswith("```"):
+        while index < len(lines) and not FENCE.match(lines[index]):
             index += 1
         found.append(Block(fence["lang"], mode, start + 1, "\n".join(lines[start:index]) + "\n"))
         mode = None

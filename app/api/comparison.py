@@ -8,13 +8,12 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Request
 
 from app.api.deps import SettingsDep, StoreDep
-from app.api.features import ERRORS
+from app.api.features import ERRORS, DatasetQuery
 from app.config import Settings
-from app.errors import InvalidRequestError, NoDataError
+from app.errors import BusyError, InvalidRequestError, NoDataError
 from app.evaluation import report_dict, run_protocol, store_scenario
 from app.kg.pathlets import list_frames, resolve_dataset
 from app.kg.store import AnyStore
-from app.kg.terms import NAME_PATTERN, check_name
 from app.planner.evaluate import PlannerSpec, Scenario, check_specs
 
 # The planners a comparison may run: the receding-horizon ones. The oracle solves a MILP over
@@ -22,6 +21,7 @@ from app.planner.evaluate import PlannerSpec, Scenario, check_specs
 ALLOWED = ("waitr", "greedy", "greedy-reachable")
 MAX_AGENTS = 10
 CACHE_SIZE = 8
+MAX_WAITING = 2
 
 router = APIRouter(prefix="/v1", tags=["comparison"], responses=ERRORS)
 
@@ -53,14 +53,18 @@ class Comparisons:
 
     Reports by (kg_version, dataset, params); scenarios by (kg_version, dataset): fetching the
     whole region is most of a first comparison's time, and every agent count and horizon
-    shares it. One comparison computes at a time: concurrent askers of the same one wait and
-    find it cached, and the CPU-bound planners do not swamp a small machine.
+    shares it. One comparison computes at a time (`lock`): concurrent askers of the same one
+    wait and find it cached, and the CPU-bound planners do not swamp a small machine. At most
+    MAX_WAITING requests wait for it, each no longer than the plan queue's timeout, so waiting
+    comparisons cannot take every worker thread of the service.
     """
 
     def __init__(self) -> None:
         self.reports = _Cache(CACHE_SIZE)
         self.regions = _Cache(2)
         self.lock = threading.Lock()
+        self.guard = threading.Lock()  # the caches and the count of waiters
+        self.waiting = 0
 
 
 def get_comparisons(request: Request) -> Comparisons:
@@ -133,46 +137,74 @@ def compare(
     """The comparison report of a data set, computed once per graph version and parameters."""
     version = store.version()
     key = (version, dataset, agents, horizon, tuple(s.label for s in specs))
-    with cache.lock:
+    with cache.guard:
         cached = cache.reports.get(key)
         if cached is not None:
             return cached
-        started = time.perf_counter()
-        region = _region(cache, store, dataset, version, settings)
-        if len(region.waypoints) < agents:
-            raise InvalidRequestError(
-                f"{agents} agents need as many waypoints to start on; "
-                f"data set {dataset!r} has {len(region.waypoints)}",
-                details={"field": "agents", "value": agents},
-            )
-        scenario = Scenario(
-            nodes=region.nodes,
-            frames=region.frames,
-            waypoints=region.waypoints,
-            starts=region.waypoints[:agents],
-            speed_mps=region.speed_mps,
-            radius_km=region.radius_km,
+        if cache.waiting >= MAX_WAITING:
+            raise _busy()
+        cache.waiting += 1
+    try:
+        acquired = cache.lock.acquire(timeout=settings.plan_queue_timeout_s)
+    finally:
+        with cache.guard:
+            cache.waiting -= 1
+    if not acquired:
+        raise _busy()
+    try:
+        with cache.guard:
+            cached = cache.reports.get(key)
+        if cached is None:
+            cached = _computed(cache, store, dataset, version, agents, horizon, specs, settings)
+            with cache.guard:
+                cache.reports.put(key, cached)
+        return cached
+    finally:
+        cache.lock.release()
+
+
+def _busy() -> BusyError:
+    """The 503 for a comparison that found the queue full or waited too long."""
+    return BusyError("other comparisons are running; retry in a moment")
+
+
+def _computed(cache, store, dataset, version, agents, horizon, specs, settings) -> dict:
+    """The comparison report, computed (the caller holds the lock)."""
+    started = time.perf_counter()
+    region = _region(cache, store, dataset, version, settings)
+    if len(region.waypoints) < agents:
+        raise InvalidRequestError(
+            f"{agents} agents need as many waypoints to start on; "
+            f"data set {dataset!r} has {len(region.waypoints)}",
+            details={"field": "agents", "value": agents},
         )
-        evaluation = run_protocol(
-            scenario,
-            specs,
-            horizon=horizon,
-            gamma=settings.gamma,
-            predictor="forecast",
-            oracle_time_limit_s=60.0,
-            settings=settings,
-        )
-        report = report_dict(evaluation, scenario)
-        report["starts"] = report.pop("agents")
-        report.update(
-            dataset=dataset,
-            kg_version=str(version),
-            agents=agents,
-            times=[f.time for f in region.frames],
-            elapsed_s=round(time.perf_counter() - started, 3),
-        )
-        cache.reports.put(key, report)
-        return report
+    scenario = Scenario(
+        nodes=region.nodes,
+        frames=region.frames,
+        waypoints=region.waypoints,
+        starts=region.waypoints[:agents],
+        speed_mps=region.speed_mps,
+        radius_km=region.radius_km,
+    )
+    evaluation = run_protocol(
+        scenario,
+        specs,
+        horizon=horizon,
+        gamma=settings.gamma,
+        predictor="forecast",
+        oracle_time_limit_s=60.0,
+        settings=settings,
+    )
+    report = report_dict(evaluation, scenario)
+    report["starts"] = report.pop("agents")
+    report.update(
+        dataset=dataset,
+        kg_version=str(version),
+        agents=agents,
+        times=[f.time for f in region.frames],
+        elapsed_s=round(time.perf_counter() - started, 3),
+    )
+    return report
 
 
 @router.get("/comparison")
@@ -180,14 +212,7 @@ def get_comparison(
     store: StoreDep,
     comparisons: Annotated[Comparisons, Depends(get_comparisons)],
     settings: SettingsDep,
-    dataset: Annotated[
-        str | None,
-        Query(
-            max_length=64,
-            json_schema_extra={"pattern": NAME_PATTERN},
-            description="a data-set name (default: the latest plannable data set)",
-        ),
-    ] = None,
+    dataset: DatasetQuery = None,
     agents: Annotated[
         int, Query(ge=1, le=MAX_AGENTS, description="agents, started on the top waypoints")
     ] = 3,
@@ -207,8 +232,6 @@ def get_comparison(
             details={"field": "horizon", "value": horizon},
         )
     specs = check_planners(planners)
-    if dataset is not None:
-        check_name(dataset)
     name = resolve_dataset(store, dataset)
     return compare(
         comparisons, store, name, agents=agents, horizon=horizon, specs=specs, settings=settings

@@ -5,7 +5,7 @@ SPARQL query (app.kg.queries), so that other interfaces (OGC API - Features) ser
 """
 
 import math
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Literal
 
 import numpy as np
@@ -19,9 +19,17 @@ from app.api.schemas import ErrorOut, PlanOut
 from app.errors import InvalidRequestError
 from app.kg import queries
 from app.kg.namespace import WAITR, graph_iri, iri
-from app.kg.pathlets import FrameInfo, fetch_pathlet, list_datasets, list_frames, resolve_dataset
+from app.kg.pathlets import (
+    FrameInfo,
+    current_index,
+    fetch_pathlet,
+    list_datasets,
+    list_frames,
+    parse_time,
+    resolve_dataset,
+)
 from app.kg.store import AnyStore
-from app.kg.terms import NAME_PATTERN, check_name
+from app.kg.terms import NAME_PATTERN, iso
 from app.planner.geo import coverage_matrix, unit_vectors
 
 GEOJSON = "application/geo+json"
@@ -82,8 +90,8 @@ class WaypointCollection(BaseModel):
     features: list[WaypointFeature]
 
 
-def _error(description: str) -> dict:
-    """An error response: ErrorOut as application/json (not the route's GeoJSON media type).
+def json_error(description: str) -> dict:
+    """An error's OpenAPI entry: ErrorOut as application/json (not the route's GeoJSON type).
 
     With "model" FastAPI would file the schema under the route's media type; the error
     handlers answer in JSON. ErrorOut itself is in the components through the plans routes.
@@ -93,12 +101,21 @@ def _error(description: str) -> dict:
 
 
 ERRORS = {
-    404: _error("no data set of that name"),
-    409: _error("no data set has been ingested yet"),
-    422: _error("invalid data set name or frame (the field is named), or no such frame"),
+    404: json_error("no data set of that name"),
+    409: json_error("no data set has been ingested yet"),
+    422: json_error("invalid data set name or frame (the field is named), or no such frame"),
 }
 
 router = APIRouter(prefix="/v1", tags=["features"], responses=ERRORS)
+DatasetQuery = Annotated[
+    str | None,
+    Query(
+        max_length=64,
+        # Shown in the schema; check_name refuses a misfit as invalid_request, naming it.
+        json_schema_extra={"pattern": NAME_PATTERN},
+        description="a data-set name (default: the latest plannable data set)",
+    ),
+]
 
 
 @router.get(
@@ -109,23 +126,12 @@ router = APIRouter(prefix="/v1", tags=["features"], responses=ERRORS)
 )
 def list_waypoints(
     store: StoreDep,
-    dataset: Annotated[
-        str | None,
-        Query(
-            max_length=64,
-            # Shown in the schema; check_name refuses a misfit as invalid_request, naming it.
-            json_schema_extra={"pattern": NAME_PATTERN},
-            description="a data-set name (default: the latest plannable data set)",
-        ),
-    ] = None,
+    dataset: DatasetQuery = None,
     frame: Annotated[
         int | None, Query(ge=0, description="frame index: add that frame's node states")
     ] = None,
 ) -> GeoJSONResponse:
     """The waypoints of a data set with their PREP cluster tours, as GeoJSON."""
-    if dataset is not None:
-        # Before the store is asked anything: a bad name is refused the same with or without data.
-        check_name(dataset)
     name = resolve_dataset(store, dataset)
     return GeoJSONResponse(waypoint_collection(store, name, frame))
 
@@ -209,14 +215,6 @@ MAX_LIMIT = 50_000
 MAX_PATHLET_NODES = 5000
 ONT = str(WAITR._NS)
 
-DatasetQuery = Annotated[
-    str | None,
-    Query(
-        max_length=64,
-        json_schema_extra={"pattern": NAME_PATTERN},
-        description="a data-set name (default: the latest plannable data set)",
-    ),
-]
 FrameQuery = Annotated[
     int | None,
     Query(ge=0, description="frame index, 0-based (default: the current frame, see /v1/frames)"),
@@ -432,14 +430,6 @@ def _collection_route(path: str, model: type[BaseModel], description: str, **ext
     }
 
 
-def _resolved(store: AnyStore, dataset: str | None) -> str:
-    """The data set a request names, or the default one; a bad name is refused first."""
-    if dataset is not None:
-        # Before the store is asked anything: a bad name is refused the same with or without data.
-        check_name(dataset)
-    return resolve_dataset(store, dataset)
-
-
 @router.get(**_collection_route("/datasets", DatasetCollection, "the data sets"))
 def get_datasets(store: StoreDep) -> GeoJSONResponse:
     """Every data set as a Feature: the box around its nodes, its frames' span and counts."""
@@ -449,7 +439,7 @@ def get_datasets(store: StoreDep) -> GeoJSONResponse:
 @router.get(**_collection_route("/frames", FrameCollection, "the frames of the data set"))
 def get_frames(store: StoreDep, dataset: DatasetQuery = None) -> GeoJSONResponse:
     """The frames of a data set with their event and hazard counts, and which is current."""
-    return GeoJSONResponse(frame_collection(store, _resolved(store, dataset)))
+    return GeoJSONResponse(frame_collection(store, resolve_dataset(store, dataset)))
 
 
 @router.get(**_collection_route("/hazards", HazardCollection, "the hazards of the frame"))
@@ -460,7 +450,7 @@ def get_hazards(
     limit: LimitQuery = DEFAULT_LIMIT,
 ) -> GeoJSONResponse:
     """The hazards of one frame, worst first, as Points at their centroids."""
-    name = _resolved(store, dataset)
+    name = resolve_dataset(store, dataset)
     return GeoJSONResponse(hazard_collection(store, name, frame, limit=limit))
 
 
@@ -472,7 +462,7 @@ def get_events(
     limit: LimitQuery = DEFAULT_LIMIT,
 ) -> GeoJSONResponse:
     """The events (POIs) of one frame, largest first, as Points at their cells' centres."""
-    name = _resolved(store, dataset)
+    name = resolve_dataset(store, dataset)
     return GeoJSONResponse(event_collection(store, name, frame, limit=limit))
 
 
@@ -497,14 +487,9 @@ def get_pathlet(
 ) -> GeoJSONResponse:
     """The nodes and edges the planner's SPARQL query cuts out of the graph for a box."""
     box = parse_bbox(bbox)
-    name = _resolved(store, dataset)
+    name = resolve_dataset(store, dataset)
     speed = speed_mps or settings.nominal_speed_mps
     return GeoJSONResponse(pathlet_collection(store, name, frame, box, speed_mps=speed))
-
-
-def _time(value: datetime) -> str:
-    """An aware time as ISO 8601 UTC with Z."""
-    return value.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def _box_polygon(south: float, west: float, north: float, east: float) -> dict:
@@ -541,18 +526,10 @@ def dataset_collection(store: AnyStore) -> dict:
     return {"type": "FeatureCollection", "features": features}
 
 
-def current_index(frames: list[FrameInfo], now: datetime | None = None) -> int:
-    """The index in frames of the frame a plan made now starts in (as planning chooses it)."""
-    now = now or datetime.now(UTC)
-    return next((i for i, f in enumerate(frames) if f.end > now), 0)
-
-
 def frame_collection(store: AnyStore, dataset: str, now: datetime | None = None) -> dict:
     """The FeatureCollection of a data set's frames with their counts, from one SPARQL query."""
     rows = store.select(queries.frame_features(iri("dataset", dataset, base=store.base_iri)))
-    ends = [datetime.fromisoformat(r["end"].replace("Z", "+00:00")) for r in rows]
-    now = now or datetime.now(UTC)
-    current = next((i for i, end in enumerate(ends) if end > now), 0)
+    current = current_index((parse_time(r["end"]) for r in rows), now)
     features = [
         {
             "type": "Feature",
@@ -582,7 +559,7 @@ def pick_frame(
     if frame is None:
         if not frames:
             raise InvalidRequestError(f"data set {dataset!r} has no frames")
-        return frames[current_index(frames, now)]
+        return frames[current_index((f.end for f in frames), now)]
     if not 0 <= frame < len(frames):
         known = f"its frames are 0..{len(frames) - 1}" if frames else "it has no frames"
         raise InvalidRequestError(
@@ -592,13 +569,13 @@ def pick_frame(
     return frames[frame]
 
 
-def _slice(dataset: str, info: FrameInfo, limit: int, matched: int, features: list) -> dict:
+def _slice(dataset: str, info: FrameInfo, limit: int | None, matched: int, features: list) -> dict:
     """A collection of one frame's features, the first limit of the matched ones."""
     return {
         "type": "FeatureCollection",
         "dataset": dataset,
         "frame": info.index,
-        "time": _time(info.start),
+        "time": iso(info.start),
         "limit": limit,
         "matched": matched,
         "truncated": matched > len(features[:limit]),
@@ -621,13 +598,13 @@ def _check_limit(limit: int) -> int:
 SORT_IN_PYTHON = 200_000
 
 
-def _top(store: AnyStore, count_sparql: str, limit: int) -> tuple[int, int | None]:
+def _top(store: AnyStore, count_sparql: str, limit: int | None) -> tuple[int, int | None]:
     """(matched, the limit to put in the features query: None to fetch all and sort here)."""
     matched = store.select(count_sparql)[0]["n"]
-    return matched, (_check_limit(limit) if matched > SORT_IN_PYTHON else None)
+    return matched, (limit if limit is not None and matched > SORT_IN_PYTHON else None)
 
 
-def _descending(features: list[dict], key: str, limit: int) -> list[dict]:
+def _descending(features: list[dict], key: str, limit: int | None) -> list[dict]:
     """The first limit features by a property, largest first (None last), then by id."""
     return sorted(
         features,
@@ -640,12 +617,14 @@ def hazard_collection(
     dataset: str,
     frame: int | None,
     *,
-    limit: int = DEFAULT_LIMIT,
+    limit: int | None = DEFAULT_LIMIT,
     now: datetime | None = None,
 ) -> dict:
-    """The FeatureCollection of one frame's hazards, worst first, the limit worst at most."""
+    """The FeatureCollection of one frame's hazards, worst first, the limit worst (None: all)."""
     info = pick_frame(store, dataset, frame, now)
-    matched, top = _top(store, queries.hazard_count(info.graph), _check_limit(limit))
+    if limit is not None:
+        _check_limit(limit)
+    matched, top = _top(store, queries.hazard_count(info.graph), limit)
     features: dict[str, dict] = {}
     for row in store.select(queries.hazard_features(info.graph, top)):
         # setdefault: a hazard given a second class would come twice; the first row stands.
@@ -699,8 +678,11 @@ def event_collection(
     return _slice(dataset, info, limit, matched, features)
 
 
-def parse_bbox(text: str) -> tuple[float, float, float, float]:
-    """"minlon,minlat,maxlon,maxlat" as (south, west, north, east); 422 naming bbox if bad."""
+def parse_bbox(text: str, *, antimeridian: bool = False) -> tuple[float, float, float, float]:
+    """The bbox "minlon,minlat,maxlon,maxlat" as (south, west, north, east); 422 if bad.
+
+    antimeridian: accept minlon > maxlon, a box crossing the antimeridian (then west > east).
+    """
     parts = text.split(",")
     try:
         values = [float(p) for p in parts]
@@ -715,8 +697,13 @@ def parse_bbox(text: str) -> tuple[float, float, float, float]:
             problem = "bbox longitudes lie in -180..180"
         elif not (-90 <= south <= 90 and -90 <= north <= 90):
             problem = "bbox latitudes lie in -90..90"
-        elif west > east or south > north:
-            problem = "bbox is minlon,minlat,maxlon,maxlat: each min at most its max"
+        elif south > north:
+            problem = "bbox is minlon,minlat,maxlon,maxlat: minlat at most maxlat"
+        elif west > east and not antimeridian:
+            problem = (
+                "bbox minlon > maxlon would cross the antimeridian, which is not supported "
+                "here: ask for each side of it separately"
+            )
     if problem:
         raise InvalidRequestError(
             f"{problem} (got {text[:100]!r})", details={"field": "bbox", "value": text[:100]}
@@ -782,6 +769,9 @@ def pathlet_collection(
             }
         )
     for a, b, km, exposure, along in sorted(pathlet.edges[info.graph]):
+        if a not in pathlet.nodes or b not in pathlet.nodes:
+            # An end that is no typed Waypoint or BridgeNode: the planner skips it too.
+            continue
         (alat, alon, _), (blat, blon, _) = pathlet.nodes[a], pathlet.nodes[b]
         features.append(
             {
@@ -805,7 +795,7 @@ def pathlet_collection(
         "type": "FeatureCollection",
         "dataset": dataset,
         "frame": info.index,
-        "time": _time(info.start),
+        "time": iso(info.start),
         "bbox": [west, south, east, north],
         "radius_km": radius,
         "speed_mps": speed_mps,
@@ -830,11 +820,11 @@ class PlanPathProperties(BaseModel):
 
 
 class PlanPathFeature(BaseModel):
-    """An agent's route as a LineString; its id is "{plan_id}/{agent_id}"."""
+    """An agent's route as a LineString (null: it has no steps); id "{plan_id}/{agent_id}"."""
 
     type: Literal["Feature"] = "Feature"
     id: str
-    geometry: LineStringGeometry
+    geometry: LineStringGeometry | None
     properties: PlanPathProperties
 
 
@@ -915,11 +905,12 @@ def plan_collection(plan: PlanOut) -> dict:
         if len(positions) == 1:
             # A LineString needs two positions: a one-step path stays where it is.
             positions *= 2
+        line = {"type": "LineString", "coordinates": positions} if positions else None
         features.append(
             {
                 "type": "Feature",
                 "id": f"{plan.id}/{agent.agent_id}",
-                "geometry": {"type": "LineString", "coordinates": positions},
+                "geometry": line,
                 "properties": {
                     "kind": "path",
                     "agent_id": agent.agent_id,
@@ -933,11 +924,7 @@ def plan_collection(plan: PlanOut) -> dict:
         for step in agent.steps:
             # The reservation of a step holds its node over an interval from the step's time.
             hold = next(
-                (
-                    r
-                    for r in held
-                    if r.waypoint == step.waypoint and r.start <= step.time < r.end
-                ),
+                (r for r in held if r.waypoint == step.waypoint and r.start <= step.time < r.end),
                 None,
             )
             features.append(
@@ -949,7 +936,7 @@ def plan_collection(plan: PlanOut) -> dict:
                         "kind": "step",
                         "agent_id": agent.agent_id,
                         "frame": step.frame,
-                        "time": _time(step.time),
+                        "time": iso(step.time),
                         "waypoint": step.waypoint,
                         "node_kind": step.kind,
                         "expected_events": step.expected_events,
@@ -969,8 +956,8 @@ def plan_collection(plan: PlanOut) -> dict:
         "dataset": plan.dataset,
         "kg_version": plan.kg_version,
         "status": plan.status,
-        "created_at": _time(plan.created_at),
-        "start": _time(plan.start),
+        "created_at": iso(plan.created_at),
+        "start": iso(plan.start),
         "horizon": plan.horizon,
         "stale": plan.stale,
         "replaces": plan.replaces,

@@ -108,6 +108,24 @@ def _json_for_script(value) -> str:
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
+# What the page may load: its own scripts, styles, data and images only. No inline script runs
+# (its settings are a JSON block, which no browser executes); Leaflet positions its panes and
+# markers with inline styles, and swaps in a data: GIF for images it drops.
+CONTENT_SECURITY_POLICY = "; ".join(
+    [
+        "default-src 'self'",
+        "script-src 'self'",
+        "style-src 'self' 'unsafe-inline'",
+        "img-src 'self' data:",
+        "connect-src 'self'",
+        "object-src 'none'",
+        "base-uri 'none'",
+        "form-action 'none'",
+        "frame-ancestors 'none'",
+    ]
+)
+
+
 # The planners a map user picks from; the oracle (a MILP) is left to the API and the CLI.
 MAP_PLANNERS = [p for p in PlannerName.__args__ if p != "oracle"]
 
@@ -148,5 +166,6 @@ def live_map(request: Request) -> HTMLResponse:
             max_horizon=settings.max_horizon,
             max_agents=settings.max_agents,
             radius_km=settings.observation_radius_km,
-        )
+        ),
+        headers={"Content-Security-Policy": CONTENT_SECURITY_POLICY},
     )

@@ -5,30 +5,43 @@ clients such as QGIS expect: a landing page, conformance classes, collections wi
 and items pages with bbox, datetime, limit and offset, linked by next and prev.
 """
 
+import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Annotated
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 
 from app.api.deps import PlanningDep, StoreDep
 from app.api.features import (
     ERRORS,
-    MAX_LIMIT,
+    GEOJSON,
+    DatasetQuery,
     GeoJSONResponse,
     hazard_collection,
+    json_error,
     parse_bbox,
     plan_collection,
     waypoint_collection,
 )
-from app.api.schemas import ErrorOut, PlanOut
+from app.api.schemas import PlanOut
 from app.errors import InvalidRequestError, NoDataError, NotFoundError, ProtocolError
-from app.kg.pathlets import FrameInfo, list_frames, node_extent, resolve_dataset
+from app.kg.pathlets import (
+    FrameInfo,
+    PathletCache,
+    current_index,
+    list_frames,
+    node_extent,
+    parse_time,
+    resolve_dataset,
+)
 from app.kg.store import AnyStore
-from app.kg.terms import check_name
-from app.reservations import list_plan_responses
+from app.kg.terms import iso
+from app.planning import PlanningService
 
 CONFORMANCE = [
     "http://www.opengis.net/spec/ogcapi-features-1/1.0/conf/core",
@@ -38,11 +51,13 @@ CONFORMANCE = [
 CRS84 = "http://www.opengis.net/def/crs/OGC/1.3/CRS84"
 GREGORIAN = "http://www.opengis.net/def/uom/ISO-8601/0/Gregorian"
 JSON = "application/json"
-GEOJSON = "application/geo+json"
 DEFAULT_LIMIT = 100
 MAX_ITEMS = 10_000
 # The plans collection shows the newest plans only: a GIS layer, not an archive.
 MAX_PLANS = 1000
+# Feature lists kept per graph version (plans: per database state too): every page, item
+# and collection request of one version shares them.
+CACHE_SIZE = 64
 COLLECTIONS = {
     "waypoints": (
         "Waypoints",
@@ -66,6 +81,53 @@ ITEMS = COMMON | {"bbox", "datetime", "limit", "offset"}
 Interval = tuple[datetime | None, datetime | None]
 
 
+@dataclass(frozen=True)
+class Listing:
+    """A collection's features in order, and the same by id (never changed once made)."""
+
+    features: list[dict]
+    by_id: dict[str, dict]
+
+    @classmethod
+    def of(cls, features: list[dict]) -> "Listing":
+        """The listing of features."""
+        return cls(features, {f["id"]: f for f in features})
+
+
+class FeatureCache:
+    """One app's OGC feature lists by graph version, so a request's work does not grow with data.
+
+    Entries are keyed by what they are built from (the graph version; for plans also the
+    database state), so a key that still matches is never out of date.
+    """
+
+    def __init__(self, size: int = CACHE_SIZE) -> None:
+        # PathletCache is the service's bounded, thread-safe LRU map.
+        self.entries = PathletCache(size=size)
+
+    def get(self, key: tuple, build: Callable[[], object]):
+        """The value cached for key, built and kept first if missing."""
+        value = self.entries.get(key)
+        if value is None:
+            # Two requests missing at once both build: the same value, no lock held meanwhile.
+            value = build()
+            self.entries.put(key, value)
+        return value
+
+
+def get_feature_cache(request: Request) -> FeatureCache:
+    """This app's FeatureCache (made on first use)."""
+    state = request.app.state
+    with _made:
+        if not hasattr(state, "ogc_features"):
+            state.ogc_features = FeatureCache()
+    return state.ogc_features
+
+
+_made = threading.Lock()
+CacheDep = Annotated[FeatureCache, Depends(get_feature_cache)]
+
+
 def _only(allowed: frozenset) -> Callable[[Request], None]:
     """A dependency refusing (400) query parameters outside allowed, and f other than json."""
 
@@ -87,24 +149,12 @@ def _only(allowed: frozenset) -> Callable[[Request], None]:
     return check
 
 
-def error_response(description: str) -> dict:
-    """An error's OpenAPI entry: the JSON error body (not the route's GeoJSON media type)."""
-    ref = {"$ref": f"#/components/schemas/{ErrorOut.__name__}"}
-    return {"description": description, "content": {"application/json": {"schema": ref}}}
-
-
 OGC_ERRORS = {
     **ERRORS,
-    400: error_response(
-        "an unknown query parameter, or a malformed bbox, datetime, limit or offset"
-    ),
-    404: error_response("no such collection, feature or data set"),
+    400: json_error("an unknown query parameter, or a malformed bbox, datetime, limit or offset"),
+    404: json_error("no such collection, feature or data set"),
 }
 router = APIRouter(prefix="/ogc", tags=["ogc"], responses=OGC_ERRORS)
-DatasetParam = Annotated[
-    str | None,
-    Query(max_length=64, description="a data-set name (default: the latest plannable data set)"),
-]
 
 
 def _url(request: Request, path: str, **params) -> str:
@@ -120,13 +170,6 @@ def _link(href: str, rel: str, kind: str, title: str | None = None) -> dict:
     if title:
         link["title"] = title
     return link
-
-
-def _dataset(store: AnyStore, name: str | None) -> str:
-    """The named data set or the default one (404 unknown, 409 none ingested)."""
-    if name is not None:
-        check_name(name)
-    return resolve_dataset(store, name)
 
 
 @router.get("", dependencies=[Depends(_only(COMMON))])
@@ -159,47 +202,66 @@ def conformance() -> JSONResponse:
     return JSONResponse({"conformsTo": CONFORMANCE})
 
 
+@dataclass(frozen=True)
+class _Source:
+    """What one request reads: the store at one graph version, the plans, the cache."""
+
+    store: AnyStore
+    planning: PlanningService
+    cache: FeatureCache
+    version: int
+
+    @classmethod
+    def of(cls, store: AnyStore, planning: PlanningService, cache: FeatureCache) -> "_Source":
+        """The source as of now (the version read first: what follows is as new or newer)."""
+        return cls(store, planning, cache, store.version())
+
+    def frames(self, dataset: str) -> list[FrameInfo]:
+        """The data set's frames."""
+        key = ("frames", self.version, dataset)
+        return self.cache.get(key, lambda: list_frames(self.store, dataset))
+
+
 def _interval(frames: list[FrameInfo]) -> list[str | None]:
     """[first start, last end] of frames as ISO strings, or [None, None]."""
     if not frames:
         return [None, None]
-    return [_iso(frames[0].start), _iso(frames[-1].end)]
+    return [iso(frames[0].start), iso(frames[-1].end)]
 
 
-def _iso(value: datetime) -> str:
-    """An aware time as ISO 8601 UTC with Z."""
-    return value.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def _extent(store: AnyStore, planning, collection_id: str, name: str | None) -> dict | None:
+def _extent(source: _Source, collection_id: str, name: str | None) -> dict | None:
     """The spatial and temporal extent of a collection, None when it has no features yet."""
     if collection_id == "plans":
-        paths = _plan_features(planning)
-        if not paths:
+        paths = [f for f in _plan_features(source.planning, source.cache).features]
+        coords = [c for f in paths if f["geometry"] for c in f["geometry"]["coordinates"]]
+        if not coords:
             return None
-        lons = [c[0] for f in paths for c in f["geometry"]["coordinates"]]
-        lats = [c[1] for f in paths for c in f["geometry"]["coordinates"]]
+        lons, lats = [c[0] for c in coords], [c[1] for c in coords]
         bbox = [min(lons), min(lats), max(lons), max(lats)]
-        times = [f["properties"]["start"] for f in paths] + [f["properties"]["end"] for f in paths]
-        interval = [min(times), max(times)]
+        # An agent with no steps has no times.
+        times = [f["properties"][k] for f in paths for k in ("start", "end")]
+        times = [t for t in times if t is not None]
+        interval = [min(times), max(times)] if times else [None, None]
     else:
         try:
-            dataset = _dataset(store, name)
+            dataset = resolve_dataset(source.store, name)
         except NoDataError:
             return None
-        box = node_extent(store, dataset)
+        box = source.cache.get(
+            ("extent", source.version, dataset), lambda: node_extent(source.store, dataset)
+        )
         if box is None:
             return None
         south, west, north, east = box
         bbox = [west, south, east, north]
-        interval = _interval(list_frames(store, dataset))
+        interval = _interval(source.frames(dataset))
     return {
         "spatial": {"bbox": [bbox], "crs": CRS84},
         "temporal": {"interval": [interval], "trs": GREGORIAN},
     }
 
 
-def _collection(request: Request, store, planning, collection_id: str, name: str | None) -> dict:
+def _collection(request: Request, source: _Source, collection_id: str, name: str | None) -> dict:
     """The description of one collection, with its links and extent."""
     title, description = COLLECTIONS[collection_id]
     path = f"/ogc/collections/{collection_id}"
@@ -214,7 +276,7 @@ def _collection(request: Request, store, planning, collection_id: str, name: str
             _link(_url(request, path + "/items", dataset=name), "items", GEOJSON, title),
         ],
     }
-    extent = _extent(store, planning, collection_id, name)
+    extent = _extent(source, collection_id, name)
     if extent is not None:
         body["extent"] = extent
     return body
@@ -232,13 +294,18 @@ def _known(collection_id: str) -> str:
 
 @router.get("/collections", dependencies=[Depends(_only(COMMON))])
 def collections(
-    request: Request, store: StoreDep, planning: PlanningDep, dataset: DatasetParam = None
+    request: Request,
+    store: StoreDep,
+    planning: PlanningDep,
+    cache: CacheDep,
+    dataset: DatasetQuery = None,
 ) -> JSONResponse:
     """Every collection this service serves."""
+    source = _Source.of(store, planning, cache)
     return JSONResponse(
         {
             "links": [_link(_url(request, "/ogc/collections", dataset=dataset), "self", JSON)],
-            "collections": [_collection(request, store, planning, c, dataset) for c in COLLECTIONS],
+            "collections": [_collection(request, source, c, dataset) for c in COLLECTIONS],
         }
     )
 
@@ -248,12 +315,14 @@ def collection(
     request: Request,
     store: StoreDep,
     planning: PlanningDep,
+    cache: CacheDep,
     collection_id: str,
-    dataset: DatasetParam = None,
+    dataset: DatasetQuery = None,
 ) -> JSONResponse:
     """One collection's description."""
     _known(collection_id)
-    return JSONResponse(_collection(request, store, planning, collection_id, dataset))
+    source = _Source.of(store, planning, cache)
+    return JSONResponse(_collection(request, source, collection_id, dataset))
 
 
 def parse_datetime(text: str) -> Interval:
@@ -277,11 +346,10 @@ def _instant(text: str, whole: str) -> datetime | None:
     if text in ("", ".."):
         return None
     try:
-        value = datetime.fromisoformat(text.replace("z", "Z"))
+        # RFC 3339 allows a lower-case z.
+        return parse_time(text.replace("z", "Z"))
     except ValueError:
         raise _bad_datetime(whole) from None
-    # A time without an offset is taken as UTC, the service's only time zone.
-    return value if value.tzinfo else value.replace(tzinfo=UTC)
 
 
 def _bad_datetime(text: str, why: str = "") -> ProtocolError:
@@ -303,19 +371,22 @@ def _touches(start: datetime, end: datetime, interval: Interval) -> bool:
 
 
 def _bbox(text: str) -> tuple[float, float, float, float]:
-    """bbox=minlon,minlat,maxlon,maxlat as (south, west, north, east); 400 if malformed."""
+    """bbox=minlon,minlat,maxlon,maxlat as (south, west, north, east); 400 if malformed.
+
+    minlon > maxlon is a box across the antimeridian (OGC API - Features, /req/core/fc-bbox).
+    """
     parts = text.split(",")
     if len(parts) == 6:
         # minlon,minlat,minz,maxlon,maxlat,maxz: heights do not matter on the sea surface.
         text = ",".join([parts[0], parts[1], parts[3], parts[4]])
     try:
-        return parse_bbox(text)
+        return parse_bbox(text, antimeridian=True)
     except InvalidRequestError as exc:
         raise ProtocolError(exc.message, details=exc.details) from None
 
 
 def _in_box(feature: dict, box: tuple[float, float, float, float]) -> bool:
-    """Whether a feature's geometry's bounding box meets the box."""
+    """Whether a feature's geometry's bounding box meets the box (which may cross lon 180)."""
     geometry = feature.get("geometry")
     if not geometry:
         return False
@@ -324,7 +395,11 @@ def _in_box(feature: dict, box: tuple[float, float, float, float]) -> bool:
     south, west, north, east = box
     lons = [p[0] for p in points]
     lats = [p[1] for p in points]
-    return min(lons) <= east and max(lons) >= west and min(lats) <= north and max(lats) >= south
+    if min(lats) > north or max(lats) < south:
+        return False
+    # Across the antimeridian the box is two: west..180 and -180..east.
+    spans = [(west, east)] if west <= east else [(west, 180.0), (-180.0, east)]
+    return any(min(lons) <= high and max(lons) >= low for low, high in spans)
 
 
 def local_id(iri: str, dataset: str) -> str:
@@ -333,102 +408,111 @@ def local_id(iri: str, dataset: str) -> str:
     return (tail or iri).replace("/", "_")
 
 
-def _waypoint_features(store: AnyStore, dataset: str, interval: Interval | None) -> list[dict]:
-    """The waypoints, with their state in the first frame the interval touches."""
-    frame = None
-    if interval is not None:
-        frames = [f for f in list_frames(store, dataset) if _touches(f.start, f.end, interval)]
-        if not frames:
-            return []
-        frame = frames[0]
-    body = waypoint_collection(store, dataset, None if frame is None else frame.index)
-    features = body["features"]
+def _framed(features: list[dict], dataset: str, frame: FrameInfo | None) -> list[dict]:
+    """Features with local ids and, given a frame, its index and interval in their properties."""
     for feature in features:
         feature["id"] = local_id(feature["id"], dataset)
         if frame is not None:
             feature["properties"].update(
-                frame=frame.index, start=_iso(frame.start), end=_iso(frame.end)
+                frame=frame.index, start=iso(frame.start), end=iso(frame.end)
             )
     return features
 
 
-def _hazard_features(store: AnyStore, dataset: str, interval: Interval | None) -> list[dict]:
+def _waypoint_features(source: _Source, dataset: str, interval: Interval | None) -> Listing:
+    """The waypoints, with their state in the first frame the interval touches."""
+    frame = None
+    if interval is not None:
+        touched = [f for f in source.frames(dataset) if _touches(f.start, f.end, interval)]
+        if not touched:
+            return Listing.of([])
+        frame = touched[0]
+    index = None if frame is None else frame.index
+
+    def build() -> Listing:
+        body = waypoint_collection(source.store, dataset, index)
+        return Listing.of(_framed(body["features"], dataset, frame))
+
+    return source.cache.get(("waypoints", source.version, dataset, index), build)
+
+
+def _frame_hazards(source: _Source, dataset: str, frame: FrameInfo) -> list[dict]:
+    """Every hazard of one frame, worst first (no cap: numberMatched counts them all)."""
+
+    def build() -> list[dict]:
+        body = hazard_collection(source.store, dataset, frame.index, limit=None)
+        return _framed(body["features"], dataset, frame)
+
+    return source.cache.get(("hazards", source.version, dataset, frame.index), build)
+
+
+def _hazard_features(source: _Source, dataset: str, interval: Interval | None) -> Listing:
     """The hazards of each frame the interval touches (default: the current frame)."""
+    frames = source.frames(dataset)
     if interval is None:
-        chosen = [None]
+        chosen = [frames[current_index(f.end for f in frames)]] if frames else []
     else:
-        chosen = [
-            f.index for f in list_frames(store, dataset) if _touches(f.start, f.end, interval)
-        ]
-    frames = {f.index: f for f in list_frames(store, dataset)}
-    features = []
-    for index in chosen:
-        body = hazard_collection(store, dataset, index, limit=MAX_LIMIT)
-        frame = frames[body["frame"]]
-        for feature in body["features"]:
-            feature["id"] = local_id(feature["id"], dataset)
-            feature["properties"].update(
-                frame=frame.index, start=_iso(frame.start), end=_iso(frame.end)
-            )
-            features.append(feature)
-    return features
+        chosen = [f for f in frames if _touches(f.start, f.end, interval)]
+
+    def build() -> Listing:
+        return Listing.of([h for f in chosen for h in _frame_hazards(source, dataset, f)])
+
+    key = ("hazard-frames", source.version, dataset, tuple(f.index for f in chosen))
+    return source.cache.get(key, build)
 
 
-def _plan_features(planning) -> list[dict]:
-    """One LineString per agent of each of the newest plans, newest plan first."""
-    with planning.sessions() as session:
-        rows = list_plan_responses(session=session, limit=MAX_PLANS)
-    features = []
-    for plan_id, status, response in rows:
-        if not response:
-            continue
-        plan = PlanOut.model_validate({**response, "status": status, "reservations": []})
-        for feature in plan_collection(plan)["features"]:
-            if feature["properties"]["kind"] != "path":
-                continue
-            agent = next(a for a in plan.agents if a.agent_id == feature["properties"]["agent_id"])
-            times = [s.time for s in agent.steps]
-            feature["id"] = f"{plan_id}:{agent.agent_id}"
-            feature["properties"].update(
-                plan_id=plan_id,
-                planner=plan.planner,
-                dataset=plan.dataset,
-                status=status,
-                created_at=_iso(plan.created_at),
-                start=_iso(min(times)) if times else None,
-                end=_iso(max(times)) if times else None,
-                steps=len(agent.steps),
-            )
-            features.append(feature)
-    return features
+def _plan_lines(plan: PlanOut) -> list[dict]:
+    """One feature per agent of a plan: its LineString (null without steps) and its times."""
+    paths = [f for f in plan_collection(plan)["features"] if f["properties"]["kind"] == "path"]
+    for feature, agent in zip(paths, plan.agents, strict=True):
+        times = [s.time for s in agent.steps]
+        feature["id"] = f"{plan.id}:{agent.agent_id}"
+        feature["properties"].update(
+            plan_id=plan.id,
+            planner=plan.planner,
+            dataset=plan.dataset,
+            status=plan.status,
+            stale=plan.stale,
+            created_at=iso(plan.created_at),
+            start=iso(min(times)) if times else None,
+            end=iso(max(times)) if times else None,
+            steps=len(agent.steps),
+        )
+    return paths
+
+
+def _plan_features(planning: PlanningService, cache: FeatureCache) -> Listing:
+    """One line per agent of each of the newest plans, newest plan first."""
+
+    def build() -> Listing:
+        return Listing.of([f for p in planning.list_plans(MAX_PLANS) for f in _plan_lines(p)])
+
+    return cache.get(("plans", *planning.plans_version()), build)
 
 
 def _features(
-    store: AnyStore, planning, collection_id: str, name: str | None, interval: Interval | None
-) -> list[dict]:
+    source: _Source, collection_id: str, name: str | None, interval: Interval | None
+) -> Listing:
     """Every feature of a collection that the datetime interval selects."""
     if collection_id == "plans":
-        paths = _plan_features(planning)
+        paths = _plan_features(source.planning, source.cache)
         if interval is None:
             return paths
         low, high = interval
         # A path spans its first to its last step time, both included.
-        return [
-            f
-            for f in paths
-            if f["properties"]["start"] is not None
-            and (high is None or _parse_iso(f["properties"]["start"]) <= high)
-            and (low is None or _parse_iso(f["properties"]["end"]) >= low)
-        ]
-    dataset = _dataset(store, name)
+        return Listing.of(
+            [
+                f
+                for f in paths.features
+                if f["properties"]["start"] is not None
+                and (high is None or parse_time(f["properties"]["start"]) <= high)
+                and (low is None or parse_time(f["properties"]["end"]) >= low)
+            ]
+        )
+    dataset = resolve_dataset(source.store, name)
     if collection_id == "waypoints":
-        return _waypoint_features(store, dataset, interval)
-    return _hazard_features(store, dataset, interval)
-
-
-def _parse_iso(text: str) -> datetime:
-    """An ISO time with Z as an aware datetime."""
-    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+        return _waypoint_features(source, dataset, interval)
+    return _hazard_features(source, dataset, interval)
 
 
 @router.get(
@@ -440,10 +524,15 @@ def items(
     request: Request,
     store: StoreDep,
     planning: PlanningDep,
+    cache: CacheDep,
     collection_id: str,
-    dataset: DatasetParam = None,
+    dataset: DatasetQuery = None,
     bbox: Annotated[
-        str | None, Query(max_length=200, description="minlon,minlat,maxlon,maxlat (CRS84)")
+        str | None,
+        Query(
+            max_length=200,
+            description="minlon,minlat,maxlon,maxlat (CRS84; minlon > maxlon crosses lon 180)",
+        ),
     ] = None,
     datetime_: Annotated[
         str | None,
@@ -464,7 +553,8 @@ def items(
     skip = _count("offset", offset, 0, low=0)
     box = _bbox(bbox) if bbox is not None else None
     interval = parse_datetime(datetime_) if datetime_ is not None else None
-    features = _features(store, planning, collection_id, dataset, interval)
+    source = _Source.of(store, planning, cache)
+    features = _features(source, collection_id, dataset, interval).features
     if box is not None:
         features = [f for f in features if _in_box(f, box)]
     page = features[skip : skip + size]
@@ -489,7 +579,7 @@ def items(
             "features": page,
             "numberMatched": len(features),
             "numberReturned": len(page),
-            "timeStamp": _iso(datetime.now(UTC)),
+            "timeStamp": iso(datetime.now(UTC)),
             "links": links,
         }
     )
@@ -511,6 +601,17 @@ def _count(name: str, text: str | None, default: int, *, low: int) -> int:
     return value
 
 
+def _plan_item(planning: PlanningService, feature_id: str) -> dict | None:
+    """The line of one agent of one plan, read directly ("{plan_id}:{agent_id}"), or None."""
+    plan_id, _, agent_id = feature_id.partition(":")
+    try:
+        plan = planning.get_plan(plan_id)
+    except (NotFoundError, ValidationError):
+        # No such plan, or one stored by an older version that no longer reads.
+        return None
+    return next((f for f in _plan_lines(plan) if f["properties"]["agent_id"] == agent_id), None)
+
+
 @router.get(
     "/collections/{collection_id}/items/{feature_id}",
     dependencies=[Depends(_only(COMMON))],
@@ -520,29 +621,31 @@ def item(
     request: Request,
     store: StoreDep,
     planning: PlanningDep,
+    cache: CacheDep,
     collection_id: str,
     feature_id: str,
-    dataset: DatasetParam = None,
+    dataset: DatasetQuery = None,
 ) -> GeoJSONResponse:
     """One feature by its id (waypoints: their static properties; hazards: any frame's)."""
     _known(collection_id)
-    everything = (None, None) if collection_id == "hazards" else None
-    found = next(
-        (
-            f
-            for f in _features(store, planning, collection_id, dataset, everything)
-            if f["id"] == feature_id
-        ),
-        None,
-    )
+    if collection_id == "plans":
+        found = _plan_item(planning, feature_id)
+    else:
+        everything = (None, None) if collection_id == "hazards" else None
+        source = _Source.of(store, planning, cache)
+        found = _features(source, collection_id, dataset, everything).by_id.get(feature_id)
     if found is None:
         raise NotFoundError(
             f"collection {collection_id!r} has no feature {feature_id!r}",
             details={"field": "featureId", "value": feature_id},
         )
     path = f"/ogc/collections/{collection_id}"
-    found["links"] = [
-        _link(_url(request, f"{path}/items/{feature_id}", dataset=dataset), "self", GEOJSON),
-        _link(_url(request, path, dataset=dataset), "collection", JSON),
-    ]
+    # A copy: the cached feature stays as every other request sees it.
+    found = {
+        **found,
+        "links": [
+            _link(_url(request, f"{path}/items/{feature_id}", dataset=dataset), "self", GEOJSON),
+            _link(_url(request, path, dataset=dataset), "collection", JSON),
+        ],
+    }
     return GeoJSONResponse(found)

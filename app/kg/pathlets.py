@@ -3,8 +3,9 @@
 import math
 import threading
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 
 import networkx as nx
 import numpy as np
@@ -13,7 +14,7 @@ from app.errors import NoDataError, NotFoundError
 from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.kg.store import AnyStore
-from app.kg.terms import check_name
+from app.kg.terms import check_name, iso
 from app.planner.models import Frame, Node
 
 KM_PER_DEG_LAT = 111.2
@@ -90,6 +91,25 @@ class PathletCache:
                 self._items.popitem(last=False)
 
 
+def parse_time(text: str) -> datetime:
+    """An ISO 8601 time as the graph writes it (UTC with a Z) as an aware datetime."""
+    value = datetime.fromisoformat(text)
+    # A time without an offset is taken as UTC, the service's only time zone.
+    return value if value.tzinfo else value.replace(tzinfo=UTC)
+
+
+def first_open(ends: Iterable[datetime], at: datetime) -> int | None:
+    """The index of the earliest frame not yet over at a time (by the frames' ends), or None."""
+    return next((i for i, end in enumerate(ends) if end > at), None)
+
+
+def current_index(ends: Iterable[datetime], now: datetime | None = None) -> int:
+    """The index of the frame a plan made now starts in: the earliest not over, else the first."""
+    found = first_open(ends, now or datetime.now(UTC))
+    # An archive wholly in the past plans from its start.
+    return 0 if found is None else found
+
+
 def list_datasets(store: AnyStore) -> list[dict]:
     """Every data set in the graph with its frame count and time span."""
     return store.select(queries.DATASETS)
@@ -97,6 +117,9 @@ def list_datasets(store: AnyStore) -> list[dict]:
 
 def resolve_dataset(store: AnyStore, name: str | None) -> str:
     """The named data set, or when none is named the latest of those one can plan over."""
+    if name is not None:
+        # Before the store is asked anything: a bad name is refused the same with or without data.
+        check_name(name)
     datasets = list_datasets(store)
     if not datasets:
         raise NoDataError("no data set has been ingested yet: run `waitr ingest SOURCE` first")
@@ -105,7 +128,6 @@ def resolve_dataset(store: AnyStore, name: str | None) -> str:
         return max(datasets, key=lambda d: (d["frames"] > 1, d.get("last", ""), d["label"]))[
             "label"
         ]
-    check_name(name)
     if name not in {d["label"] for d in datasets}:
         known = ", ".join(sorted(d["label"] for d in datasets))
         raise NotFoundError(f"no data set named {name!r}; known: {known}")
@@ -126,8 +148,8 @@ def list_frames(store: AnyStore, dataset: str) -> list[FrameInfo]:
             index=r["index"],
             iri=r["frame"],
             graph=r["graph"],
-            start=datetime.fromisoformat(r["start"].replace("Z", "+00:00")),
-            end=datetime.fromisoformat(r["end"].replace("Z", "+00:00")),
+            start=parse_time(r["start"]),
+            end=parse_time(r["end"]),
             duration_s=r["duration"],
         )
         for r in rows
@@ -281,7 +303,7 @@ def to_planner_input(pathlet: Pathlet, frames: list[FrameInfo]) -> tuple[list[No
         planner_frames.append(
             Frame(
                 index=f.index,
-                time=f.start.strftime("%Y-%m-%dT%H:%M:%SZ"),
+                time=iso(f.start),
                 duration_s=f.duration_s,
                 graph=graph,
                 node_hazard=hazard,

@@ -178,8 +178,8 @@ def pathlet(
 
 
 def dataset_features() -> str:
-    """Per data set with committed frames: its frames' span and durations, waypoint count and
-    the box around its nodes (south, west, north, east; unbound when it has no nodes)."""
+    """Per data set with committed frames: frame span and durations, waypoints, node box."""
+    # The box is south, west, north, east, unbound when the data set has no nodes.
     return (
         PREFIXES
         + """SELECT ?dataset ?label ?frames ?first ?last ?shortest ?longest ?waypoints

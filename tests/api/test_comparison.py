@@ -1,8 +1,6 @@
 """GET /v1/comparison: the paper's protocol on the stored data set, on a live server."""
 
-import json
 import shutil
-import subprocess
 import time
 
 import httpx
@@ -104,14 +102,3 @@ def test_bad_requests_are_refused_naming_the_field(server, params, status, code,
 def test_an_empty_store_has_nothing_to_compare(tmp_path):
     with running(make_settings(tmp_path, store_url="memory:"), "embedded") as live:
         assert_error(httpx.get(live.url + "/v1/comparison"), 409, "no_data")
-
-
-def test_the_readme_curl_example(server):
-    # README "Compare WAITR with greedy": this command, at the server's address (the data set
-    # is the default one, here the only one).
-    command = f"curl -s '{server.url}/v1/comparison?agents=3&horizon=6&planners=waitr,greedy'"
-    done = subprocess.run(command, shell=True, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    body = json.loads(done.stdout)
-    assert body["dataset"] == "small" and {"waitr", "greedy"} == set(body["planners"])
-    assert body["planners"]["waitr"]["ecr"] >= 0 and body["elapsed_s"] >= 0

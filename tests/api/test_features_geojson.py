@@ -4,10 +4,7 @@ Counts are checked against SPARQL COUNTs sent to the same server's /sparql; shap
 RFC 7946 (types, [lon, lat] order and ranges, unique ids) and the documented response models.
 """
 
-import json
-import os
 import shutil
-import subprocess
 from datetime import UTC, datetime, timedelta
 
 import httpx
@@ -27,29 +24,17 @@ from app.api.features import (
     wants_geojson,
 )
 from app.errors import InvalidRequestError
+from app.kg.namespace import graph_iri
+from app.kg.pathlets import fetch_pathlet, list_frames
 from app.kg.store import EmbeddedStore
 from app.main import create_app
 from tests.api.test_features import assert_error
 from tests.api.test_plans import agents, top_waypoints
 from tests.conftest import make_settings
-from tests.readme import blocks, substitute
 
 GEOJSON = "application/geo+json"
 PREFIX = "PREFIX waitr: <https://w3id.org/waitr/ont#> "
 TIMEOUT = 120
-README_ADDRESS = "http://127.0.0.1:8000"
-# The README's commands (its "Map features" section) until that text is merged into README.md.
-UNMERGED_COMMANDS = [
-    "curl -s http://127.0.0.1:8000/v1/datasets\n",
-    "curl -s http://127.0.0.1:8000/v1/frames\n",
-    "curl -s 'http://127.0.0.1:8000/v1/hazards?frame=2&limit=100'\n",
-    "curl -s 'http://127.0.0.1:8000/v1/events?frame=2&limit=1000'\n",
-    "curl -s 'http://127.0.0.1:8000/v1/pathlet?bbox=-88,24,-86,26.5&frame=2'\n",
-    "curl -s -X POST http://127.0.0.1:8000/v1/plans -H 'Accept: application/geo+json' "
-    '-H \'Content-Type: application/json\' -d \'{"agents": [{"id": "auv-1", "position": '
-    '{"lat": 25.5, "lon": -86.5}, "speed_mps": 1.0}], "horizon": 2}\'\n',
-    "curl -s -H 'Accept: application/geo+json' \"http://127.0.0.1:8000/v1/plans/$PLAN_ID\"\n",
-]
 
 
 def sparql(url: str, query: str) -> list[dict]:
@@ -313,6 +298,8 @@ def test_pathlet(served):
             httpx.get(url + "/v1/pathlet", params={"bbox": bad}), 422, "invalid_request"
         )
         assert error["details"]["field"] == "bbox", bad
+    crossing = httpx.get(url + "/v1/pathlet", params={"bbox": "-86,24,-88,26"}).json()["error"]
+    assert "antimeridian" in crossing["message"] and "not supported" in crossing["message"]
     missing = assert_error(httpx.get(url + "/v1/pathlet"), 422, "validation_error")
     assert "bbox" in str(missing)
     error = assert_error(
@@ -352,6 +339,30 @@ def test_current_frame_follows_the_clock_and_the_pathlet_cap(store):
     whole = pathlet_collection(store, "small", 0, box)
     n_nodes = sum(f["properties"]["kind"] != "edge" for f in whole["features"])
     assert n_nodes == details["nodes"]
+
+
+def test_a_pathlet_leaves_out_edges_to_untyped_nodes(store):
+    box = parse_bbox("-90,23,-84,28")
+    before = pathlet_collection(store, "small", 0, box)
+    node = next(f for f in before["features"] if f["properties"]["kind"] == "waypoint")
+    lon, lat = node["geometry"]["coordinates"]
+    # A node with a position but neither Waypoint nor BridgeNode, joined by an edge in frame 0.
+    static = graph_iri("static", "small", base=store.base_iri)
+    frame = frame_collection(store, "small")["features"][0]["properties"]["graph"]
+    odd, edge = "https://w3id.org/waitr/id/node/odd", "https://w3id.org/waitr/id/edge/odd"
+    store.update(
+        f"{PREFIX} INSERT DATA {{ GRAPH <{static}> {{ <{odd}> waitr:lat {lat + 0.01} ; "
+        f"waitr:lon {lon + 0.01} . <{edge}> waitr:source <{node['id']}> ; waitr:target <{odd}> ; "
+        f"waitr:distanceKm 1.5 . }} GRAPH <{frame}> {{ <{edge}> waitr:currentAlongMps 0.1 ; "
+        "waitr:hazardExposure 0.0 . } }"
+    )
+    # The planner's query does cut that edge out: the GeoJSON must pass over it, as the
+    # planner's input does.
+    frames = list_frames(store, "small")
+    cut = fetch_pathlet(store, "small", frames[:1], box, margin_km=0)
+    assert any(odd in (a, b) for a, b, *_ in cut.edges[frame]) and odd not in cut.nodes
+    after = pathlet_collection(store, "small", 0, box)
+    assert [f["id"] for f in after["features"]] == [f["id"] for f in before["features"]]
 
 
 def test_accept_negotiation_rules():
@@ -499,47 +510,3 @@ def test_no_data_set_yet(live, empty_db_url):
         ("/v1/pathlet", {"bbox": "-88,24,-86,26"}),
     ):
         assert_error(httpx.get(server.url + path, params=params), 409, "no_data")
-
-
-def readme_commands(url: str) -> list[str]:
-    """The README's curl commands of this section, pointed at url."""
-    try:
-        return substitute(blocks("tests/api/test_features_geojson.py"), {README_ADDRESS: url})
-    except LookupError:  # the section is not merged into README.md yet
-        return [text.replace(README_ADDRESS, url) for text in UNMERGED_COMMANDS]
-
-
-def run_shell(command: str, **env) -> dict:
-    """Run a README command as a reader's shell does; its output read as JSON."""
-    done = subprocess.run(
-        ["bash", "-c", "set -euo pipefail\n" + command],
-        capture_output=True,
-        text=True,
-        env={**os.environ, **env},
-        timeout=TIMEOUT,
-    )
-    assert done.returncode == 0, (command, done.stderr)
-    return json.loads(done.stdout)
-
-
-def test_the_readme_commands(served):
-    commands = readme_commands(served.url)
-    assert len(commands) == 7
-    plan_id = None
-    for command in commands:
-        body = run_shell(command, PLAN_ID=plan_id or "")
-        assert_collection(body)
-        if "/v1/datasets" in command:
-            assert body["features"][0]["properties"]["name"] == "small"
-        elif "/v1/frames" in command:
-            assert len(body["features"]) == 6
-        elif "/v1/hazards" in command or "/v1/events" in command:
-            assert body["frame"] == 2 and body["limit"] in (100, 1000)
-        elif "/v1/pathlet" in command:
-            assert body["frame"] == 2 and len(body["features"]) > 10
-        elif "-X POST" in command:
-            assert body["horizon"] == 2 and len(body["features"]) == 1 + 3
-            plan_id = body["id"]
-        else:
-            assert plan_id is not None and body["id"] == plan_id
-            assert body["features"][0]["geometry"]["type"] == "LineString"

@@ -9,7 +9,7 @@ from html.parser import HTMLParser
 import httpx
 import pytest
 
-from app.api.map_page import map_page
+from app.api.map_page import CONTENT_SECURITY_POLICY, map_page
 from app.main import create_app
 from tests.api.test_auth import make_key
 from tests.conftest import REPO, LiveServer, make_settings
@@ -22,6 +22,8 @@ CHROMIUM = "/usr/bin/chromium"
 # Pages of the service itself that the map links to (not assets).
 OWN_LINKS = {"/sparql", "/docs"}
 HELD_AGENT = {"id": "glider-7", "position": {"lat": 27.0, "lon": -93.0}, "speed_mps": 0.5}
+# What tests/browser/map_check.mjs writes into the API's answers in its "xss" mode.
+EVIL = '<img src=x onerror="window.__xss=1">'
 
 
 @pytest.fixture(scope="session")
@@ -39,16 +41,22 @@ def server(tmp_path_factory):
 
 
 class Assets(HTMLParser):
-    """The URLs a page loads or links to (src and href attributes)."""
+    """The URLs a page loads or links to (src and href attributes), and its script elements."""
 
     def __init__(self) -> None:
         super().__init__()
         self.urls: list[tuple[str, str]] = []
+        self.scripts: list[dict] = []
+        self.inline_handlers: list[str] = []
 
     def handle_starttag(self, tag, attrs):
         for name, value in attrs:
             if name in ("src", "href") and value is not None:
                 self.urls.append((tag, value))
+            if name.startswith("on") or (value or "").strip().lower().startswith("javascript:"):
+                self.inline_handlers.append(f"<{tag} {name}>")
+        if tag == "script":
+            self.scripts.append(dict(attrs))
 
 
 def _browser_ready() -> None:
@@ -102,6 +110,25 @@ def test_page_loads_only_assets_of_its_own(server):
     css = (STATIC / "leaflet" / "leaflet.css").read_text()
     for image in set(re.findall(r"url\((images/[^)]+)\)", css)):
         assert httpx.get(f"{server.url}/static/leaflet/{image}").status_code == 200, image
+
+
+def test_the_page_sends_a_csp_its_own_markup_keeps(server):
+    page = httpx.get(server.url + "/")
+    policy = page.headers["content-security-policy"]
+    assert policy == CONTENT_SECURITY_POLICY
+    directives = dict(d.strip().split(" ", 1) for d in policy.split(";"))
+    assert directives["default-src"] == "'self'"
+    assert directives["script-src"] == "'self'"  # no 'unsafe-inline', no 'unsafe-eval'
+    assert directives["frame-ancestors"] == "'none'" and directives["object-src"] == "'none'"
+    # Nothing in the page needs an inline script: scripts are files, the settings a JSON block.
+    parser = Assets()
+    parser.feed(page.text)
+    assert parser.inline_handlers == []
+    assert len(parser.scripts) == 3
+    for script in parser.scripts:
+        assert script.get("src", "").startswith("/static/") or script["type"] == "application/json"
+    # Only the page carries it: the API's JSON answers are no documents to protect.
+    assert "content-security-policy" not in httpx.get(server.url + "/healthz").headers
 
 
 def test_page_offers_the_map_planners_and_the_limits():
@@ -217,6 +244,15 @@ def test_chromium_shows_the_demo_and_draws_a_plan(server, tmp_path):
     assert int(seen["frameAfter"]) == frame + 2
     assert seen["frameLabelAfter"].startswith(f"{frame + 2} of ")
     assert seen["nowCircles"] == 2
+    # That frame's hazards and event cells: as many drawn as /v1/hazards and /v1/events return.
+    shown = {"frame": frame + 2, "limit": 5000}
+    hazards = httpx.get(server.url + "/v1/hazards", params=shown).json()["features"]
+    events = httpx.get(server.url + "/v1/events", params=shown).json()["features"]
+    assert hazards and events, "the demo's frame should show both layers"
+    assert seen["frameShown"]["hazards"] == str(len(hazards)) == str(seen["hazardPaths"])
+    assert seen["frameShown"]["events"] == str(len(events))
+    assert f"{len(hazards):,} hazard cells" in seen["countsText"], seen["countsText"]
+    assert f"{len(events):,} event cells" in seen["countsText"], seen["countsText"]
     # The comparison table: a header and the metrics, for both planners.
     header, *rows = seen["comparison"]
     assert header == ["", "waitr", "greedy"]
@@ -226,3 +262,29 @@ def test_chromium_shows_the_demo_and_draws_a_plan(server, tmp_path):
     # The plan made elsewhere: found through its holds, loaded by id, drawn beside the first.
     assert seen["heldPlans"] == [server.held_plan]
     assert seen["afterLoad"]["plans"] == "2" and seen["afterLoad"]["paths"] == "3"
+    # Its JSON form and its GeoJSON give each step the same hold (the interval rule both ways).
+    both = seen["jsonPlan"]
+    assert both["fromJson"] == both["fromGeoJson"]
+    assert sum(h.endswith(" held") for h in both["fromJson"]) >= both["reservations"] > 0
+    # The page's CSP: sent, never violated by the page, and enforced (an inline script is refused).
+    assert seen["csp"] == CONTENT_SECURITY_POLICY
+    assert seen["cspViolations"] == []
+    assert seen["inlineScriptRan"] is False
+    assert any(v.startswith("script-src") for v in seen["probeViolations"]), seen["probeViolations"]
+
+
+def test_chromium_shows_markup_in_the_apis_text_as_text(server, tmp_path):
+    _browser_ready()
+    seen = run_map_check(server.url + "/", tmp_path / "x.png", tmp_path / "profile", "xss")
+    shown = seen["escaping"]
+    # No markup ran or entered the DOM, with the CSP bypassed: the escaping alone kept it out.
+    assert shown["xss"] is None and shown["injected"] == 0
+    assert seen["errors"] == [], seen["errors"]  # an <img src=x> would have failed to load
+    # Each place shows the text literally: badge, data set list, tooltips, held list, plan, popup.
+    for place in ("badge", "datasetOption", "hazard", "waypoint", "held", "summary", "popup"):
+        assert EVIL in shown[place], (place, shown[place])
+    assert shown["popup"].count(EVIL) == 4  # agent id, node kind, waypoint IRI, reservation
+    for built in shown["builders"]:
+        assert EVIL in built["text"] and "IMG" not in built["elements"], built
+    # A hold over [start, end) covers the steps inside it, not the one at its end.
+    assert shown["interval"] == ["held", "held", None]

@@ -22,22 +22,13 @@ COUNT_FRAMES = (
     "PREFIX waitr: <https://w3id.org/waitr/ont#> "
     "SELECT (COUNT(?f) AS ?n) WHERE { ?f a waitr:TimeFrame }"
 )
-# The README's Monitoring commands are tagged with this file; UNMERGED_COMMANDS are the same
-# commands, for as long as the section is not in README.md yet.
+# The README's Monitoring commands are tagged with this file.
 README_ADDRESS = "http://127.0.0.1:8000"
-UNMERGED_COMMANDS = [
-    "curl -s http://127.0.0.1:8000/metrics | grep waitr_plans_total\n",
-    'curl -s -H "Authorization: Bearer $WAITR_KEY" http://127.0.0.1:8000/metrics \\\n'
-    "  | grep waitr_http_requests_total\n",
-]
 
 
 def readme_command(url: str, *, keyed: bool) -> str:
     """The README's command for an open (or a keyed) service, pointed at url."""
-    try:
-        texts = substitute(blocks("tests/api/test_metrics.py"), {README_ADDRESS: url})
-    except LookupError:  # the Monitoring section is not merged into README.md yet
-        texts = [text.replace(README_ADDRESS, url) for text in UNMERGED_COMMANDS]
+    texts = substitute(blocks("tests/api/test_metrics.py"), {README_ADDRESS: url})
     (command,) = [text for text in texts if ("Bearer" in text) == keyed]
     return command
 

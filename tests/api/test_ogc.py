@@ -1,13 +1,15 @@
 """OGC API - Features under /ogc, as a GIS client walks it, on a live server."""
 
 import shutil
-import subprocess
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 
 import httpx
 import pytest
+from sqlalchemy import update
 
+from app.api import features
 from app.api.ogc import CONFORMANCE
+from app.db import Plan
 from tests.api.test_features import assert_error
 from tests.conftest import make_settings, running
 
@@ -15,6 +17,7 @@ AGENTS = [
     {"id": "auv-a", "position": {"lat": 25.5, "lon": -86.5}, "speed_mps": 1.0},
     {"id": "auv-b", "position": {"lat": 26.5, "lon": -88.0}, "speed_mps": 1.5},
 ]
+NEWCOMER = {"id": "auv-c", "position": {"lat": 24.5, "lon": -87.0}, "speed_mps": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +198,7 @@ def test_items_by_id(server):
         ("/ogc", {"nope": "1"}, "nope"),
         ("/ogc/collections", {"limit": "5"}, "limit"),
         ("/ogc/collections/waypoints/items", {"bbox": "1,2,3"}, "bbox"),
-        ("/ogc/collections/waypoints/items", {"bbox": "-84,23,-90,28"}, "bbox"),
+        ("/ogc/collections/waypoints/items", {"bbox": "-90,28,-84,23"}, "bbox"),
         ("/ogc/collections/waypoints/items", {"datetime": "yesterday"}, "datetime"),
         (
             "/ogc/collections/waypoints/items",
@@ -220,24 +223,6 @@ def test_a_limit_over_the_maximum_is_cut_to_it(server):
     assert ok(get(server, "/ogc/collections/waypoints/items", f="json"))["features"]
 
 
-def test_the_readme_curl_examples(server):
-    # README "Open the features in QGIS": these commands, at the server's address.
-    for command, expect in [
-        (f"curl -s {server.url}/ogc", '"conformance"'),
-        (f"curl -s {server.url}/ogc/collections", '"waypoints"'),
-        (
-            f"curl -s '{server.url}/ogc/collections/waypoints/items?limit=5&bbox=-98,18,-76,31'",
-            '"numberReturned":5',
-        ),
-        (
-            f"curl -s '{server.url}/ogc/collections/hazards/items?datetime=../..&limit=1000'",
-            '"FeatureCollection"',
-        ),
-    ]:
-        done = subprocess.run(command, shell=True, capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0 and expect in done.stdout.replace(" ", ""), command
-
-
 def test_plans_newest_first_on_each_database(ingested_kg, tmp_path, empty_db_url):
     shutil.copytree(ingested_kg, tmp_path / "kg")
     settings = make_settings(tmp_path, database_url=empty_db_url)
@@ -253,3 +238,144 @@ def test_plans_newest_first_on_each_database(ingested_kg, tmp_path, empty_db_url
         west, south, east, north = plans["extent"]["spatial"]["bbox"][0]
         coords = [c for f in body["features"] for c in f["geometry"]["coordinates"]]
         assert west == min(c[0] for c in coords) and north == max(c[1] for c in coords)
+
+
+def test_a_bbox_across_the_antimeridian_keeps_both_sides(server):
+    everything = ok(get(server, "/v1/waypoints", dataset="small"))["features"]
+    # minlon -86 > maxlon -87: from lon -86 east over lon 180 round to lon -87.
+    outside = {
+        f["id"].rpartition("/")[2]
+        for f in everything
+        if f["geometry"]["coordinates"][0] >= -86 or f["geometry"]["coordinates"][0] <= -87
+    }
+    body = ok(get(server, "/ogc/collections/waypoints/items", bbox="-86,23,-87,28", limit=1000))
+    assert {f["id"] for f in body["features"]} == outside
+    assert 0 < len(outside) < len(everything) and body["numberMatched"] == len(outside)
+    # Plans' lines too: a line meets the box when part of it lies east of -86 or west of -87.
+    lines = ok(get(server, "/ogc/collections/plans/items"))["features"]
+    crossing = ok(get(server, "/ogc/collections/plans/items", bbox="-86,23,-87,28"))["features"]
+    lons = {f["id"]: [c[0] for c in f["geometry"]["coordinates"]] for f in lines}
+    assert {f["id"] for f in crossing} == {
+        i for i, xs in lons.items() if max(xs) >= -86 or min(xs) <= -87
+    }
+
+
+@pytest.fixture
+def fresh(ingested_kg, tmp_path, empty_db_url):
+    """A live server of its own (SQLite, PostgreSQL) with one plan made: it gets odd rows."""
+    shutil.copytree(ingested_kg, tmp_path / "kg")
+    with running(make_settings(tmp_path, database_url=empty_db_url), "embedded") as live:
+        made = httpx.post(live.url + "/v1/plans", json={"agents": AGENTS}, timeout=300)
+        assert made.status_code == 201, made.text
+        live.plan = made.json()
+        yield live
+
+
+def store_plan(server, plan_id: str, response: dict, minutes: int) -> None:
+    """Put a plan row straight into the server's database, minutes after the first plan."""
+    created = datetime.fromisoformat(server.plan["created_at"]) + timedelta(minutes=minutes)
+    with server.app.state.planning.sessions() as session:
+        session.add(
+            Plan(
+                id=plan_id,
+                planner="waitr",
+                status="active",
+                response=response,
+                created_at=created.astimezone(UTC),
+            )
+        )
+        session.commit()
+
+
+def test_plans_that_no_longer_read_and_agents_without_steps(fresh):
+    plan = fresh.plan
+    # A row of an older version (its response no longer a PlanOut), and a plan whose second
+    # agent has no steps: neither may break the collection.
+    store_plan(fresh, "old-plan", {"id": "old-plan", "agents": "not a list"}, minutes=1)
+    idle = {**plan, "id": "idle-plan", "reservations": []}
+    idle["agents"] = [plan["agents"][0], {**plan["agents"][1], "steps": []}]
+    store_plan(fresh, "idle-plan", idle, minutes=2)
+
+    for path in ("/ogc/collections", "/ogc/collections/plans"):
+        ok(httpx.get(fresh.url + path, timeout=60), "application/json")
+    described = ok(httpx.get(fresh.url + "/ogc/collections/plans"), "application/json")
+    start, end = described["extent"]["temporal"]["interval"][0]
+    first = [s["time"] for a in plan["agents"] for s in a["steps"]]
+    assert start == min(first).replace("+00:00", "Z") and end == max(first).replace("+00:00", "Z")
+
+    body = ok(httpx.get(fresh.url + "/ogc/collections/plans/items", timeout=60))
+    ids = [f["id"] for f in body["features"]]
+    a, b = (agent["id"] for agent in AGENTS)
+    assert ids == [f"idle-plan:{a}", f"idle-plan:{b}", f"{plan['id']}:{a}", f"{plan['id']}:{b}"]
+    still = body["features"][1]
+    assert still["geometry"] is None and still["properties"]["start"] is None
+    assert still["properties"]["steps"] == 0
+    # A box and a time filter pass over the line that is not there.
+    boxed = ok(httpx.get(fresh.url + "/ogc/collections/plans/items?bbox=-98,18,-76,31"))
+    assert f"idle-plan:{b}" not in {f["id"] for f in boxed["features"]} and boxed["features"]
+    for feature_id, status in ((f"idle-plan:{b}", 200), (f"old-plan:{a}", 404)):
+        r = httpx.get(fresh.url + f"/ogc/collections/plans/items/{feature_id}")
+        assert r.status_code == status, r.text
+
+
+def test_a_stale_plan_shows_stale_and_new_plans_show_up(fresh):
+    plan = fresh.plan
+    path = "/ogc/collections/plans/items"
+    before = ok(httpx.get(fresh.url + path, timeout=60))["features"]
+    assert [f["properties"]["stale"] for f in before] == [False, False]
+    # The plan as if made when the graph counted other events at its first step (revision
+    # bumped as every change of a plan does).
+    response = {**plan, "reservations": []}
+    step = response["agents"][0]["steps"][0]
+    assert step["node_events"] is not None
+    step["node_events"] += 1000
+    with fresh.app.state.planning.sessions() as session:
+        session.execute(
+            update(Plan)
+            .where(Plan.id == plan["id"])
+            .values(response=response, revision=Plan.revision + 1)
+        )
+        session.commit()
+    assert httpx.get(fresh.url + f"/v1/plans/{plan['id']}").json()["stale"] is True
+    after = ok(httpx.get(fresh.url + path, timeout=60))["features"]
+    assert {f["id"]: f["properties"]["stale"] for f in after} == {
+        f"{plan['id']}:{a['id']}": True for a in AGENTS
+    }
+    one = ok(httpx.get(fresh.url + f"{path}/{plan['id']}:{AGENTS[0]['id']}"))
+    assert one["properties"]["stale"] is True
+
+    again = httpx.post(fresh.url + "/v1/plans", json={"agents": [NEWCOMER]}, timeout=300)
+    assert again.status_code == 201, again.text
+    newest = ok(httpx.get(fresh.url + path, timeout=60))["features"][0]
+    assert newest["id"] == f"{again.json()['id']}:{NEWCOMER['id']}"
+    assert newest["properties"]["stale"] is False
+
+
+def test_hazards_are_not_cut_at_the_v1_limit(fresh, monkeypatch):
+    url = fresh.url + "/ogc/collections/hazards/items?datetime=../..&limit=4"
+    frames = ok(httpx.get(fresh.url + "/v1/frames"))["features"]
+    before = walk(fresh, url)[0]["numberMatched"]
+    assert before == sum(f["properties"]["hazards"] for f in frames)
+    # Four more hazards in frame 1 (a write: the graph version moves on).
+    graph = frames[1]["properties"]["graph"]
+    added = " ".join(
+        f"<https://w3id.org/waitr/id/hazard/test/{i}> a waitr:StrongCurrentHazard ; "
+        f"waitr:severity 0.{i} ; waitr:lat 25.{i} ; waitr:lon -87.{i} ."
+        for i in range(1, 5)
+    )
+    prefix = "PREFIX waitr: <https://w3id.org/waitr/ont#>"
+    fresh.app.state.store.update(f"{prefix} INSERT DATA {{ GRAPH <{graph}> {{ {added} }} }}")
+    counts = [
+        f["properties"]["hazards"] for f in ok(httpx.get(fresh.url + "/v1/frames"))["features"]
+    ]
+    assert counts[1] >= 5 and sum(counts) == before + 4
+    # /v1/hazards serves at most MAX_LIMIT a frame; OGC pages through every hazard instead.
+    monkeypatch.setattr(features, "MAX_LIMIT", 2)
+    cut = ok(httpx.get(fresh.url + "/v1/hazards", params={"frame": 1, "limit": 2}))
+    assert cut["truncated"] is True and cut["matched"] == counts[1]
+    pages = walk(fresh, url)
+    assert all(p["numberMatched"] == sum(counts) for p in pages)
+    ids = [f["id"] for p in pages for f in p["features"]]
+    assert len(ids) == len(set(ids)) == sum(counts)
+    frame_of = [f["properties"]["frame"] for p in pages for f in p["features"]]
+    assert [frame_of.count(k) for k in range(len(counts))] == counts

@@ -132,6 +132,13 @@
     var parts = String(iri).split("/");
     return parts.slice(-2).join("/");
   }
+  // Text as HTML that shows it literally: every value from the API or the user that goes into
+  // Leaflet's tooltips and popups (which take HTML strings) passes through here.
+  var ESCAPES = { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" };
+  function esc(value) {
+    if (value === null || value === undefined) return "";
+    return String(value).replace(/[&<>"']/g, function (c) { return ESCAPES[c]; });
+  }
   function element(tag, attrs, children) {
     var node = document.createElement(tag);
     Object.keys(attrs || {}).forEach(function (name) {
@@ -228,7 +235,7 @@
   badge.onAdd = function () {
     var div = L.DomUtil.create("div", "frame-badge");
     div.id = "frame-badge";
-    div.innerHTML = "loading…";
+    div.textContent = "loading…";
     return div;
   };
   badge.addTo(map);
@@ -326,8 +333,11 @@
     $("frame-label").textContent = text.label;
     $("frame-time").textContent = text.time;
     var feature = frameFeature(index);
-    $("frame-badge").innerHTML = "<b>" + (state.dataset || "") + "</b> · frame " + index +
-      (feature ? " · " + when(feature.properties.start) : "");
+    var badgeBox = $("frame-badge");
+    badgeBox.textContent = "";
+    badgeBox.appendChild(element("b", { text: state.dataset || "" }));
+    badgeBox.appendChild(document.createTextNode(" · frame " + index +
+      (feature ? " · " + when(feature.properties.start) : "")));
   }
 
   // Loads and draws one frame's waypoints, hazards and events; each may fail on its own.
@@ -386,6 +396,7 @@
     }, function (error) {
       if (token !== state.loadToken) return;
       layers[kind].clearLayers();
+      mapElement.dataset[kind] = "0";
       failed(kind, "the " + kind + " are unavailable", error);
     });
   }
@@ -403,6 +414,7 @@
         fillColor: "#f4a100", fillOpacity: 0.35 + 0.55 * (values[i] / top)
       }).addTo(layers.events);
     });
+    mapElement.dataset.events = String(layers.events.getLayers().length);
   }
 
   // Hazards: the region's outline where the graph records one (WKT), else its centre.
@@ -424,13 +436,19 @@
       } else {
         return;
       }
-      var lines = ["<b>Hazard</b> " + (p.kind || "").replace(/Hazard$/, " hazard").replace(/([a-z])([A-Z])/g, "$1 $2").toLowerCase(),
-        "severity " + number(severity, 2)];
-      if (p.max_speed_mps !== undefined) lines.push("strongest current " + number(p.max_speed_mps, 2) + " m/s");
-      if (p.cell_count !== undefined) lines.push(number(p.cell_count, 0) + " grid cells");
-      shape.bindTooltip(lines.join("<br>"), { sticky: true });
+      shape.bindTooltip(hazardTooltip(p, severity), { sticky: true });
       shape.addTo(layers.hazards);
     });
+    mapElement.dataset.hazards = String(layers.hazards.getLayers().length);
+  }
+
+  // A hazard's tooltip (HTML): its kind in words, its severity and extent.
+  function hazardTooltip(p, severity) {
+    var kind = String(p.kind || "").replace(/Hazard$/, " hazard").replace(/([a-z])([A-Z])/g, "$1 $2").toLowerCase();
+    var lines = ["<b>Hazard</b> " + esc(kind), "severity " + esc(number(severity, 2))];
+    if (p.max_speed_mps !== undefined) lines.push("strongest current " + esc(number(p.max_speed_mps, 2)) + " m/s");
+    if (p.cell_count !== undefined) lines.push(esc(number(p.cell_count, 0)) + " grid cells");
+    return lines.join("<br>");
   }
 
   // POLYGON / MULTIPOLYGON WKT as Leaflet [lat, lon] rings; null for anything else.
@@ -471,16 +489,21 @@
       style.weight = 1.5;
       style.className = "waitr-waypoint" + (active === false ? " inactive" : " active");
       var marker = L.circleMarker([c[1], c[0]], style).addTo(layers.waypoints);
-      var lines = [
-        "<b>Waypoint #" + p.rank + "</b> " + (active === false ? "inactive" : active ? "active" : ""),
-        "events in range: " + number(p.event_density, 0),
-        "hazard severity: " + number(p.hazard_severity, 2),
-        "PR " + number(p.pr_score, 3) + " · WPR " + number(p.wpr_score, 3),
-        "<small>" + shortIri(p.iri) + "</small>"
-      ];
-      marker.bindTooltip(lines.join("<br>"), { direction: "top", offset: [0, -6] });
+      marker.bindTooltip(waypointTooltip(p), { direction: "top", offset: [0, -6] });
     });
     mapElement.dataset.waypoints = String(features.length);
+  }
+
+  // A waypoint's tooltip (HTML): its rank, whether active, its scores and IRI.
+  function waypointTooltip(p) {
+    var active = p.active;
+    return [
+      "<b>Waypoint #" + esc(p.rank) + "</b> " + (active === false ? "inactive" : active ? "active" : ""),
+      "events in range: " + esc(number(p.event_density, 0)),
+      "hazard severity: " + esc(number(p.hazard_severity, 2)),
+      "PR " + esc(number(p.pr_score, 3)) + " · WPR " + esc(number(p.wpr_score, 3)),
+      "<small>" + esc(shortIri(p.iri)) + "</small>"
+    ].join("<br>");
   }
 
   $("dataset").addEventListener("change", function (event) {
@@ -503,7 +526,7 @@
       className: "",
       iconSize: [18, 18],
       iconAnchor: [9, 9],
-      html: '<div class="agent-pin" style="background:' + colourOf(agent.id) + '">' + (index + 1) + "</div>"
+      html: '<div class="agent-pin" style="background:' + esc(colourOf(agent.id)) + '">' + (index + 1) + "</div>"
     });
   }
 
@@ -616,10 +639,17 @@
   // A plan as GeoJSON (path and step features) or as the JSON form, in one shape.
   function normalise(body) {
     if (body && body.type === "FeatureCollection") return fromGeoJSON(body);
-    var held = {};
-    (body.reservations || []).forEach(function (r) {
-      held[r.agent_id + " " + r.waypoint + " " + Date.parse(r.start)] = r.status;
-    });
+    var reservations = body.reservations || [];
+    // As the server's GeoJSON does: a step's hold is its agent's reservation of its node over an
+    // interval that contains the step's time (start <= time < end).
+    function holdOf(agentId, step) {
+      var time = Date.parse(step.time);
+      var hold = reservations.filter(function (r) {
+        return r.agent_id === agentId && r.waypoint === step.waypoint &&
+          Date.parse(r.start) <= time && time < Date.parse(r.end);
+      })[0];
+      return hold ? hold.status : null;
+    }
     return {
       id: body.id, planner: body.planner, dataset: body.dataset, kg_version: body.kg_version,
       status: body.status, start: body.start, horizon: body.horizon, stale: body.stale,
@@ -632,7 +662,7 @@
               frame: s.frame, time: s.time, waypoint: s.waypoint, node_kind: s.kind, lat: s.lat, lon: s.lon,
               expected_events: s.expected_events, hazard_exposure: s.hazard_exposure,
               distance_km: s.distance_km,
-              reservation: held[a.agent_id + " " + s.waypoint + " " + Date.parse(s.time)] || null
+              reservation: holdOf(a.agent_id, s)
             };
           })
         };
@@ -732,19 +762,22 @@
       }).addTo(entry.layer);
       if (!waited) {
         var label = waits ? step.frame + "–" + agent.steps[last].frame : String(step.frame);
-        marker.bindTooltip(label, {
+        marker.bindTooltip(esc(label), {
           permanent: true, direction: "right", offset: [5, 0], className: "step-label"
         });
       }
-      marker.bindPopup(
-        "<b>" + agent.agent_id + "</b> · frame " + step.frame + "<br>" + when(step.time) +
-        "<br>" + (step.node_kind || "node") + " <small>" + shortIri(step.waypoint) + "</small>" +
-        "<br>expected events " + number(step.expected_events, 1) +
-        "<br>hazard exposure " + number(step.hazard_exposure, 3) +
-        "<br>moved " + number(step.distance_km, 1) + " km" +
-        (step.reservation ? "<br>reservation: " + step.reservation : "")
-      );
+      marker.bindPopup(stepPopup(agent, step));
     });
+  }
+
+  // A plan step's popup (HTML): whose step, when, where, what it gains, its hold.
+  function stepPopup(agent, step) {
+    return "<b>" + esc(agent.agent_id) + "</b> · frame " + esc(step.frame) + "<br>" + esc(when(step.time)) +
+      "<br>" + esc(step.node_kind || "node") + " <small>" + esc(shortIri(step.waypoint)) + "</small>" +
+      "<br>expected events " + esc(number(step.expected_events, 1)) +
+      "<br>hazard exposure " + esc(number(step.hazard_exposure, 3)) +
+      "<br>moved " + esc(number(step.distance_km, 1)) + " km" +
+      (step.reservation ? "<br>reservation: " + esc(step.reservation) : "");
   }
 
   // The filled observation discs follow the slider: each at its agent's step of that frame.
@@ -878,7 +911,8 @@
     loadPlan(id).then(function (entry) { if (entry) showSummary(entry); });
   });
 
-  // Plans made elsewhere: no list of plans exists, but the holds name their plans.
+  // Plans made elsewhere that hold waypoints now: the holds name their plans. (Every stored plan
+  // is listed at /ogc/collections/plans/items; this button finds the ones that hold.)
   $("find-held").addEventListener("click", function () {
     api("/v1/reservations" + query({ status: "held", limit: 1000 })).then(function (holds) {
       clearMessage("held");
@@ -913,6 +947,11 @@
     ["ECR", function (p) { return number(100 * p.ecr, 1) + " %"; }, function (p) { return p.ecr; }, 1],
     ["covered events", function (p) { return number(p.covered, 0); },
       function (p) { return p.covered; }, 1],
+    // WAITR scores every event it observes, not only those near the top waypoints.
+    ["ECR (all events)", function (p) { return number(100 * p.ecr_all, 1) + " %"; },
+      function (p) { return p.ecr_all; }, 1],
+    ["covered, all events", function (p) { return number(p.covered_all, 0); },
+      function (p) { return p.covered_all; }, 1],
     ["hazard exposure", function (p) { return number(p.hazard_exposure, 2); },
       function (p) { return p.hazard_exposure; }, -1],
     ["distance km", function (p) { return number(p.distance_km, 0); }, null, 0],
@@ -963,9 +1002,16 @@
       element("tbody", {}, rows)
     ]));
     box.appendChild(element("p", { className: "muted", text: "ECR (event coverage ratio): events " +
-      "observed / the events within range of the top waypoints. Computed in " + number(report.elapsed_s, 1) +
+      "observed / the events within range of the top waypoints; ECR (all events): / every event " +
+      "of the data set. Computed in " + number(report.elapsed_s, 1) +
       " s on graph version " + report.kg_version + " (kept until the graph changes)." }));
   }
+
+  // The builders of the map's HTML and the plan reader, for the browser test to feed directly.
+  window.waitrRender = {
+    esc: esc, hazardTooltip: hazardTooltip, waypointTooltip: waypointTooltip, stepPopup: stepPopup,
+    normalise: normalise
+  };
 
   // ---- start ----
   renderAgents();
