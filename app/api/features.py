@@ -307,7 +307,9 @@ class HazardProperties(BaseModel):
     kind: str | None = Field(description="its class, such as StrongCurrentHazard")
     max_speed_mps: float | None = Field(description="the fastest current in it")
     cell_count: int | None = Field(description="model grid cells in it")
-    wkt: str | None = Field(description="its footprint (the cells' convex hull) as WKT")
+    wkt: str | None = Field(
+        description="its outline, the union of its cells, as WKT (POLYGON or MULTIPOLYGON)"
+    )
 
 
 class HazardFeature(BaseModel):

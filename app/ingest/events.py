@@ -5,7 +5,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import ConvexHull, QhullError
 
 from app.errors import InvalidRequestError, InvalidSourceError
 
@@ -167,11 +166,11 @@ def find_hazards(
     if count == 0:
         return []
     severity = hazard_severity(speed, threshold_mps)
-    dlat = abs(float(lat[1] - lat[0])) if lat.size > 1 else 0.04
-    dlon = abs(float(lon[1] - lon[0])) if lon.size > 1 else 0.04
+    lat_edges, lon_edges = cell_edges(lat), cell_edges(lon)
     hazards = []
     for label, region in enumerate(ndimage.find_objects(labels), start=1):
-        rows, cols = np.nonzero(labels[region] == label)
+        cells = labels[region] == label
+        rows, cols = np.nonzero(cells)
         rows, cols = rows + region[0].start, cols + region[1].start
         hazards.append(
             Hazard(
@@ -180,27 +179,113 @@ def find_hazards(
                 severity=float(severity[rows, cols].max()),
                 max_speed_mps=float(speed[rows, cols].max()),
                 cell_count=int(rows.size),
-                wkt=_hull_wkt(lat[rows], lon[cols], dlat / 2, dlon / 2),
+                wkt=footprint_wkt(
+                    cells,
+                    lat_edges[region[0].start : region[0].stop + 1],
+                    lon_edges[region[1].start : region[1].stop + 1],
+                ),
             )
         )
     return hazards
 
 
-def _hull_wkt(lats: np.ndarray, lons: np.ndarray, half_lat: float, half_lon: float) -> str:
-    """The convex hull of the cells' corners as a WKT polygon (lon lat order)."""
-    corners = np.unique(
-        np.concatenate(
-            [
-                np.column_stack([lons + sx * half_lon, lats + sy * half_lat])
-                for sx in (-1, 1)
-                for sy in (-1, 1)
-            ]
-        ).round(6),
-        axis=0,
+# The four sides of a cell (row r, column c) as directed edges between grid corners (x = column
+# boundary, y = row boundary), each with the cell on its left, and the neighbour across it.
+_SIDES = (
+    ((0, 0), (1, 0), (-1, 0)),  # along row boundary r, neighbour below
+    ((1, 0), (1, 1), (0, 1)),  # along column boundary c + 1, neighbour right
+    ((1, 1), (0, 1), (1, 0)),  # along row boundary r + 1, neighbour above
+    ((0, 1), (0, 0), (0, -1)),  # along column boundary c, neighbour left
+)
+
+
+def footprint_wkt(cells: np.ndarray, lat_edges: np.ndarray, lon_edges: np.ndarray) -> str:
+    """The outline of a set of grid cells (a boolean mask, with its cells' boundaries) as WKT.
+
+    The exact union of the cells: one polygon per 4-connected part, with its holes; parts that
+    touch only at a corner are separate polygons of a MULTIPOLYGON.
+    """
+    parts, count = ndimage.label(cells)
+    polygons = []
+    for label in range(1, count + 1):
+        rings = [_ring_wkt(ring, lat_edges, lon_edges) for ring in _rings(parts == label)]
+        polygons.append("(" + ", ".join(rings) + ")")
+    if len(polygons) == 1:
+        return "POLYGON" + polygons[0]
+    return "MULTIPOLYGON(" + ", ".join(polygons) + ")"
+
+
+def cell_edges(centres: np.ndarray) -> np.ndarray:
+    """The n + 1 boundaries of n cells: halfway between centres (so uneven Mercator latitudes
+    are followed), half a step beyond the ends."""
+    centres = np.asarray(centres, dtype=float)
+    if centres.size == 1:  # one row or column: HYCOM's 0.04 degree spacing
+        return np.array([centres[0] - 0.02, centres[0] + 0.02])
+    middle = (centres[:-1] + centres[1:]) / 2
+    return np.concatenate([[2 * centres[0] - middle[0]], middle, [2 * centres[-1] - middle[-1]]])
+
+
+def _rings(part: np.ndarray) -> list[list[tuple[int, int]]]:
+    """The boundary rings of one 4-connected part, outer ring first, as corner (x, y) lists."""
+    padded = np.pad(part, 1)
+    outgoing: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for (x0, y0), (x1, y1), (dr, dc) in _SIDES:
+        # The part's cells whose neighbour across this side is outside it (only the boundary
+        # is walked in Python: a region's perimeter, not its area).
+        across = padded[1 + dr : padded.shape[0] - 1 + dr, 1 + dc : padded.shape[1] - 1 + dc]
+        for r, c in zip(*np.nonzero(part & ~across), strict=True):
+            outgoing.setdefault((c + x0, r + y0), []).append((c + x1, r + y1))
+    rings = []
+    while outgoing:
+        start = next(iter(outgoing))
+        ring, here, heading = [start], start, None
+        while True:
+            ahead = outgoing[here]
+            # Where two cells meet only at this corner, turn left: each keeps a ring of its own.
+            step = min(ahead, key=lambda to: _turn(heading, here, to))
+            ahead.remove(step)
+            if not ahead:
+                del outgoing[here]
+            heading = (step[0] - here[0], step[1] - here[1])
+            here = step
+            if here == start:
+                break
+            ring.append(here)
+        rings.append(_corners_only(ring))
+    # The outer ring runs counter-clockwise (the part on its left), holes clockwise.
+    rings.sort(key=lambda ring: -_area(ring))
+    return rings
+
+
+def _turn(heading, here, to) -> int:
+    """0 for a left turn, 1 straight on, 2 right (what a step from here to `to` is)."""
+    step = (to[0] - here[0], to[1] - here[1])
+    if heading is None or step == heading:
+        return 1
+    return 0 if (heading[0] * step[1] - heading[1] * step[0]) > 0 else 2
+
+
+def _corners_only(ring: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The ring without the points where it goes straight on."""
+    kept = []
+    for i, point in enumerate(ring):
+        before, after = ring[i - 1], ring[(i + 1) % len(ring)]
+        straight = (point[0] - before[0]) * (after[1] - point[1]) == (point[1] - before[1]) * (
+            after[0] - point[0]
+        )
+        if not straight:
+            kept.append(point)
+    return kept
+
+
+def _area(ring: list[tuple[int, int]]) -> float:
+    """The signed area of a ring of corners (positive counter-clockwise)."""
+    return 0.5 * sum(
+        x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(ring, ring[1:] + ring[:1], strict=True)
     )
-    try:
-        ring = corners[ConvexHull(corners).vertices]
-    except QhullError:
-        ring = corners
-    ring = np.vstack([ring, ring[:1]])
-    return "POLYGON((" + ", ".join(f"{x:.4f} {y:.4f}" for x, y in ring) + "))"
+
+
+def _ring_wkt(ring, lat_edges: np.ndarray, lon_edges: np.ndarray) -> str:
+    """A ring of corners as a closed WKT ring of lon lat positions."""
+    points = [*ring, ring[0]]
+    return "(" + ", ".join(f"{lon_edges[x]:.4f} {lat_edges[y]:.4f}" for x, y in points) + ")"

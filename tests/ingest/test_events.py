@@ -5,7 +5,14 @@ import pytest
 
 from app.errors import InvalidRequestError
 from app.ingest.clustering import select_waypoints
-from app.ingest.events import compute_events, exact_percentile, find_hazards, hazard_severity
+from app.ingest.events import (
+    cell_edges,
+    compute_events,
+    exact_percentile,
+    find_hazards,
+    footprint_wkt,
+    hazard_severity,
+)
 from app.ingest.geo import disc_mask, disc_sum, haversine_km
 from app.ingest.hycom import Steps
 from tests.ingest.helpers import event_set
@@ -65,7 +72,67 @@ def test_hazard_severity_and_regions():
     assert sorted(h.cell_count for h in hazards) == [1, 4]
     big = max(hazards, key=lambda h: h.cell_count)
     assert big.severity == pytest.approx(0.6) and big.max_speed_mps == pytest.approx(0.8)
-    assert big.wkt.startswith("POLYGON((") and big.lat == pytest.approx(LAT[0:2].mean())
+    assert big.lat == pytest.approx(LAT[0:2].mean())
+    # Its outline: the four cells' square, corners halfway between cell centres.
+    lat_edges, lon_edges = cell_edges(LAT[:5]), cell_edges(LON[:6])
+    assert big.wkt == (
+        f"POLYGON(({lon_edges[0]:.4f} {lat_edges[0]:.4f}, {lon_edges[2]:.4f} {lat_edges[0]:.4f}, "
+        f"{lon_edges[2]:.4f} {lat_edges[2]:.4f}, {lon_edges[0]:.4f} {lat_edges[2]:.4f}, "
+        f"{lon_edges[0]:.4f} {lat_edges[0]:.4f}))"
+    )
+
+
+def _outline(mask: list[str]) -> str:
+    """footprint_wkt of a mask drawn as text rows ('#' a cell), on a 1 degree grid from 0."""
+    cells = np.array([[ch == "#" for ch in row] for row in mask])
+    rows, cols = cells.shape
+    return footprint_wkt(cells, cell_edges(np.arange(rows, dtype=float)),
+                         cell_edges(np.arange(cols, dtype=float)))  # fmt: skip
+
+
+def _polygons(wkt: str) -> list[list[list[tuple[float, float]]]]:
+    """A POLYGON or MULTIPOLYGON's polygons, each a list of rings of (x, y)."""
+    body = wkt.removeprefix("MULTIPOLYGON").removeprefix("POLYGON")
+    polygons = body[1:-1].split(")), ((") if wkt.startswith("MULTI") else [body[1:-1]]
+    found = []
+    for polygon in polygons:
+        rings = polygon.strip("()").split("), (")
+        found.append(
+            [[tuple(map(float, p.split())) for p in ring.strip("()").split(", ")] for ring in rings]
+        )
+    return found
+
+
+def _area(ring) -> float:
+    return 0.5 * sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(ring, ring[1:], strict=False))
+
+
+@pytest.mark.parametrize(
+    "mask, polygons, holes, cells",
+    [
+        (["##.", ".#.", ".##"], 1, 0, 5),  # an S: one outline, not its hull
+        (["###", "#.#", "###"], 1, 1, 8),  # a ring of cells: an outline and its hole
+        (["#.", ".#"], 2, 0, 2),  # corner to corner: two squares
+        (["#..#", "####"], 1, 0, 6),  # a U
+    ],
+)
+def test_a_hazard_outline_is_the_union_of_its_cells(mask, polygons, holes, cells):
+    found = _polygons(_outline(mask))
+    assert len(found) == polygons
+    assert sum(len(rings) - 1 for rings in found) == holes
+    for rings in found:
+        assert all(ring[0] == ring[-1] for ring in rings)  # closed
+    # The outer rings' area less the holes' is the cells' area: exact, no hull.
+    total = sum(abs(_area(rings[0])) - sum(abs(_area(r)) for r in rings[1:]) for rings in found)
+    assert total == pytest.approx(cells)
+
+
+def test_a_hazard_outline_follows_uneven_latitudes():
+    lat = np.array([20.0, 20.04, 20.1])  # Mercator-like: the spacing grows
+    edges = cell_edges(lat)
+    assert edges.tolist() == pytest.approx([19.98, 20.02, 20.07, 20.13])
+    wkt = footprint_wkt(np.ones((3, 1), bool), edges, cell_edges(np.array([-90.0])))
+    assert "19.9800" in wkt and "20.1300" in wkt
 
 
 def test_pr_greedy_coverage_takes_the_densest_cluster_first_and_removes_it():
