@@ -109,6 +109,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     # Before the lifespan: the request log counts requests from the first one on.
     metrics = app.state.metrics = Metrics()
+    # Caches of the comparison and OGC routes: per app, so that test apps never share them.
+    app.state.comparisons = comparison.Comparisons()
+    app.state.ogc_features = ogc.FeatureCache()
     api_errors.install(app)
     # Added first, so that it runs inside CORS (and every middleware added later).
     app.add_middleware(sparql.SparqlLane)

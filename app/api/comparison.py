@@ -2,7 +2,6 @@
 
 import threading
 import time
-from collections import OrderedDict
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Request
@@ -12,7 +11,7 @@ from app.api.features import ERRORS, DatasetQuery
 from app.config import Settings
 from app.errors import BusyError, InvalidRequestError, NoDataError
 from app.evaluation import report_dict, run_protocol, store_scenario
-from app.kg.pathlets import list_frames, resolve_dataset
+from app.kg.pathlets import PathletCache, list_frames, resolve_dataset
 from app.kg.store import AnyStore
 from app.planner.evaluate import PlannerSpec, Scenario, check_specs
 
@@ -24,28 +23,6 @@ CACHE_SIZE = 8
 MAX_WAITING = 2
 
 router = APIRouter(prefix="/v1", tags=["comparison"], responses=ERRORS)
-
-
-class _Cache:
-    """A few recent values by key, least recently used forgotten first."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self.items: OrderedDict = OrderedDict()
-
-    def get(self, key):
-        """The value for key, or None."""
-        if key in self.items:
-            self.items.move_to_end(key)
-            return self.items[key]
-        return None
-
-    def put(self, key, value) -> None:
-        """Remember value for key."""
-        self.items[key] = value
-        self.items.move_to_end(key)
-        while len(self.items) > self.size:
-            self.items.popitem(last=False)
 
 
 class Comparisons:
@@ -60,23 +37,16 @@ class Comparisons:
     """
 
     def __init__(self) -> None:
-        self.reports = _Cache(CACHE_SIZE)
-        self.regions = _Cache(2)
+        self.reports = PathletCache(size=CACHE_SIZE)
+        self.regions = PathletCache(size=2)
         self.lock = threading.Lock()
-        self.guard = threading.Lock()  # the caches and the count of waiters
+        self.guard = threading.Lock()  # the count of waiters, and its cache check
         self.waiting = 0
 
 
 def get_comparisons(request: Request) -> Comparisons:
-    """This app's Comparisons (made on first use)."""
-    state = request.app.state
-    with _made:
-        if not hasattr(state, "comparisons"):
-            state.comparisons = Comparisons()
-    return state.comparisons
-
-
-_made = threading.Lock()
+    """This app's Comparisons (made with the app)."""
+    return request.app.state.comparisons
 
 
 def check_planners(text: str) -> list[PlannerSpec]:

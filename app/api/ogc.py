@@ -5,7 +5,6 @@ clients such as QGIS expect: a landing page, conformance classes, collections wi
 and items pages with bbox, datetime, limit and offset, linked by next and prev.
 """
 
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -116,15 +115,10 @@ class FeatureCache:
 
 
 def get_feature_cache(request: Request) -> FeatureCache:
-    """This app's FeatureCache (made on first use)."""
-    state = request.app.state
-    with _made:
-        if not hasattr(state, "ogc_features"):
-            state.ogc_features = FeatureCache()
-    return state.ogc_features
+    """This app's FeatureCache (made with the app)."""
+    return request.app.state.ogc_features
 
 
-_made = threading.Lock()
 CacheDep = Annotated[FeatureCache, Depends(get_feature_cache)]
 
 
