@@ -35,6 +35,9 @@ def cmd_synth(args, settings: Settings) -> int:
         hours_per_frame=args.hours_per_frame,
         region=args.region,
         flavour=args.flavour,
+        # write_synthetic refuses a box that is reversed or holds fewer than 2 grid points.
+        lat_range=tuple(args.lat) if args.lat else None,
+        lon_range=tuple(args.lon) if args.lon else None,
         **({"start": args.start} if args.start else {}),
     )
     print(path)
@@ -181,6 +184,7 @@ def cmd_plan(args, settings: Settings) -> int:
             "planner": args.planner,
             "dataset": args.dataset,
             "horizon": args.horizon,
+            "target": args.target,
             "reserve": not args.no_reserve,
         }
     )
@@ -200,6 +204,7 @@ def cmd_evaluate(args, settings: Settings) -> int:
     """Run the paper's evaluation protocol on a data set and print its tables (or JSON)."""
     from app.evaluation import evaluate_source, format_report
 
+    frame_hours = _frame_hours(args.frame_hours)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     result = evaluate_source(
         args.source,
@@ -211,10 +216,11 @@ def cmd_evaluate(args, settings: Settings) -> int:
         waypoints=args.waypoints,
         predictor=args.predictor,
         oracle_time_limit_s=args.oracle_time_limit,
-        frame_hours=args.frame_hours,
+        frame_hours=frame_hours,
         event_variable=args.event_variable,
         plot_dir=args.plot,
         settings=settings,
+        target=args.target,
     )
     if args.json:
         print(json.dumps(result))
@@ -223,6 +229,19 @@ def cmd_evaluate(args, settings: Settings) -> int:
     if args.plot:
         print(f"\nwrote {len(result['plots'])} PNG files to {args.plot}")
     return 0
+
+
+def _frame_hours(text: str) -> float | None:
+    """--frame-hours as evaluate_source takes it: None for native, else the number."""
+    if text == "native":
+        return None
+    try:
+        # evaluate_source refuses numbers that are not > 0 (nan and inf too).
+        return float(text)
+    except ValueError:
+        raise InvalidRequestError(
+            f"frame_hours must be a number > 0 or 'native', got {text!r}"
+        ) from None
 
 
 def cmd_sparql(args, settings: Settings) -> int:
@@ -379,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["GOMu0.04", "GOMl0.04", "GLBy0.08"],
         help="the HYCOM product whose file layout to write",
     )
+    p.add_argument("--lat", nargs=2, type=float, metavar=("MIN", "MAX"), help="a box of the region")
+    p.add_argument("--lon", nargs=2, type=float, metavar=("MIN", "MAX"), help="a box of the region")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("ingest", help="ingest HYCOM netCDF into the knowledge graph")
@@ -411,6 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset")
     p.add_argument("--horizon", type=int)
     p.add_argument("--no-reserve", action="store_true", help="plan without holding reservations")
+    p.add_argument(
+        "--target",
+        default="waypoints",
+        choices=["waypoints", "all"],
+        help="events worth observing: near the top-K waypoints (default) or all",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
 
@@ -426,7 +453,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--waypoints", type=int, default=20, help="number of PR/WPR waypoints (top-K)")
     p.add_argument("--predictor", default="forecast", help="forecast, persistence, oracle, ...")
     p.add_argument("--oracle-time-limit", type=float, default=60.0, help="seconds for the MILP")
-    p.add_argument("--frame-hours", type=float, help="resample the steps to frames this long")
+    p.add_argument(
+        "--frame-hours",
+        default="24",
+        metavar="HOURS",
+        help="resample the steps to frames this many hours apart (default 24), or 'native'",
+    )
+    p.add_argument(
+        "--target",
+        default="waypoints",
+        choices=["waypoints", "all"],
+        help="events worth observing: near the top-K waypoints (default) or all",
+    )
     p.add_argument("--event-variable", help="water_temp, salinity, surf_el or current_speed")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write one PNG per frame and ecr.png to DIR")

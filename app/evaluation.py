@@ -20,6 +20,7 @@ from app.planner.evaluate import (
     Scenario,
     check_number,
     check_specs,
+    check_target,
     evaluate_scenario,
 )
 from app.planner.models import Node
@@ -135,11 +136,13 @@ def run_protocol(
     predictor: str,
     oracle_time_limit_s: float,
     settings: Settings,
+    target: str = "waypoints",
 ) -> Evaluation:
     """The paper's protocol on a scenario, with the objective's weights from the settings."""
     return evaluate_scenario(
         scenario,
         specs,
+        target=target,
         horizon=horizon,
         gamma=gamma,
         predictor=predictor,
@@ -167,6 +170,7 @@ def evaluate_source(
     event_variable: str | None = None,
     plot_dir: str | Path | None = None,
     settings: Settings | None = None,
+    target: str = "waypoints",
 ) -> dict:
     """Ingest a source, run the paper's protocol for each planner, and return the JSON report."""
     settings = settings or get_settings()
@@ -174,6 +178,7 @@ def evaluate_source(
     if isinstance(planners, str):
         planners = [p for p in planners.split(",") if p.strip()]
     specs = check_specs(list(planners), predictor)
+    check_target(target)
     _count("agents", agents)
     _count("horizon", horizon)
     _count("waypoints", waypoints)
@@ -199,12 +204,14 @@ def evaluate_source(
         predictor=predictor,
         oracle_time_limit_s=oracle_time_limit_s,
         settings=settings,
+        target=target,
     )
     result = report_dict(evaluation, scenario)
     result.update(
         source=str(source),
         event_variable=report.event_variable,
         frame_hours=round(float(np.median([f.duration_s for f in frames[:-1]])) / 3600.0, 4),
+        frame_mode="native" if frame_hours is None else f"resampled to {frame_hours:g} h",
         times=[f.start.strftime("%Y-%m-%dT%H:%MZ") for f in frames],
         oracle_time_limit_s=oracle_time_limit_s,
         ingest_coverage_topk=report.coverage_topk,
@@ -228,13 +235,13 @@ def report_dict(evaluation: Evaluation, scenario: Scenario) -> dict:
             "planner": run.planner,
             "predictor": run.predictor,
             "ecr": _r(run.ecr),
-            "ecr_all": _r(run.ecr_all),
+            "ecr_other": _r(run.ecr_other),
             "covered": run.covered,
             "total": run.total,
-            "covered_all": run.covered_all,
-            "total_all": run.total_all,
+            "covered_other": run.covered_other,
+            "total_other": run.total_other,
             "per_frame": run.per_frame,
-            "per_frame_all": run.per_frame_all,
+            "per_frame_other": run.per_frame_other,
             "hazard_exposure": _r(run.hazard_exposure, 4),
             "distance_km": _r(run.distance_km, 3),
             "seconds": _r(run.seconds, 4),
@@ -256,6 +263,8 @@ def report_dict(evaluation: Evaluation, scenario: Scenario) -> dict:
         planners[label] = entry
     total_all = ev.total_all
     return {
+        "target": ev.target,
+        "other_target": ev.other_target,
         "frames": ev.frames,
         "nodes": len(nodes),
         "waypoints": len(ev.waypoints),
@@ -273,9 +282,10 @@ def report_dict(evaluation: Evaluation, scenario: Scenario) -> dict:
         },
         "coverage_topk_events": ev.coverage_topk,
         "total": ev.total,
+        "total_other": ev.total_other,
         "total_all": total_all,
         "total_per_frame": ev.total_per_frame,
-        "total_per_frame_all": ev.total_per_frame_all,
+        "total_per_frame_other": ev.total_per_frame_other,
         "planners": planners,
     }
 
@@ -299,11 +309,12 @@ def format_report(result: dict) -> str:
     labels = list(p)
     lines = [
         f"{result.get('source', 'scenario')}: event variable {result.get('event_variable', '?')}, "
-        f"{result['frames']} frames of {result.get('frame_hours', '?')} h, "
+        f"{result['frames']} frames of {result.get('frame_hours', '?')} h "
+        f"({result.get('frame_mode', 'native')}), "
         f"{result['nodes']} nodes, "
         f"{result['waypoints']} waypoints, {len(result['agents'])} agents, horizon "
         f"{result['horizon']}, gamma {result['gamma']}, radius {result['radius_km']} km, "
-        f"predictor {result['predictor']}",
+        f"predictor {result['predictor']}, target {result['target']}",
         "",
         "Top-k waypoints cover (Table 2):",
     ]
@@ -315,10 +326,16 @@ def format_report(result: dict) -> str:
             [f"% of {result['total_all']}", *[f"{result['coverage_topk'][k]:.2f}%" for k in ks]],
         ],
     )
+    names = {
+        "waypoints": f"events within {result['radius_km']} km of the top-{result['waypoints']} "
+        "waypoints",
+        "all": "all events",
+    }
+    target, other = result["target"], result["other_target"]
     lines += [
         "",
-        f"Covered events per frame (Table 3), events within {result['radius_km']} km "
-        f"of the top-{result['waypoints']} waypoints:",
+        f"Covered events per frame (Table 3), target set: {names[target]} "
+        f"(the headline; {names[other]} below it):",
     ]
     times = result.get("times") or [""] * result["frames"]
     rows = [
@@ -330,18 +347,17 @@ def format_report(result: dict) -> str:
         ]
         for k in range(result["frames"])
     ]
-    total, total_all = result["total"], result["total_all"]
-    rows.append(["total", "", str(total), *[str(p[x]["covered"]) for x in labels]])
+    rows.append(["total", "", str(result["total"]), *[str(p[x]["covered"]) for x in labels]])
     rows.append(["ECR", "", "", *[f"{100 * p[x]['ecr']:.2f}%" for x in labels]])
     rows.append(
         [
-            "all events",
+            {"waypoints": "near waypoints", "all": "all events"}[other],
             "",
-            str(total_all),
-            *[str(p[x]["covered_all"]) for x in labels],
+            str(result["total_other"]),
+            *[str(p[x]["covered_other"]) for x in labels],
         ]
     )
-    rows.append(["ECR (all)", "", "", *[f"{100 * p[x]['ecr_all']:.2f}%" for x in labels]])
+    rows.append([f"ECR ({other})", "", "", *[f"{100 * p[x]['ecr_other']:.2f}%" for x in labels]])
     lines += _table(["frame", "time", "events", *labels], rows)
     lines += ["", "Planners:"]
     rows = []
@@ -538,11 +554,14 @@ def _plot_summary(evaluation: Evaluation, out_dir: Path, plt) -> Path:
     runs = list(evaluation.runs.values())
     x = np.arange(len(runs))
     fig, ax = plt.subplots(figsize=(max(4.0, 1.3 * len(runs) + 1.5), 3.6), dpi=90)
-    near = [100 * r.ecr for r in runs]
-    every = [100 * r.ecr_all for r in runs]
-    bars = ax.bar(x - 0.2, near, 0.4, label=f"top-{len(evaluation.waypoints)} ({evaluation.total})")
-    ax.bar(x + 0.2, every, 0.4, label=f"all events ({evaluation.total_all})")
-    for bar, value in zip(bars, near, strict=True):
+    headline = [100 * r.ecr for r in runs]
+    other = [100 * r.ecr_other for r in runs]
+    names = {"waypoints": f"top-{len(evaluation.waypoints)}", "all": "all events"}
+    label = f"{names[evaluation.target]} ({evaluation.total}, target)"
+    bars = ax.bar(x - 0.2, headline, 0.4, label=label)
+    other_label = f"{names[evaluation.other_target]} ({evaluation.total_other})"
+    ax.bar(x + 0.2, other, 0.4, label=other_label)
+    for bar, value in zip(bars, headline, strict=True):
         ax.annotate(
             f"{value:.1f}%",
             (bar.get_x() + bar.get_width() / 2, value),

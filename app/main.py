@@ -95,6 +95,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             # First: the running ingest still writes the store and the database.
             await asyncio.to_thread(app.state.ingest.stop)
             await asyncio.to_thread(app.state.sweeper.stop)
+            # A running optimum solve reads the store: it ends (or is left) before the store shuts.
+            await asyncio.to_thread(app.state.comparisons.stop)
             await app.state.analyst.close()
             engine.dispose()
             store.close()

@@ -91,6 +91,7 @@ class DatasetContext:
     frames: list[FrameInfo]
     state: DatasetState | None
     extent: tuple[float, float, float, float] | None
+    targets: np.ndarray  # (lat, lon) of the top-K waypoints: the "waypoints" target set
 
 
 class PlanningService:
@@ -303,6 +304,11 @@ class PlanningService:
             confidence_decay=s.confidence_decay,
             reach_cache=reach_cache,
             previous_events=previous,
+            # The service reads one frame before the window: blend's climatology is that
+            # frame and the present.
+            history=[] if previous is None else [previous],
+            targets=context.targets if request.target == "waypoints" else None,
+            target_radius_km=s.observation_radius_km,
         )
         options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
         result = run_planner(problem, request.planner, **options)
@@ -345,6 +351,7 @@ class PlanningService:
         """The data set a request names (or the default one), as the graph version has it."""
         key = (version, name)
         context = self.contexts.get(key)
+        s = self.settings
         if context is None:
             dataset = resolve_dataset(self.store, name)
             context = DatasetContext(
@@ -352,6 +359,10 @@ class PlanningService:
                 frames=list_frames(self.store, dataset),
                 state=read_state(self.store, dataset, with_values=False),
                 extent=node_extent(self.store, dataset),
+                targets=np.array(
+                    [(w["lat"], w["lon"]) for w in top_waypoints(self.store, dataset, s.waypoints)],
+                    dtype=float,
+                ).reshape(-1, 2),
             )
             self.contexts.put(key, context)
         return context
@@ -763,6 +774,7 @@ def _plan_out(request, dataset, window, version, problem, result, significant, n
         id=rsv.new_id(),
         planner=result.planner,
         predictor=request.predictor,
+        target=request.target,
         dataset=dataset,
         status="active",
         kg_version=str(version),

@@ -48,8 +48,10 @@ Scales:
 - medium: 200 nodes = 20 waypoints + a 10 x 18 lattice (2.5 x 4.5 degrees), 10 agents, 24 frames.
 - large: 2,000 nodes = 20 waypoints + a 36 x 55 lattice (9 x 13.75 degrees), 50 agents, 48 frames.
 
-Planners: waitr (iterations=1), greedy (the paper's) and greedy-reachable. Each planner line has
-the ratio of its warm time to greedy's measured in the same run (the peer).
+Planners: waitr (its defaults, as the service runs it), waitr-1pass (one sequential pass
+without the greedy guard: the planner before issue 19), greedy (the paper's) and
+greedy-reachable. Each planner line has the ratio of its warm time to greedy's measured in the
+same run (the peer).
 
 Sweeps at the medium scale, one dimension at a time, the rest as medium: agents 2..40, horizon
 (frames) 6..48, edges (neighbour_factor 1.05, 1.5, 2.3, 2.9, 3.2: 4, 8, 20, 24 and 36 lattice
@@ -93,7 +95,9 @@ N_WAYPOINTS = 20
 START = datetime(2024, 1, 1)
 
 PLANNERS = (
-    ("waitr", plan_waitr, {"iterations": 1}),
+    ("waitr", plan_waitr, {}),
+    # The planner before the re-planning rounds and the greedy guard (issue 19): what they cost.
+    ("waitr-1pass", plan_waitr, {"iterations": 1, "guard": False}),
     ("greedy", plan_greedy, {}),
     ("greedy-reachable", plan_greedy_reachable, {}),
 )

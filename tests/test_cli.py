@@ -239,3 +239,64 @@ def test_a_load_over_the_configured_limit_is_refused(tmp_path, hycom_dir):
     )
     assert done.returncode == 2 and "max_load_bytes" in done.stderr
     assert "one time step of water_u, water_v" in done.stderr
+
+
+def test_synth_writes_the_box_asked_for(tmp_path):
+    out = tmp_path / "box.nc"
+    box = ["--lat", "24.5", "25.5", "--lon", "-87.5", "-86.5"]
+    made = waitr("synth", out, "--frames", "2", *box, store=tmp_path / "kg")
+    assert made.returncode == 0, made.stderr
+    import xarray as xr
+
+    with xr.open_dataset(out) as ds:
+        lat, lon = ds["lat"].values, ds["lon"].values
+    assert 24.5 < lat.min() and lat.max() < 25.5
+    assert -87.5 < lon.min() and lon.max() < -86.5
+    # All of the box, not a part of it: its grid reaches within one step (0.04 degree) of each edge.
+    assert lat.min() < 24.54 and lat.max() > 25.46
+    assert lon.min() < -87.46 and lon.max() > -86.54
+
+
+@pytest.mark.parametrize(
+    ("box", "words"),
+    [
+        (["--lat", "26", "24"], "increasing"),
+        (["--lon", "-86", "-86"], "increasing"),
+        (["--lat", "40", "45"], "fewer than 2 points"),  # north of the Gulf
+        (["--lon", "-87", "-86.99"], "fewer than 2 points"),  # narrower than a grid step
+    ],
+)
+def test_synth_refuses_a_bad_box(tmp_path, box, words):
+    out = tmp_path / "box.nc"
+    result = waitr("synth", out, *box, store=tmp_path / "kg")
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("waitr synth: ") and words in lines[0]
+    assert result.stdout == "" and not out.exists()
+
+
+def test_evaluate_uses_daily_frames_unless_told_native(hycom_dir):
+    # The 5-hourly extract: 44 steps, or 9 frames a day apart (each the step nearest to it).
+    args = ("evaluate", REAL_SERIES, "--planners", "greedy")
+    daily = run_waitr(*args)
+    assert daily.returncode == 0, daily.stderr
+    first = daily.stdout.splitlines()[0]
+    assert ": event variable current_speed, 9 frames of " in first
+    assert "h (resampled to 24 h), " in first and "target waypoints" in first
+    native = run_waitr(*args, "--frame-hours", "native", "--target", "all")
+    assert native.returncode == 0, native.stderr
+    first = native.stdout.splitlines()[0]
+    assert " 44 frames of 5.0 h (native), " in first and "target all" in first
+    report = json.loads(run_waitr(*args, "--json").stdout)
+    assert report["frames"] == 9 and report["frame_mode"] == "resampled to 24 h"
+    report = json.loads(run_waitr(*args, "--frame-hours", "native", "--json").stdout)
+    assert report["frames"] == 44 and report["frame_mode"] == "native"
+    assert report["frame_hours"] == 5.0
+
+
+@pytest.mark.parametrize("value", ["daily", "0", "nan"])
+def test_evaluate_refuses_frame_hours_that_are_not_a_positive_number(hycom_dir, value):
+    result = run_waitr("evaluate", REAL_SERIES, "--frame-hours", value)
+    assert result.returncode == 2 and result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("waitr evaluate: frame_hours must be")

@@ -9,11 +9,11 @@ from tests.conftest import REAL_SERIES, run_waitr
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PLANNER_KEYS = {
     "ecr",
-    "ecr_all",
+    "ecr_other",
     "covered",
     "total",
-    "covered_all",
-    "total_all",
+    "covered_other",
+    "total_other",
     "per_frame",
     "hazard_exposure",
     "distance_km",
@@ -54,25 +54,31 @@ def check_invariants(report: dict, frames: int) -> None:
     assert oracle["objective"] == oracle["covered"]
     for name, p in planners.items():
         assert PLANNER_KEYS <= set(p), name
-        assert len(p["per_frame"]) == frames and len(p["per_frame_all"]) == frames
-        assert sum(p["per_frame"]) == p["covered"] and sum(p["per_frame_all"]) == p["covered_all"]
+        assert len(p["per_frame"]) == frames and len(p["per_frame_other"]) == frames
+        assert sum(p["per_frame"]) == p["covered"]
+        assert sum(p["per_frame_other"]) == p["covered_other"]
         assert p["total"] == report["total"] == sum(report["total_per_frame"])
-        assert p["total_all"] == report["total_all"] == sum(report["total_per_frame_all"])
+        assert p["total_other"] == report["total_all"] == sum(report["total_per_frame_other"])
         assert p["covered"] <= oracle["covered"], name
         assert p["ratio_to_oracle"] <= 1 + 1e-9, name
         assert p["ecr"] == pytest.approx(p["covered"] / p["total"], abs=1e-6)
-        assert p["ecr_all"] == pytest.approx(p["covered_all"] / p["total_all"], abs=1e-6)
+        assert p["ecr_other"] == pytest.approx(p["covered_other"] / p["total_other"], abs=1e-6)
         assert p["hazard_exposure"] >= 0 and p["distance_km"] >= 0 and p["seconds"] >= 0
         assert all(len(path) == frames for path in p["paths"].values())
     # Frame 0 is the first time step: nothing has changed yet, so it has no events.
-    assert report["total_per_frame_all"][0] == 0
+    assert report["total_per_frame_other"][0] == 0
 
 
 def test_real_extract(hycom_dir):
     report = evaluate_json(
-        REAL_SERIES, "--planners", "waitr,waitr@persistence,greedy,greedy-reachable,oracle"
+        REAL_SERIES,
+        "--planners",
+        "waitr,waitr@persistence,greedy,greedy-reachable,oracle",
+        "--frame-hours",
+        "native",
     )
     check_invariants(report, 44)
+    assert report["target"] == "waypoints" and report["other_target"] == "all"
     assert report["event_variable"] == "current_speed"
     assert report["frame_hours"] == pytest.approx(5.0, abs=0.1)
     assert len(report["agents"]) == 3 and report["horizon"] == 6

@@ -62,6 +62,9 @@ PAGE = Template("""<!doctype html>
       <label>Horizon (frames) <input id="horizon" type="number" min="1" max="$max_horizon"
                             value="$horizon"></label>
     </div>
+    <label class="row">Events to cover <select id="target">
+      <option value="waypoints">near the top waypoints</option>
+      <option value="all">all events</option></select></label>
     <label class="check"><input id="from-frame" type="checkbox"> start at the slider's frame
       (else the current one)</label>
     <label class="check"><input id="reserve" type="checkbox"> hold the waypoints
@@ -88,7 +91,8 @@ PAGE = Template("""<!doctype html>
   <section id="compare-box">
     <h2>WAITR and greedy</h2>
     <p class="hint">The paper's protocol on this data set with the form's number of agents
-    (at least 1, at most 10) and horizon.</p>
+    (at least 1, at most 10), horizon and events to cover, and the optimum (solved in the
+    background).</p>
     <button type="button" id="compare">Compare WAITR and greedy</button>
     <div id="comparison"></div>
   </section>

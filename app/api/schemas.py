@@ -20,7 +20,8 @@ from app.errors import InvalidRequestError
 from app.kg.terms import ID_PATTERN, IRI_MAX_LENGTH, IRI_PATTERN, NAME_PATTERN, check_iri
 
 PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
-PredictorName = Literal["forecast", "persistence", "ted", "oracle"]
+PredictorName = Literal["forecast", "persistence", "ted", "blend", "oracle"]
+TargetName = Literal["waypoints", "all"]
 
 ID_RULE = "letters, digits, '.', '_', '~', '-' (1-100, the first a letter or digit)"
 NAME_RULE = "letters, digits, '_', '.', '-' (1-64, the first a letter or digit)"
@@ -115,6 +116,11 @@ class PlanRequest(BaseModel):
     alpha: float | None = Field(None, ge=0)
     beta: float | None = Field(None, ge=0)
     predictor: PredictorName = "forecast"
+    target: TargetName = Field(
+        "waypoints",
+        description="the events worth observing: those within the observation radius of the "
+        "top-K waypoints (the paper's POIs), or all",
+    )
     reserve: bool = True
     reservation_ttl_s: int | None = Field(None, gt=0, le=30 * 86_400)
 
@@ -198,6 +204,7 @@ class PlanOut(BaseModel):
     id: str
     planner: str
     predictor: str
+    target: str = "waypoints"
     dataset: str
     status: str
     kg_version: str

@@ -12,6 +12,22 @@ def _finite(value: float) -> bool:
     return isinstance(value, int | float) and math.isfinite(value)
 
 
+def _latlon_rows(rows: object) -> bool:
+    """Whether rows are finite (lat, lon) pairs (none at all counts)."""
+    try:
+        array = np.asarray(rows)
+    except ValueError:
+        return False  # ragged
+    if not array.size:
+        return True
+    return (
+        array.ndim == 2
+        and array.shape[1] == 2
+        and np.issubdtype(array.dtype, np.number)
+        and bool(np.all(np.isfinite(array)))
+    )
+
+
 def validate_problem(problem: Problem) -> None:
     """Raise InvalidRequestError when the problem's values cannot be planned on."""
     n = len(problem.nodes)
@@ -87,6 +103,18 @@ def validate_problem(problem: Problem) -> None:
             m = len(problem.frames[k].events)
             if any(not 0 <= e < m for e in indices):
                 raise InvalidRequestError(f"claimed[{k}] holds an event index outside 0..{m - 1}")
+    if problem.targets is not None and not _latlon_rows(problem.targets):
+        raise InvalidRequestError("targets must be finite (lat, lon) rows")
+    if not all(_latlon_rows(past) for past in problem.history):
+        raise InvalidRequestError("history must hold finite (lat, lon) rows per frame")
+    if not (_finite(problem.forecast_error_km) and problem.forecast_error_km >= 0.0):
+        raise InvalidRequestError(
+            f"forecast_error_km must be a finite number >= 0, got {problem.forecast_error_km!r}"
+        )
+    if not (_finite(problem.target_radius_km) and problem.target_radius_km >= 0.0):
+        raise InvalidRequestError(
+            f"target_radius_km must be a finite number >= 0, got {problem.target_radius_km!r}"
+        )
     for claim in problem.claims:
         if len(claim) != 4 or not all(_finite(x) for x in claim[1:]) or claim[3] < 0:
             raise InvalidRequestError(f"a claim must be (k, lat, lon, radius_km >= 0): {claim!r}")

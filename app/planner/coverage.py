@@ -36,17 +36,30 @@ class Coverage:
         self._trees: dict[int, cKDTree] = {}
         self._shared = shared
         self._geometry: list[tuple] | None = None
+        # node_values by (k, radius) until a claim in frame k changes them; the arrays are
+        # never changed in place, so forks may share them.
+        self._node_values: dict[tuple[int, float], np.ndarray] = {}
 
     def fork(self) -> "Coverage":
         """A copy with its own values and the same shared geometry."""
+        other = self.with_values([v.copy() for v in self.value])
+        other._node_values = dict(self._node_values)
+        return other
+
+    def with_values(self, values: list[np.ndarray]) -> "Coverage":
+        """A Coverage of the same geometry whose events have the given values, one per frame.
+
+        The arrays are taken as they are, not copied: claims on it change them.
+        """
         other = Coverage.__new__(Coverage)
         other.node_xyz = self.node_xyz
         other.event_xyz = self.event_xyz
-        other.value = [v.copy() for v in self.value]
+        other.value = [np.asarray(v, dtype=float) for v in values]
         other._matrices = self._matrices
         other._trees = self._trees
         other._shared = self._shared
         other._geometry = self._geometry
+        other._node_values = {}
         return other
 
     def matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
@@ -80,16 +93,33 @@ class Coverage:
         return m.indices[m.indptr[node] : m.indptr[node + 1]]
 
     def node_values(self, k: int, radius_km: float) -> np.ndarray:
-        """Per node, the summed value of the events of frame k within radius_km."""
-        return self.matrix(k, radius_km) @ self.value[k]
+        """Per node, the summed value of the events of frame k within radius_km (read-only)."""
+        key = (k, float(radius_km))
+        values = self._node_values.get(key)
+        if values is None:
+            values = self.matrix(k, radius_km) @ self.value[k]
+            values.flags.writeable = False  # shared by forks
+            self._node_values[key] = values
+        return values
+
+    def _changed(self, k: int) -> None:
+        """Forget the node values of frame k: its event values changed."""
+        for key in [key for key in self._node_values if key[0] == k]:
+            del self._node_values[key]
 
     def value_at(self, k: int, node: int, radius_km: float) -> float:
         """Summed value of the events of frame k within radius_km of node."""
         return float(self.value[k][self.covered(k, node, radius_km)].sum())
 
+    def zero(self, k: int, indices: np.ndarray) -> None:
+        """Make the events of frame k at the given indices worth nothing."""
+        self.value[k][np.asarray(indices, dtype=np.int64)] = 0.0
+        self._changed(k)
+
     def claim_node(self, k: int, node: int, radius_km: float) -> None:
         """Make the events of frame k within radius_km of node worth nothing."""
         self.value[k][self.covered(k, node, radius_km)] = 0.0
+        self._changed(k)
 
     def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:
         """Make the events of frame k within radius_km of a (lat, lon) point worth nothing."""
@@ -105,6 +135,7 @@ class Coverage:
         hits = self._trees[k].query_ball_point(unit_vectors(latlon), chord(radius_km))
         claimed = [i for near in hits for i in near]
         self.value[k][np.asarray(claimed, dtype=np.int64)] = 0.0
+        self._changed(k)
 
 
 def node_xyz(problem: Problem) -> np.ndarray:
@@ -112,13 +143,31 @@ def node_xyz(problem: Problem) -> np.ndarray:
     return unit_vectors(np.array([(n.lat, n.lon) for n in problem.nodes], dtype=float))
 
 
+def target_mask(problem: Problem, events: np.ndarray) -> np.ndarray:
+    """Which (lat, lon) events belong to the problem's target set (see Problem.targets)."""
+    events = np.asarray(events, dtype=float).reshape(-1, 2)
+    if problem.targets is None:
+        return np.ones(len(events), dtype=bool)
+    targets = np.asarray(problem.targets, dtype=float).reshape(-1, 2)
+    if not len(events) or not len(targets):
+        return np.zeros(len(events), dtype=bool)
+    # The same inclusive chord test as coverage_matrix, so a target waypoint's node sees
+    # exactly the target events near it.
+    near = cKDTree(unit_vectors(events)).query_ball_point(
+        unit_vectors(targets), chord(problem.target_radius_km)
+    )
+    mask = np.zeros(len(events), dtype=bool)
+    mask[[i for hits in near for i in hits]] = True
+    return mask
+
+
 def belief_coverage(problem: Problem) -> Coverage:
-    """The predictor's believed events, worth their confidence unless another plan claims them."""
+    """The predictor's believed target events, worth their confidence unless claimed."""
     beliefs = predict(problem)
     cov = Coverage(
         node_xyz(problem),
         [b.events for b in beliefs],
-        [b.confidence for b in beliefs],
+        [b.confidence * target_mask(problem, b.events) for b in beliefs],
         shared=problem.reach_cache,
     )
     horizon = len(problem.frames)
@@ -131,16 +180,20 @@ def belief_coverage(problem: Problem) -> Coverage:
     for k, indices in problem.claimed.items():
         # Indices name frame k's true events, so they only apply to a belief that is exactly those.
         if 0 <= k < horizon and beliefs[k].is_truth and indices:
-            cov.value[k][np.fromiter(indices, dtype=np.int64)] = 0.0
+            cov.zero(k, np.fromiter(indices, dtype=np.int64))
     return cov
 
 
-def truth_coverage(problem: Problem) -> Coverage:
-    """The true events of every frame, each worth 1, ignoring other plans' claims."""
+def truth_coverage(problem: Problem, *, targeted: bool = False) -> Coverage:
+    """The true events of every frame, each worth 1, ignoring other plans' claims.
+
+    targeted: only the target set's events are worth 1, the others 0.
+    """
     events = [np.asarray(f.events, dtype=float).reshape(-1, 2) for f in problem.frames]
-    return Coverage(
-        node_xyz(problem), events, [np.ones(len(e)) for e in events], shared=problem.reach_cache
-    )
+    values = [
+        target_mask(problem, e).astype(float) if targeted else np.ones(len(e)) for e in events
+    ]
+    return Coverage(node_xyz(problem), events, values, shared=problem.reach_cache)
 
 
 def _digest(array: np.ndarray) -> tuple:

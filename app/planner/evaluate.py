@@ -31,6 +31,10 @@ MYOPIC = frozenset({"greedy", "greedy-reachable"})
 WHOLE_EPISODE = frozenset({"oracle"})
 # The k of the paper's Table 2.
 TOPK = (1, 5, 10, 20)
+# Past frames the "blend" predictor's climatology is built from, at most.
+HISTORY_FRAMES = 14
+# The target sets of ALGORITHMS.md: the events near the top-K waypoints, or every event.
+TARGETS = ("waypoints", "all")
 
 
 @dataclass(frozen=True)
@@ -75,8 +79,8 @@ class Scenario:
 class PlannerRun:
     """What one planner's realised paths did on the true events over the whole episode.
 
-    covered / total count the events within the observation radius of the top-K waypoints (the
-    paper's denominator); *_all count every event.
+    covered / total count the target set's events (the headline: see Evaluation.target);
+    *_other count the other set's (every event, or those near the top-K waypoints).
     """
 
     label: str
@@ -87,28 +91,34 @@ class PlannerRun:
     paths: list[list[int]]  # per agent, its node at each frame 0..F-1
     per_frame: list[int]
     total_per_frame: list[int]
-    per_frame_all: list[int]
-    total_per_frame_all: list[int]
+    per_frame_other: list[int]
+    total_per_frame_other: list[int]
     covered: int
     total: int
-    covered_all: int
-    total_all: int
+    covered_other: int
+    total_other: int
     ecr: float
-    ecr_all: float
+    ecr_other: float
     hazard_exposure: float
     distance_km: float
     seconds: float  # wall time of the planner calls
     planner_calls: int
-    # covered / the oracle's covered: the oracle maximises exactly those events, so <= 1 when
-    # it proved optimality
+    # covered / the oracle's covered: the oracle maximises exactly the target set's events, so
+    # <= 1 when it proved optimality
     ratio_to_oracle: float | None = None
     stats: dict = field(default_factory=dict)  # the oracle's: objective, bound, gap, status, ...
 
 
 @dataclass
 class Evaluation:
-    """Every planner run of one scenario, with the scenario's event counts."""
+    """Every planner run of one scenario, with the scenario's event counts.
 
+    target names the set every planner pursued and the headline counts (total, covered, ecr);
+    other_target the set of the *_other counts.
+    """
+
+    target: str
+    other_target: str
     frames: int
     horizon: int
     gamma: float
@@ -118,9 +128,10 @@ class Evaluation:
     starts: list[int]
     waypoints: list[int]
     total: int
-    total_all: int
+    total_other: int
     total_per_frame: list[int]
-    total_per_frame_all: list[int]
+    total_per_frame_other: list[int]
+    total_all: int  # every event: the denominator of Table 2's shares
     coverage_topk: dict[str, int]  # "k" -> events within the radius of the top-k waypoints
     runs: dict[str, PlannerRun]
 
@@ -150,6 +161,16 @@ def check_specs(specs: Sequence[PlannerSpec | str], default_predictor: str) -> l
     if len(set(labels)) != len(labels):
         raise InvalidRequestError(f"a planner is named twice: {', '.join(labels)}")
     return parsed
+
+
+def check_target(target: object) -> str:
+    """The target set's name, or InvalidRequestError naming the valid ones."""
+    if target not in TARGETS:
+        raise InvalidRequestError(
+            f"unknown target {target!r}; choose {' or '.join(repr(t) for t in TARGETS)}",
+            details={"field": "target", "value": target},
+        )
+    return str(target)
 
 
 def check_predictor(name: str) -> None:
@@ -182,14 +203,25 @@ def _check_scenario(scenario: Scenario) -> None:
 class _Protocol:
     """The shared state of one evaluation: scenario, problem settings, reach tables, truth."""
 
-    def __init__(self, scenario: Scenario, horizon: int, settings: dict, reach_cache: dict):
+    def __init__(
+        self, scenario: Scenario, horizon: int, settings: dict, target: str, reach_cache: dict
+    ):
         self.scenario = scenario
         self.horizon = horizon
         self.settings = settings
         self.cache = reach_cache
+        nodes = scenario.nodes
+        # Every planning step values the same events: those near the top-K waypoints or all.
+        self.targets = (
+            np.array([(nodes[w].lat, nodes[w].lon) for w in scenario.waypoints], dtype=float)
+            if target == "waypoints"
+            else None
+        )
         self.episode = self.problem(scenario.frames, scenario.starts, settings["predictor"])
         self.truth = truth_coverage(self.episode)
-        self.near = near_masks(self.truth, scenario.waypoints, scenario.radius_km)
+        near = near_masks(self.truth, scenario.waypoints, scenario.radius_km)
+        every = [np.ones(len(v), dtype=bool) for v in self.truth.value]
+        self.sets = (near, every) if target == "waypoints" else (every, near)
 
     def agents(self, positions: Iterable[int]) -> list[Agent]:
         s = self.scenario
@@ -203,7 +235,7 @@ class _Protocol:
         frames: list[Frame],
         positions: Iterable[int],
         predictor: str,
-        previous: np.ndarray | None = None,
+        past: Sequence[Frame] = (),
     ) -> Problem:
         options = {k: v for k, v in self.settings.items() if k != "predictor"}
         return Problem(
@@ -212,7 +244,10 @@ class _Protocol:
             agents=self.agents(positions),
             predictor=predictor,
             reach_cache=self.cache,
-            previous_events=previous,
+            previous_events=past[-1].events if past else None,
+            history=[f.events for f in past],
+            targets=self.targets,
+            target_radius_km=self.scenario.radius_km,
             **options,
         )
 
@@ -232,9 +267,9 @@ class _Protocol:
         seconds = 0.0
         for t in range(last):
             window = frames[t : min(t + horizon, last) + 1]
-            # The frame before t is history by then: ted's trend comes from it.
-            previous = frames[t - 1].events if t > 0 else None
-            problem = self.problem(window, (p[-1] for p in paths), predictor, previous)
+            # Frames before t are history by then: ted's trend and blend's climatology.
+            past = frames[max(0, t - HISTORY_FRAMES) : t]
+            problem = self.problem(window, (p[-1] for p in paths), predictor, past)
             started = time.perf_counter()
             result = run_planner(problem, spec.planner, **spec.options)
             seconds += time.perf_counter() - started
@@ -243,32 +278,32 @@ class _Protocol:
         return paths, seconds, last
 
     def whole(self, spec: PlannerSpec, time_limit_s: float) -> tuple[list[list[int]], float, dict]:
-        """The oracle's paths over the whole episode, maximising the top-K denominator's events."""
-        # The headline ECR counts only the events near the top-K waypoints, so those are the
-        # events the optimum maximises: then no planner can beat it on that ECR.
-        frames = [
-            Frame(f.index, f.time, f.duration_s, f.graph, f.node_hazard, self.truth_events(k))
-            for k, f in enumerate(self.scenario.frames)
-        ]
-        problem = self.problem(frames, self.scenario.starts, self.settings["predictor"])
+        """The oracle's paths over the whole episode, maximising the target set's true events."""
+        # The problem's targets make the optimum value exactly the headline's events: then no
+        # planner can beat it on that ECR.
+        problem = self.problem(
+            self.scenario.frames, self.scenario.starts, self.settings["predictor"]
+        )
         options = {"time_limit_s": time_limit_s, **spec.options}
         started = time.perf_counter()
         result = run_planner(problem, spec.planner, **options)
         seconds = time.perf_counter() - started
         return [list(map(int, p.nodes)) for p in result.agents], seconds, dict(result.stats)
 
-    def truth_events(self, k: int) -> np.ndarray:
-        events = np.asarray(self.scenario.frames[k].events, dtype=float).reshape(-1, 2)
-        return events[self.near[k]]
-
     def score(self, spec: PlannerSpec, paths: list[list[int]], seconds: float, calls: int):
         """The PlannerRun of realised paths on the true events."""
         result = realised_result(self.episode, self.truth, paths, spec.label)
         metrics = evaluate(self.episode, result)
         masks = covered_masks(self.truth, paths, self.scenario.radius_km)
-        per_frame = [int((m & n).sum()) for m, n in zip(masks, self.near, strict=True)]
-        totals = [int(n.sum()) for n in self.near]
+        (per_frame, totals), (per_frame_other, totals_other) = (
+            (
+                [int((m & s).sum()) for m, s in zip(masks, chosen, strict=True)],
+                [int(s.sum()) for s in chosen],
+            )
+            for chosen in self.sets
+        )
         covered, total = sum(per_frame), sum(totals)
+        covered_other, total_other = sum(per_frame_other), sum(totals_other)
         return PlannerRun(
             label=spec.label,
             planner=spec.planner,
@@ -276,14 +311,14 @@ class _Protocol:
             paths=paths,
             per_frame=per_frame,
             total_per_frame=totals,
-            per_frame_all=metrics.covered_per_frame,
-            total_per_frame_all=metrics.total_per_frame,
+            per_frame_other=per_frame_other,
+            total_per_frame_other=totals_other,
             covered=covered,
             total=total,
-            covered_all=metrics.covered,
-            total_all=metrics.total,
+            covered_other=covered_other,
+            total_other=total_other,
             ecr=covered / total if total else 0.0,
-            ecr_all=metrics.ecr,
+            ecr_other=covered_other / total_other if total_other else 0.0,
             hazard_exposure=metrics.hazard_exposure,
             distance_km=metrics.distance_km,
             seconds=seconds,
@@ -358,13 +393,18 @@ def evaluate_scenario(
     beta: float = 1.0,
     mu: float = 10.0,
     confidence_decay: float = 0.9,
+    forecast_error_km: float = 0.0,
+    target: str = "waypoints",
     reach_cache: dict | None = None,
 ) -> Evaluation:
     """Run the paper's protocol for each planner over the scenario and score the realised paths.
 
-    reach_cache is Problem.reach_cache, shared by every planning step; pass a dict to keep it.
+    target: the events every planner pursues and the headline counts ("waypoints": those near
+    the top-K waypoints; "all"). reach_cache is Problem.reach_cache, shared by every planning
+    step; pass a dict to keep it.
     """
     specs = check_specs(planners, predictor)
+    target = check_target(target)
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
         raise InvalidRequestError(f"horizon must be an integer >= 1, got {horizon!r}")
     check_number("gamma", gamma, low=0.0, high=1.0)
@@ -378,8 +418,10 @@ def evaluate_scenario(
         "beta": beta,
         "mu": mu,
         "confidence_decay": confidence_decay,
+        "forecast_error_km": forecast_error_km,
     }
-    protocol = _Protocol(scenario, horizon, settings, {} if reach_cache is None else reach_cache)
+    cache = {} if reach_cache is None else reach_cache
+    protocol = _Protocol(scenario, horizon, settings, target, cache)
     runs: dict[str, PlannerRun] = {}
     for spec in specs:
         if spec.planner in WHOLE_EPISODE:
@@ -394,8 +436,10 @@ def evaluate_scenario(
     if optimum is not None:
         for run in runs.values():
             run.ratio_to_oracle = _ratio(run.covered, optimum.covered)
-    near = protocol.near
+    chosen, other = protocol.sets
     return Evaluation(
+        target=target,
+        other_target=next(t for t in TARGETS if t != target),
         frames=len(scenario.frames),
         horizon=horizon,
         gamma=gamma,
@@ -404,10 +448,11 @@ def evaluate_scenario(
         agent_ids=scenario.ids(),
         starts=[int(s) for s in scenario.starts],
         waypoints=[int(w) for w in scenario.waypoints],
-        total=int(sum(m.sum() for m in near)),
+        total=int(sum(m.sum() for m in chosen)),
+        total_other=int(sum(m.sum() for m in other)),
+        total_per_frame=[int(m.sum()) for m in chosen],
+        total_per_frame_other=[int(m.sum()) for m in other],
         total_all=int(sum(len(v) for v in protocol.truth.value)),
-        total_per_frame=[int(m.sum()) for m in near],
-        total_per_frame_all=[len(v) for v in protocol.truth.value],
         coverage_topk=topk_counts(protocol.truth, scenario.waypoints, scenario.radius_km),
         runs=runs,
     )

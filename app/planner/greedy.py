@@ -1,12 +1,16 @@
-"""The greedy baselines: the paper's (waypoints in range) and greedy-reachable (nodes in reach)."""
+"""The greedy baselines: the paper's (waypoints in range) and greedy-reachable (nodes in reach).
 
-from collections.abc import Callable
+Both move on the true events of the target set (Problem.targets) of the current frame only.
+"""
+
+import itertools
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 from app.errors import NoFeasiblePlanError
 from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
-from app.planner.coverage import belief_coverage, truth_coverage
+from app.planner.coverage import Coverage, belief_coverage, truth_coverage
 from app.planner.geo import great_circle_km
 from app.planner.models import PlanResult, Problem
 from app.planner.movement import (
@@ -20,7 +24,7 @@ from app.planner.objective import sequential_plans
 
 # A rule gets (table, current node, reward rho per node, km from the current node per node,
 # the agent's radius, the waypoint mask) and returns the positions for k+1, best first.
-Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, float, np.ndarray], list[int]]
+Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, float, np.ndarray], Iterator[int]]
 
 
 def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
@@ -30,20 +34,20 @@ def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
 
 def waypoint_rule(
     table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
-) -> list[int]:
+) -> Iterator[int]:
     """Toward the rewarding waypoints within observation range, best first (the paper's rule)."""
     targets = _ranked(np.flatnonzero(wp & (km <= radius) & (rho > 0)), rho, km)
     steps = (farthest_toward(table, i, int(t)) for t in targets)
     # A waypoint with no path at all cannot be moved toward: the next one is tried.
-    return [s for s in steps if s is not None]
+    return (s for s in steps if s is not None)
 
 
 def reachable_rule(
     table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
-) -> list[int]:
+) -> Iterator[int]:
     """The rewarding nodes of any kind reachable within this frame, best first."""
     reach = table.reachable(i)
-    return [int(j) for j in _ranked(reach[rho[reach] > 0], rho, km)]
+    return (int(j) for j in _ranked(reach[rho[reach] > 0], rho, km))
 
 
 def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarray) -> int | None:
@@ -59,10 +63,15 @@ def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarra
     return int(reach[np.lexsort((reach, time_s, arrival[reach]))[0]])
 
 
-def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
-    validate_problem(problem)
-    truth = truth_coverage(problem)
-    belief = belief_coverage(problem)  # only to score the paths, like WAITR's (fails fast too)
+def greedy_paths(
+    problem: Problem, rule: Rule, rewards: Coverage, memo: dict | None = None
+) -> list[list[int]]:
+    """Each agent's node per frame under a greedy rule that moves on rewards' values.
+
+    The greedies move on the true target events; WAITR rolls them out on its own beliefs to
+    score the greedy plan of a window. memo keeps rewards and distances for another rollout on
+    the same rewards. Raises NoFeasiblePlanError when an agent is boxed in.
+    """
     waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
     blocked = blocked_masks(problem)
     agents = problem.agents
@@ -79,6 +88,11 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
         for a, agent in enumerate(agents)
     ]
     paths = [[int(a.start)] for a in agents]
+    # Greedy claims nothing, so a frame's rewards and a node's distances hold for every agent
+    # (and agents that stay ask for the same node again).
+    memo = {} if memo is None else memo
+    rho_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("rho", {})
+    km_from: dict[int, np.ndarray] = memo.setdefault("km", {})
     for k in range(len(problem.frames) - 1):
         taken = blocked[k + 1].copy()
         # Agents past their K stay put: their nodes are held before anyone moves.
@@ -93,14 +107,22 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
             free = ~(taken | masks[a][k + 1])
             table = tables[agent.speed_mps][k]
             radius = agent.observation_radius_km
-            rho = truth.node_values(k, radius)
-            km = great_circle_km(truth.node_xyz, truth.node_xyz[i])
-            reach = table.reachable(i)
+            if (k, radius) not in rho_of:
+                rho_of[k, radius] = rewards.node_values(k, radius)
+            rho = rho_of[k, radius]
+            if i not in km_from:
+                km_from[i] = great_circle_km(rewards.node_xyz, rewards.node_xyz[i])
+            km = km_from[i]
             # Fallbacks when a position is taken: the next candidate, staying, then the free
-            # reachable node nearest to the current one.
-            options = rule(table, i, rho, km, radius, waypoint) + [i]
-            options += [int(j) for j in reach[np.lexsort((reach, km[reach]))]]
+            # reachable node nearest to the current one. Candidates are made lazily: the
+            # first free one ends the search.
+            options = itertools.chain(rule(table, i, rho, km, radius, waypoint), [i])
             pick = next((j for j in options if free[j]), None)
+            if pick is None:
+                reach = table.reachable(i)
+                nearest = reach[np.lexsort((reach, km[reach]))]
+                nearest = nearest[free[nearest]]
+                pick = int(nearest[0]) if len(nearest) else None
             ends = arrival[a]
             if pick is not None and ends is not None and not np.isfinite(ends[k + 1][pick]):
                 # Return when you must: the rule's move would leave no legal way to end the
@@ -113,10 +135,19 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
                 )
             taken[pick] = True
             paths[a].append(pick)
-    order = list(range(len(agents)))
+    return paths
+
+
+def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
+    validate_problem(problem)
+    truth = truth_coverage(problem, targeted=True)
+    belief = belief_coverage(problem)  # only to score the paths, like WAITR's (fails fast too)
+    paths = greedy_paths(problem, rule, truth)
+    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in problem.agents}
+    order = list(range(len(problem.agents)))
     plans = sequential_plans(problem, order, dict(enumerate(paths)), belief, tables)
     # What greedy "expects" is the plain true reward where it stands, not the belief.
-    for plan, agent in zip(plans, agents, strict=True):
+    for plan, agent in zip(plans, problem.agents, strict=True):
         r = agent.observation_radius_km
         plan.expected_events = [truth.value_at(k, n, r) for k, n in enumerate(plan.nodes)]
     return PlanResult(name, plans)

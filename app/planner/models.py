@@ -84,6 +84,18 @@ class Problem:
     # True events of the frame before frames[0] as (lat, lon) rows, for the "ted" predictor's
     # trend; None when there is no such frame (ted then equals persistence).
     previous_events: np.ndarray | None = None
+    # The target set of ALGORITHMS.md: the events worth observing. None counts every event
+    # (target "all"); otherwise (lat, lon) rows of the top-K waypoints (target "waypoints"),
+    # and an event counts when it lies within target_radius_km of one of them. Every planner
+    # and the optimum value only these events, so they all pursue one objective.
+    targets: np.ndarray | None = None
+    target_radius_km: float = 55.6
+    # True events of earlier frames, oldest first, ending with the frame before frames[0]
+    # (the "blend" predictor's climatology); empty when none are known.
+    history: list[np.ndarray] = field(default_factory=list)
+    # The "forecast" predictor's error at one frame of lead, in km (0: a perfect forecast);
+    # see predictors.forecast for the error model.
+    forecast_error_km: float = 0.0
 
 
 @dataclass

@@ -56,15 +56,15 @@ Tables = dict[float, list[ReachTable]]
 
 
 def _truth_values(problem: Problem) -> Coverage:
-    """The true events, worth 1 unless Problem.claims or Problem.claimed claim them."""
-    cov = truth_coverage(problem)
+    """The true target events, worth 1 unless Problem.claims or Problem.claimed claim them."""
+    cov = truth_coverage(problem, targeted=True)
     horizon = len(problem.frames)
     for k, lat, lon, radius_km in problem.claims:
         if 0 <= k < horizon:
             cov.claim_point(k, (lat, lon), radius_km)
     for k, indices in problem.claimed.items():
         if 0 <= k < horizon and indices:
-            cov.value[k][np.fromiter(indices, dtype=np.int64)] = 0.0
+            cov.zero(k, np.fromiter(indices, dtype=np.int64))
     return cov
 
 

@@ -35,13 +35,69 @@ def _events(problem: Problem, k: int) -> np.ndarray:
     return np.asarray(problem.frames[k].events, dtype=float).reshape(-1, 2)
 
 
+# The blend predictor: the weight of the present at one frame of lead; the rest goes to the
+# climatology (see blend).
+BLEND_PRESENT = 0.6
+# Of the forecast error at lead k, the share that is one drift common to every event; the
+# rest is each event's own scatter.
+DRIFT_SHARE = 0.8
+KM_PER_DEG = 111.2
+
+
 def forecast(problem: Problem) -> list[Belief]:
-    """Frame k's own events (the data set's forecast), with confidence c0^k."""
+    """Frame k's own events (the data set's forecast), with confidence c0^k.
+
+    With Problem.forecast_error_km = e > 0 the forecast is wrong the way a model's is: at lead
+    k >= 1 every event is displaced by one drift of DRIFT_SHARE * e * k km toward a bearing
+    drawn per window, plus its own scatter, normal with a standard deviation of
+    (1 - DRIFT_SHARE) * e * k km on each axis. Frame 0 is the present, observed exactly. The
+    draws are seeded by the window's first frame index, so a run repeats.
+    """
     c0 = problem.confidence_decay
+    error = float(problem.forecast_error_km)
+    rng = np.random.default_rng(abs(int(problem.frames[0].index)) if problem.frames else 0)
+    bearing = rng.uniform(0.0, 2.0 * np.pi)
     beliefs = []
     for k in range(len(problem.frames)):
         events = _events(problem, k)
-        beliefs.append(Belief(events, np.full(len(events), c0**k), is_truth=True))
+        if error > 0 and k > 0 and len(events):
+            north = DRIFT_SHARE * error * k * np.cos(bearing)
+            east = DRIFT_SHARE * error * k * np.sin(bearing)
+            scatter = rng.normal(0.0, (1 - DRIFT_SHARE) * error * k, size=events.shape)
+            cos_lat = np.maximum(np.cos(np.radians(events[:, 0])), 0.05)
+            events = np.column_stack(
+                (
+                    events[:, 0] + (north + scatter[:, 0]) / KM_PER_DEG,
+                    events[:, 1] + (east + scatter[:, 1]) / (KM_PER_DEG * cos_lat),
+                )
+            )
+            beliefs.append(Belief(events, np.full(len(events), c0**k), is_truth=False))
+        else:
+            beliefs.append(Belief(events, np.full(len(events), c0**k), is_truth=True))
+    return beliefs
+
+
+def blend(problem: Problem) -> list[Belief]:
+    """The present relaxed toward the climatology of the past: no future frame is looked at.
+
+    At lead k the belief is frame 0's events worth c0^k * p^k (p = BLEND_PRESENT) and the
+    events of every known frame (Problem.history and frame 0) worth c0^k * (1 - p^k) / n each
+    (n frames). Events are changes that recur where fronts and eddies recur (PR's waypoints
+    rest on that), so the further ahead, the more the long-run places are worth and the less
+    today's exact cells. Without history it is persistence.
+    """
+    c0 = problem.confidence_decay
+    present = _events(problem, 0)
+    known = [np.asarray(h, dtype=float).reshape(-1, 2) for h in problem.history] + [present]
+    climate = np.concatenate(known)
+    beliefs = []
+    for k in range(len(problem.frames)):
+        keep = BLEND_PRESENT**k if problem.history else 1.0
+        events = np.concatenate((present, climate)) if k > 0 and problem.history else present
+        worth = np.full(len(present), c0**k * keep)
+        if len(events) > len(present):
+            worth = np.concatenate((worth, np.full(len(climate), c0**k * (1 - keep) / len(known))))
+        beliefs.append(Belief(events, worth, is_truth=(k == 0)))
     return beliefs
 
 
@@ -118,6 +174,7 @@ PREDICTORS: dict[str, Callable[[Problem], list[Belief]]] = {
     "persistence": persistence,
     "oracle": oracle,
     "ted": ted,
+    "blend": blend,
 }
 
 

@@ -7,6 +7,7 @@ import numpy as np
 from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
 from app.planner.coverage import Coverage, belief_coverage
+from app.planner.greedy import greedy_paths, reachable_rule, waypoint_rule
 from app.planner.models import Agent, PlanResult, Problem
 from app.planner.movement import ReachTable, horizon_tables, require_recovery
 from app.planner.objective import (
@@ -225,17 +226,119 @@ def _best_order(
     return best[1], best[2]
 
 
-def plan_waitr(problem: Problem, *, iterations: int = 1, max_orders: int = 6) -> PlanResult:
-    """Plan every agent with WAITR in turn; iterations > 1 re-plans each against all the others.
+class _Team:
+    """Who covers each event and who stands on each node, per frame, over the team's paths.
+
+    Re-planning agent a needs the events and nodes no other agent holds: with counts that is
+    one pass over the frames, not a claim per other agent and frame.
+    """
+
+    def __init__(self, cov: Coverage, agents: list[Agent], paths: dict[int, list[int]]):
+        self.cov, self.agents = cov, agents
+        self.covers = [np.zeros(len(v), dtype=np.int64) for v in cov.value]
+        self.stands = np.zeros((len(cov.value), len(cov.node_xyz)), dtype=np.int64)
+        for a, path in paths.items():
+            self.add(a, path, 1)
+
+    def add(self, a: int, path: list[int], sign: int) -> None:
+        """Count agent a's path in (sign 1) or out (sign -1)."""
+        radius = self.agents[a].observation_radius_km
+        for k, node in enumerate(path):
+            self.covers[k][self.cov.covered(k, node, radius)] += sign
+            self.stands[k, node] += sign
+
+    def without(self, a: int, path: list[int], base: list[np.ndarray]):
+        """Agent a's view, its path counted out (add it back after): coverage, blocked masks."""
+        self.add(a, path, -1)
+        values = [v * (c == 0) for v, c in zip(self.cov.value, self.covers, strict=True)]
+        masks = [m | (taken > 0) for m, taken in zip(base, self.stands, strict=True)]
+        masks[0] = base[0]  # starts are given
+        return self.cov.with_values(values), masks
+
+
+def _replan_rounds(
+    problem: Problem,
+    order: list[int],
+    paths: dict[int, list[int]],
+    rounds: int,
+    base_cov: Coverage,
+    tables: dict[float, list[ReachTable]],
+    costs: dict[float, list[np.ndarray]],
+    base: list[list[np.ndarray]],
+) -> None:
+    """Re-plan each agent against all the others, in place, until no agent improves."""
+    agents = problem.agents
+    team = _Team(base_cov, agents, paths)
+    for _ in range(rounds):
+        improved = False
+        for a in order:
+            agent, speed = agents[a], agents[a].speed_mps
+            cov, blocked = team.without(a, paths[a], base[a])
+            current = agent_plan(problem, agent, paths[a], cov, tables[speed]).score
+            score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
+            if score > current + _IMPROVEMENT_TOL:
+                paths[a] = path
+                improved = True
+            team.add(a, paths[a], 1)
+        if not improved:
+            break
+
+
+def team_count(
+    cov: Coverage, agents: list[Agent], paths: dict[int, list[int]], decay: float = 1.0
+) -> float:
+    """Believed events the team's paths cover, each once and undiscounted.
+
+    An event counts its value over decay^k (the confidence at lead k taken off): 1 under the
+    forecast and persistence, a trend's or a climatology's share under ted and blend.
+    """
+    total = 0.0
+    for k, value in enumerate(cov.value):
+        confidence = decay**k
+        if confidence <= 0:
+            continue  # nothing is believed this far ahead
+        seen = np.zeros(len(value), dtype=bool)
+        for a, agent in enumerate(agents):
+            seen[cov.covered(k, paths[a][k], agent.observation_radius_km)] = True
+        total += float(value[seen].sum()) / confidence
+    return total
+
+
+def _greedy_rollouts(problem: Problem, cov: Coverage) -> list[dict[int, list[int]]]:
+    """The window's plans of both greedy rules, moving on WAITR's own beliefs."""
+    rollouts, memo = [], {}
+    for rule in (waypoint_rule, reachable_rule):
+        try:
+            rollouts.append(dict(enumerate(greedy_paths(problem, rule, cov, memo))))
+        except NoFeasiblePlanError:
+            continue  # a greedy boxed in by others' holds is no plan to compare with
+    return rollouts
+
+
+def plan_waitr(
+    problem: Problem, *, iterations: int = 2, max_orders: int = 6, guard: bool = True
+) -> PlanResult:
+    """Plan every agent with WAITR in turn, then re-plan each against all the others.
+
+    iterations - 1 rounds re-plan each agent against all the others, stopping early when none
+    improves (1: a single sequential pass). One round costs about one more pass; on the
+    scenarios tried, a second round never changed a plan, while the first lifted one from
+    0.94 to 0.998 of the optimum (bench_quality).
 
     Which agent plans first matters (the first takes the best path for itself, which may leave
     the others little): with at most max_orders agent orders (6: up to 3 agents) every order is
-    tried and the one with the best team objective kept.
+    tried and the one with the best team objective kept. With guard, the greedy rollouts of the
+    window (both rules, on WAITR's beliefs) are candidates too, and the plan that covers the
+    most believed target events (team_count: undiscounted, each once) wins, WAITR's own on
+    ties: so WAITR never covers fewer events than the baseline would on what it believes. The
+    count pays no heed to distance and hazard: covering events is the mission.
     """
     validate_problem(problem)
     for name, value in (("iterations", iterations), ("max_orders", max_orders)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InvalidRequestError(f"{name} must be an integer >= 1, got {value!r}")
+    if not isinstance(guard, bool):
+        raise InvalidRequestError(f"guard must be true or false, got {guard!r}")
     agents = problem.agents
     base_cov = belief_coverage(problem)
     tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
@@ -253,22 +356,15 @@ def plan_waitr(problem: Problem, *, iterations: int = 1, max_orders: int = 6) ->
     every_order = math.factorial(len(agents)) <= max_orders
     order, paths = _best_order(problem, default, every_order, alone, base_cov, tables, costs, base)
 
-    for _ in range(iterations - 1):
-        improved = False
-        for a in order:
-            agent = agents[a]
-            others = [b for b in order if b != a]
-            cov = base_cov.fork()
-            for b in others:
-                claim_path(cov, agents[b], paths[b])
-            blocked = _occupied(base[a], [paths[b] for b in others])
-            current = agent_plan(problem, agent, paths[a], cov, tables[agent.speed_mps]).score
-            speed = agent.speed_mps
-            score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
-            if score > current + _IMPROVEMENT_TOL:
-                paths[a] = path
-                improved = True
-        if not improved:
-            break
+    if iterations > 1:
+        _replan_rounds(problem, order, paths, iterations - 1, base_cov, tables, costs, base)
 
+    if guard:
+        decay = problem.confidence_decay
+        best = team_count(base_cov, agents, paths, decay)
+        for rollout in _greedy_rollouts(problem, base_cov):
+            count = team_count(base_cov, agents, rollout, decay)
+            # Above rounding: equal counts summed in another order must not swap plans.
+            if count > best + _IMPROVEMENT_TOL:
+                best, paths = count, rollout
     return PlanResult("waitr", sequential_plans(problem, order, paths, base_cov, tables))

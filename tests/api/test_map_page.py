@@ -138,6 +138,9 @@ def test_page_offers_the_map_planners_and_the_limits():
     assert config["maxAgents"] == 7 and config["maxHorizon"] == 12
     assert 'id="horizon" type="number" min="1" max="12"' in html and 'value="4"' in html
     assert '<option value="oracle">' not in html
+    # The target set of plans and comparisons: events near the top waypoints (the default) or all.
+    targets = re.findall(r'<option value="(\w+)">', html.split('id="target"')[1])[:2]
+    assert targets == ["waypoints", "all"]
 
 
 def _inside(point, ring) -> bool:
@@ -253,11 +256,23 @@ def test_chromium_shows_the_demo_and_draws_a_plan(server, tmp_path):
     assert seen["frameShown"]["events"] == str(len(events))
     assert f"{len(hazards):,} hazard cells" in seen["countsText"], seen["countsText"]
     assert f"{len(events):,} event cells" in seen["countsText"], seen["countsText"]
-    # The comparison table: a header and the metrics, for both planners.
+    # The comparison table: a header and the metrics, for both planners and the optimum, which
+    # is pending at first (no one asked this server for it before) and then known.
     header, *rows = seen["comparison"]
-    assert header == ["", "waitr", "greedy"]
-    assert [r[0] for r in rows][:2] == ["ECR", "covered events"]
-    assert all(r[1].endswith("%") for r in rows[:1])
+    assert header == ["", "waitr", "greedy", "optimum"]
+    assert [r[0] for r in rows][:3] == ["ECR", "covered events", "share of the optimum"]
+    assert rows[0][1].endswith("%")
+    assert seen["optimumFirst"] == "pending"
+    assert all(r[3] == "pending" for r in rows) and rows[2][1] == "–"
+    assert seen["optimum"] == "ready", seen["optimumStatus"]
+    header, *rows = seen["comparisonWithOptimum"]
+    assert header == ["", "waitr", "greedy", "optimum"]
+    share = rows[2]
+    assert share[3] == "100 %" and all(cell.endswith(" %") for cell in share[1:])
+    if seen["optimumStatus"].startswith("Optimum: optimal,"):
+        assert all(float(cell.removesuffix(" %")) <= 100 for cell in share[1:])
+    # Once the optimum is shown, the page stops asking for it.
+    assert seen["comparisonRequestsLater"] == seen["comparisonRequests"]
     assert SCREENSHOT.stat().st_size > 50_000
     # The plan made elsewhere: found through its holds, loaded by id, drawn beside the first.
     assert seen["heldPlans"] == [server.held_plan]
@@ -284,7 +299,7 @@ def test_chromium_shows_markup_in_the_apis_text_as_text(server, tmp_path):
     for place in ("badge", "datasetOption", "hazard", "waypoint", "held", "summary", "popup"):
         assert EVIL in shown[place], (place, shown[place])
     assert shown["popup"].count(EVIL) == 4  # agent id, node kind, waypoint IRI, reservation
-    for built in shown["builders"]:
+    for built in shown["builders"] + shown["comparison"]:
         assert EVIL in built["text"] and "IMG" not in built["elements"], built
     # A hold over [start, end) covers the steps inside it, not the one at its end.
     assert shown["interval"] == ["held", "held", None]

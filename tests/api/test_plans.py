@@ -119,6 +119,7 @@ def test_greedy_and_greedy_reachable_plans(served):
         (lambda b: b.update(planner="astar"), "planner"),
         (lambda b: b.update(horizon=0), "horizon"),
         (lambda b: b.update(agents=[]), "agents"),
+        (lambda b: b.update(target="everything"), "target"),
     ],
 )
 def test_invalid_requests_get_422_naming_the_field(served, change, field):
@@ -230,7 +231,7 @@ def test_the_pathlet_cache_serves_repeated_requests(served):
 def test_every_planner_and_predictor_is_selectable(served):
     tops = top_waypoints(served.url)
     for planner in ("waitr", "greedy", "greedy-reachable", "oracle"):
-        for predictor in ("forecast", "persistence", "ted", "oracle"):
+        for predictor in ("forecast", "persistence", "ted", "blend", "oracle"):
             body = {
                 "agents": agents(tops[:2], prefix=f"{planner}-{predictor}"),
                 "planner": planner,
@@ -249,6 +250,28 @@ def test_every_planner_and_predictor_is_selectable(served):
                 assert plan["solver"]["status"] == "optimal" and plan["solver"]["gap"] == 0
             else:
                 assert plan["solver"] is None
+
+
+def test_the_target_set_is_chosen_and_echoed(served):
+    tops = top_waypoints(served.url)
+    expected = {}
+    for target in ("waypoints", "all"):
+        body = {
+            "agents": agents(tops[:2], prefix=f"target-{target}"),
+            "target": target,
+            "horizon": 3,
+            "start": "2024-01-02T00:00:00Z",
+            "reserve": False,
+        }
+        r = httpx.post(served.url + "/v1/plans", json=body, timeout=120)
+        assert r.status_code == 201, r.text
+        plan = r.json()
+        assert plan["target"] == target
+        again = httpx.get(f"{served.url}/v1/plans/{plan['id']}", timeout=30).json()
+        assert again["target"] == target
+        expected[target] = sum(a["expected_events"] for a in plan["agents"])
+    # The waypoints' events are a subset of all events: never believed worth more.
+    assert expected["waypoints"] <= expected["all"] + 1e-6
 
 
 def test_recovery_and_endurance(served):

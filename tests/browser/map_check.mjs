@@ -163,11 +163,24 @@ try {
   result.frameShown = await mapData();
   result.hazardPaths = await page.locator("path.waitr-hazard").count();
 
+  await page.selectOption("#target", "waypoints");
   await page.click("#compare");
   await page.waitForFunction(() => ["ready", "failed"].includes(document.getElementById("map").dataset.comparison));
-  result.comparison = await page.$$eval("#comparison-table tr", (rows) =>
+  const table = () => page.$$eval("#comparison-table tr", (rows) =>
     rows.map((row) => Array.from(row.children, (cell) => cell.textContent.trim())),
   );
+  const comparisonRequests = () => result.requests.filter((u) => u.includes("/v1/comparison")).length;
+  result.comparison = await table();
+  result.optimumFirst = (await mapData()).optimum || null;
+  result.message = await page.$$eval(".message", (boxes) => boxes.map((b) => b.textContent).join(" | "));
+  // The page polls until the optimum is known (its solver has a time limit), then stops.
+  await page.waitForFunction(() => ["ready", "failed", "gave-up"].includes(document.getElementById("map").dataset.optimum));
+  result.optimum = (await mapData()).optimum;
+  result.comparisonWithOptimum = await table();
+  result.optimumStatus = await page.textContent("#optimum-status");
+  result.comparisonRequests = comparisonRequests();
+  await page.waitForTimeout(4000); // past the page's poll interval
+  result.comparisonRequestsLater = comparisonRequests();
   result.message = await page.$$eval(".message", (boxes) => boxes.map((b) => b.textContent).join(" | "));
 
   // The panel scrolled to the comparison, the map with the plan at the slider's frame.
@@ -254,6 +267,21 @@ async function checkEscaping(page) {
     return html.map((text) => {
       const box = document.createElement("div");
       box.innerHTML = text;
+      return { text: box.textContent, elements: Array.from(box.querySelectorAll("*"), (el) => el.tagName) };
+    });
+  }, EVIL);
+  // The comparison panel fed a report whose every text holds EVIL (as the DOM builds it).
+  seen.comparison = await page.evaluate((evil) => {
+    const planner = { ecr: 0.5, covered: 10, ratio_to_optimum: 0.5, ecr_other: 0.4, covered_other: 12 };
+    const report = (optimum) => ({ dataset: evil, agents: evil, horizon: evil, frames: evil, total: 20,
+      target: evil, other_target: evil, kg_version: evil, elapsed_s: 1, planners: { [evil]: planner },
+      optimum });
+    return [
+      { status: "failed", message: evil },
+      { status: evil, covered: 20, total: 20, ecr: 1, gap: 0, bound: 20, solver_seconds: 1, time_limit_s: 20 },
+    ].map((optimum) => {
+      window.waitrRender.showComparison(report(optimum));
+      const box = document.getElementById("comparison");
       return { text: box.textContent, elements: Array.from(box.querySelectorAll("*"), (el) => el.tagName) };
     });
   }, EVIL);

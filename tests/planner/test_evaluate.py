@@ -97,16 +97,16 @@ def test_both_denominators_and_the_topk_table_by_hand():
     ev = evaluate_scenario(scenario, ["oracle", "greedy"], horizon=2)
     assert ev.coverage_topk == {"1": 1, "2": 3}
     assert (ev.total, ev.total_all) == (3, 6)
-    assert ev.total_per_frame == [0, 2, 1] and ev.total_per_frame_all == [0, 3, 3]
+    assert ev.total_per_frame == [0, 2, 1] and ev.total_per_frame_other == [0, 3, 3]
     o, g = ev.runs["oracle"], ev.runs["greedy"]
     # The oracle maximises the near events: in frame 1 only the agent at 0 can be near a
     # waypoint, at node 0 or 1 (one event either way), then at node 1 in frame 2: 2 of 3.
     assert o.covered == 2 and o.ecr == pytest.approx(2 / 3) and o.paths[0][2] == 1
     # Greedy stays (nothing is in range at frame 0): frame 1 it sees node 0 and node 4.
     assert g.paths == [[0, 0, 0], [4, 4, 4]]
-    assert g.per_frame == [0, 1, 0] and g.per_frame_all == [0, 2, 0]
-    assert (g.covered, g.covered_all) == (1, 2)
-    assert g.ecr == pytest.approx(1 / 3) and g.ecr_all == pytest.approx(2 / 6)
+    assert g.per_frame == [0, 1, 0] and g.per_frame_other == [0, 2, 0]
+    assert (g.covered, g.covered_other) == (1, 2)
+    assert g.ecr == pytest.approx(1 / 3) and g.ecr_other == pytest.approx(2 / 6)
 
 
 class Spy:
@@ -164,15 +164,24 @@ def test_a_move_out_of_reach_is_refused(monkeypatch):
         evaluate_scenario(scenario, ["jumper"])
 
 
+@pytest.mark.parametrize("target", ["waypoints", "all"])
 @pytest.mark.parametrize("name", ["greedy", "greedy-reachable"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_greedy_through_the_loop_is_greedy_over_the_episode(name, seed):
+def test_greedy_through_the_loop_is_greedy_over_the_episode(name, seed, target):
     scenario = lattice_scenario(seed)
-    ev = evaluate_scenario(scenario, [name], horizon=6)
+    ev = evaluate_scenario(scenario, [name], horizon=6, target=target)
     agents = [
         Agent(f"auv-{i + 1}", s, 1.0, scenario.radius_km) for i, s in enumerate(scenario.starts)
     ]
-    episode = Problem(scenario.nodes, scenario.frames, agents)
+    nodes = scenario.nodes
+    targets = [(nodes[w].lat, nodes[w].lon) for w in scenario.waypoints]
+    episode = Problem(
+        nodes,
+        scenario.frames,
+        agents,
+        targets=np.array(targets) if target == "waypoints" else None,
+        target_radius_km=scenario.radius_km,
+    )
     whole = (plan_greedy if name == "greedy" else plan_greedy_reachable)(episode)
     assert ev.runs[name].paths == [p.nodes for p in whole.agents]
 
@@ -193,12 +202,12 @@ def test_the_oracle_is_never_beaten_and_the_counts_add_up(seed):
     for label, run in ev.runs.items():
         assert run.covered <= oracle.covered, label
         assert run.ratio_to_oracle <= 1 + 1e-9, label
-        assert sum(run.per_frame) == run.covered and sum(run.per_frame_all) == run.covered_all
+        assert sum(run.per_frame) == run.covered and sum(run.per_frame_other) == run.covered_other
         assert run.total_per_frame == ev.total_per_frame
-        assert run.total_per_frame_all == ev.total_per_frame_all
-        assert (run.total, run.total_all) == (ev.total, ev.total_all)
+        assert run.total_per_frame_other == ev.total_per_frame_other
+        assert (run.total, run.total_other) == (ev.total, ev.total_all)
         assert all(c <= t for c, t in zip(run.per_frame, run.total_per_frame, strict=True))
-        assert run.covered <= run.covered_all <= run.total_all and run.total <= run.total_all
+        assert run.covered <= run.covered_other <= run.total_other and run.total <= run.total_other
         assert len(run.paths) == 3 and all(len(p) == len(scenario.frames) for p in run.paths)
         # Agents never share a node.
         for k in range(len(scenario.frames)):
@@ -210,7 +219,7 @@ def test_the_oracle_is_never_beaten_and_the_counts_add_up(seed):
             run.total,
         )
         metrics = evaluate(episode, result)
-        assert metrics.covered_per_frame == run.per_frame_all
+        assert metrics.covered_per_frame == run.per_frame_other
         assert metrics.distance_km == pytest.approx(run.distance_km)
         assert metrics.hazard_exposure == pytest.approx(run.hazard_exposure)
     assert sum(ev.total_per_frame) == ev.total

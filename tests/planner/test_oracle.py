@@ -53,7 +53,7 @@ def test_finds_the_joint_plan_that_sequential_waitr_misses():
     # 8 events. Every other pair of end points covers at most 7 (e.g. both at the 5: 5).
     # WAITR trying both orders finds it too (A first).
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
-    waitr = plan_waitr(problem, max_orders=1)
+    waitr = plan_waitr(problem, iterations=1, max_orders=1, guard=False)
     assert [p.nodes[-1] for p in waitr.agents] == [0, 4]
     assert evaluate(problem, waitr).covered == 7
     assert evaluate(problem, plan_waitr(problem)).covered == 8
@@ -73,7 +73,9 @@ def test_beats_one_pass_waitr_where_iterating_helps():
     # A to Y (2), B stays and sees the 2 at 25 km: 4 events, what iterated WAITR also finds,
     # and WAITR trying both orders (B first).
     problem = iterating_helps_problem()
-    assert evaluate(problem, plan_waitr(problem, max_orders=1)).covered == 3
+    assert (
+        evaluate(problem, plan_waitr(problem, iterations=1, max_orders=1, guard=False)).covered == 3
+    )
     assert evaluate(problem, plan_waitr(problem)).covered == 4
     result = plan_oracle(problem)
     assert [p.nodes for p in result.agents] == [[1, 0], [3, 3]]

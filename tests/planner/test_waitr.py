@@ -160,10 +160,10 @@ def test_iterations_let_an_earlier_agent_make_room():
     # B is left with nothing (0). Re-planned against B, X is worth 0.8 to A and Y 1.7: A moves
     # to Y, B keeps its 2 events: 4 events covered instead of 3.
     problem = iterating_helps_problem()
-    once = plan_waitr(problem, max_orders=1)
+    once = plan_waitr(problem, max_orders=1, **ONE_PASS)
     assert [p.nodes for p in once.agents] == [[1, 2], [3, 3]]
     assert [p.score for p in once.agents] == pytest.approx([2.6, 0.0])
-    twice = plan_waitr(problem, iterations=3, max_orders=1)
+    twice = plan_waitr(problem, iterations=3, max_orders=1, guard=False)
     assert [p.nodes for p in twice.agents] == [[1, 0], [3, 3]]
     assert [p.score for p in twice.agents] == pytest.approx([1.7, 1.8])
     assert evaluate(problem, once).covered == 3
@@ -192,6 +192,10 @@ def _brute_best(problem: Problem, agent: Agent, taken: list[tuple[Agent, list[in
     return brute_best(problem, agent, taken, recovery_rules=False)
 
 
+# The order search alone: one sequential pass, no re-planning rounds, no greedy candidates.
+ONE_PASS = {"iterations": 1, "guard": False}
+
+
 def _solo(problem: Problem, agent: Agent) -> Problem:
     return Problem(
         problem.nodes,
@@ -209,7 +213,7 @@ def _solo(problem: Problem, agent: Agent) -> Problem:
 def test_dp_is_optimal_against_brute_force(seed):
     problem = _random_problem(seed)
     try:
-        plan = plan_waitr(problem).agents[0]
+        plan = plan_waitr(problem, **ONE_PASS).agents[0]
     except NoFeasiblePlanError:
         assert _brute_best(problem, problem.agents[0], []) == -math.inf
         return
@@ -223,11 +227,11 @@ def test_each_agent_in_turn_is_optimal_given_the_earlier_ones(seed):
     alone = {a.id: _brute_best(problem, a, []) for a in problem.agents}
     first, second = sorted(problem.agents, key=lambda a: -alone[a.id])
     try:
-        plans = {p.agent_id: p for p in plan_waitr(problem, max_orders=1).agents}
+        plans = {p.agent_id: p for p in plan_waitr(problem, max_orders=1, **ONE_PASS).agents}
     except NoFeasiblePlanError:
         if alone[first.id] == -math.inf:
             return
-        first_path = plan_waitr(_solo(problem, first)).agents[0].nodes
+        first_path = plan_waitr(_solo(problem, first), **ONE_PASS).agents[0].nodes
         assert _brute_best(problem, second, [(first, first_path)]) == -math.inf
         return
     assert plans[first.id].score == pytest.approx(alone[first.id], abs=1e-9)
@@ -243,7 +247,7 @@ def test_the_better_of_both_orders_is_kept(seed):
     totals = []
     for first, second in (problem.agents, problem.agents[::-1]):
         try:
-            path = plan_waitr(_solo(problem, first)).agents[0]
+            path = plan_waitr(_solo(problem, first), **ONE_PASS).agents[0]
         except NoFeasiblePlanError:
             continue
         rest = _brute_best(problem, second, [(first, path.nodes)])
@@ -253,9 +257,9 @@ def test_the_better_of_both_orders_is_kept(seed):
         with pytest.raises(NoFeasiblePlanError):
             plan_waitr(problem)
         return
-    team = sum(p.score for p in plan_waitr(problem).agents)
+    team = sum(p.score for p in plan_waitr(problem, **ONE_PASS).agents)
     assert team == pytest.approx(max(totals), abs=1e-9)
-    one_order = plan_waitr(problem, max_orders=1) if len(totals) == 2 else None
+    one_order = plan_waitr(problem, max_orders=1, **ONE_PASS) if len(totals) == 2 else None
     if one_order is not None:
         assert team >= sum(p.score for p in one_order.agents) - 1e-9
 
@@ -266,11 +270,11 @@ def test_more_agents_than_max_orders_allows_plan_in_one_order(seed):
     # allowing all 24 can only raise the team objective.
     problem = _random_problem(seed, n_agents=4)
     try:
-        one = plan_waitr(problem, max_orders=1)
+        one = plan_waitr(problem, max_orders=1, **ONE_PASS)
     except NoFeasiblePlanError:
         return
-    assert plan_waitr(problem) == one
-    every = plan_waitr(problem, max_orders=24)
+    assert plan_waitr(problem, **ONE_PASS) == one
+    every = plan_waitr(problem, max_orders=24, **ONE_PASS)
     assert sum(p.score for p in every.agents) >= sum(p.score for p in one.agents) - 1e-9
 
 

@@ -1,6 +1,6 @@
 // The live map at /: data sets, frames, waypoints, hazards and event cells from /v1, plans asked
-// for with the form and drawn per agent, and the WAITR vs greedy comparison. Plain Leaflet, no
-// build step; every request goes to this page's own origin.
+// for with the form and drawn per agent, and the WAITR vs greedy comparison with its optimum.
+// Plain Leaflet, no build step; every request goes to this page's own origin.
 (function () {
   "use strict";
 
@@ -607,6 +607,7 @@
       }),
       planner: $("planner").value,
       horizon: Number($("horizon").value),
+      target: $("target").value,
       reserve: $("reserve").checked
     };
     if (state.dataset) body.dataset = state.dataset;
@@ -942,34 +943,72 @@
     }, function (error) { failed("held", "the reservations are unavailable", error); });
   });
 
-  // ---- the comparison: the paper's protocol on the stored data set ----
-  var METRICS = [
-    ["ECR", function (p) { return number(100 * p.ecr, 1) + " %"; }, function (p) { return p.ecr; }, 1],
-    ["covered events", function (p) { return number(p.covered, 0); },
-      function (p) { return p.covered; }, 1],
-    // WAITR scores every event it observes, not only those near the top waypoints.
-    ["ECR (all events)", function (p) { return number(100 * p.ecr_all, 1) + " %"; },
-      function (p) { return p.ecr_all; }, 1],
-    ["covered, all events", function (p) { return number(p.covered_all, 0); },
-      function (p) { return p.covered_all; }, 1],
-    ["hazard exposure", function (p) { return number(p.hazard_exposure, 2); },
-      function (p) { return p.hazard_exposure; }, -1],
-    ["distance km", function (p) { return number(p.distance_km, 0); }, null, 0],
-    ["planner time s", function (p) { return number(p.seconds, 2); }, null, 0]
-  ];
+  // ---- the comparison: the paper's protocol on the stored data set, and its optimum ----
+  var TARGET_NAMES = { waypoints: "events near the top waypoints", all: "all events" };
+  // The optimum is solved in the background: the page asks again every POLL_MS until it is
+  // known, at most MAX_POLLS times (minutes: well past the solver's time limit and a queue).
+  var POLL_MS = 3000;
+  var MAX_POLLS = 100;
+  var polling = { token: 0, timer: null };
+
+  function percent(value) {
+    return value === null || value === undefined ? "–" : number(100 * value, 1) + " %";
+  }
+
+  // Each row: its label, its text for a column's figures, the number that ranks the planners
+  // (null: none) and whether more (1) or less (-1) is better.
+  function comparisonMetrics(report) {
+    var other = TARGET_NAMES[report.other_target] || report.other_target;
+    return [
+      ["ECR", function (p) { return percent(p.ecr); }, function (p) { return p.ecr; }, 1],
+      ["covered events", function (p) { return number(p.covered, 0); },
+        function (p) { return p.covered; }, 1],
+      ["share of the optimum", function (p) { return percent(p.ratio_to_optimum); },
+        function (p) { return p.ratio_to_optimum; }, 1],
+      ["ECR, " + other, function (p) { return percent(p.ecr_other); },
+        function (p) { return p.ecr_other; }, 1],
+      ["covered, " + other, function (p) { return number(p.covered_other, 0); },
+        function (p) { return p.covered_other; }, 1],
+      ["hazard exposure", function (p) { return number(p.hazard_exposure, 2); },
+        function (p) { return p.hazard_exposure; }, -1],
+      ["distance km", function (p) { return number(p.distance_km, 0); }, null, 0],
+      ["planner time s", function (p) { return number(p.seconds, 2); }, null, 0]
+    ];
+  }
+
+  // The optimum's column as a planner's figures; null while it is pending or failed.
+  function optimumFigures(optimum) {
+    if (!optimum || optimum.covered === undefined || optimum.covered === null) return null;
+    return {
+      ecr: optimum.ecr, covered: optimum.covered, ratio_to_optimum: 1,
+      ecr_other: optimum.ecr_other, covered_other: optimum.covered_other,
+      hazard_exposure: optimum.hazard_exposure, distance_km: optimum.distance_km,
+      seconds: optimum.solver_seconds
+    };
+  }
+
+  function stopPolling() {
+    clearTimeout(polling.timer);
+    polling.timer = null;
+    return ++polling.token;
+  }
 
   $("compare").addEventListener("click", function () {
     var button = $("compare");
     var agents = Math.min(10, Math.max(1, state.agents.length || 3));
     var horizon = Math.max(1, Number($("horizon").value) || config.horizon);
+    var path = "/v1/comparison" + query({ dataset: state.dataset, agents: agents, horizon: horizon,
+      planners: "waitr,greedy", target: $("target").value });
+    var token = stopPolling();
     button.disabled = true;
     button.textContent = "Comparing…";
     mapElement.dataset.comparison = "running";
-    api("/v1/comparison" + query({ dataset: state.dataset, agents: agents, horizon: horizon,
-      planners: "waitr,greedy" })).then(function (report) {
+    delete mapElement.dataset.optimum;
+    api(path).then(function (report) {
       clearMessage("comparison");
       showComparison(report);
       mapElement.dataset.comparison = "ready";
+      followOptimum(path, report, token, 0);
     }, function (error) {
       mapElement.dataset.comparison = "failed";
       failed("comparison", "no comparison", error);
@@ -979,38 +1018,94 @@
     });
   });
 
+  // Asks for the comparison again until its optimum is known; a newer comparison stops it.
+  function followOptimum(path, report, token, polls) {
+    var status = (report.optimum || {}).status;
+    if (status !== "pending") {
+      mapElement.dataset.optimum = status === "failed" ? "failed" : "ready";
+      return;
+    }
+    mapElement.dataset.optimum = "pending";
+    if (polls >= MAX_POLLS) {
+      mapElement.dataset.optimum = "gave-up";
+      $("optimum-status").textContent = "Optimum: still pending; press Compare again to ask.";
+      return;
+    }
+    polling.timer = setTimeout(function () {
+      if (token !== polling.token) return;
+      api(path).then(function (fresh) {
+        if (token !== polling.token) return;
+        clearMessage("comparison");
+        showComparison(fresh);
+        followOptimum(path, fresh, token, polls + 1);
+      }, function (error) {
+        if (token !== polling.token) return;
+        // Busy: other comparisons run; the next poll may get through.
+        if (error.status === 503) return followOptimum(path, report, token, polls + 1);
+        mapElement.dataset.optimum = "failed";
+        failed("comparison", "the optimum did not arrive", error);
+      });
+    }, POLL_MS);
+  }
+
+  function optimumText(optimum) {
+    optimum = optimum || {};
+    if (optimum.status === "pending") {
+      return "Optimum: pending, being solved in the background (asked again every " +
+        POLL_MS / 1000 + " s).";
+    }
+    if (optimum.status === "failed") return "Optimum: failed: " + (optimum.message || "no reason given");
+    var text = "Optimum: " + optimum.status + ", gap " + percent(optimum.gap) + ", bound " +
+      number(optimum.bound, 0) + " events, solved in " + number(optimum.solver_seconds, 1) +
+      " s (time limit " + number(optimum.time_limit_s, 0) + " s).";
+    if (optimum.status !== "optimal") {
+      text += " Not proven optimal: a share can pass 100 %; the bound caps the optimum.";
+    }
+    return text;
+  }
+
   function showComparison(report) {
     var box = $("comparison");
     box.innerHTML = "";
     var names = Object.keys(report.planners || {});
+    var target = TARGET_NAMES[report.target] || report.target;
+    var optimum = report.optimum || {};
+    var best = optimumFigures(optimum);
     box.appendChild(element("div", { className: "title", text: report.dataset + " · " +
       report.agents + " agents · horizon " + report.horizon + " · " + report.frames + " frames · " +
-      number(report.total, 0) + " events to cover" }));
-    var rows = METRICS.map(function (metric) {
+      number(report.total, 0) + " events to cover (" + target + ")" }));
+    var rows = comparisonMetrics(report).map(function (metric) {
       var values = names.map(function (n) { return metric[2] ? metric[2](report.planners[n]) : null; });
-      var best = metric[3] > 0 ? Math.max.apply(null, values) : metric[3] < 0 ? Math.min.apply(null, values) : null;
-      return element("tr", {}, [element("td", { text: metric[0] })].concat(names.map(function (n, i) {
+      var known = values.filter(function (v) { return v !== null && v !== undefined; });
+      var top = !known.length || !metric[3] ? null : metric[3] > 0 ? Math.max.apply(null, known) : Math.min.apply(null, known);
+      var cells = names.map(function (n, i) {
         var cell = element("td", { text: metric[1](report.planners[n]) });
-        if (best !== null && names.length > 1 && values[i] === best) cell.className = "best";
+        if (top !== null && names.length > 1 && values[i] === top) cell.className = "best";
         return cell;
-      })));
+      });
+      var optimumCell = element("td", { className: "optimum",
+        text: best ? metric[1](best) : optimum.status === "failed" ? "failed" : "pending" });
+      return element("tr", {}, [element("td", { text: metric[0] })].concat(cells, [optimumCell]));
     });
     box.appendChild(element("table", { className: "figures", id: "comparison-table" }, [
       element("thead", {}, [element("tr", {}, [element("th", { text: "" })].concat(names.map(function (n) {
         return element("th", { text: n });
-      })))]),
+      }), [element("th", { className: "optimum", text: "optimum" })]))]),
       element("tbody", {}, rows)
     ]));
+    box.appendChild(element("p", { id: "optimum-status", className: "muted", text: optimumText(optimum) }));
     box.appendChild(element("p", { className: "muted", text: "ECR (event coverage ratio): events " +
-      "observed / the events within range of the top waypoints; ECR (all events): / every event " +
-      "of the data set. Computed in " + number(report.elapsed_s, 1) +
-      " s on graph version " + report.kg_version + " (kept until the graph changes)." }));
+      "observed / the events to cover (" + target + "); the second ECR counts " +
+      (TARGET_NAMES[report.other_target] || report.other_target) + ". Share of the optimum: " +
+      "covered events / the most that any plan of these agents covers (a MILP on the true " +
+      "events, within its time limit). Computed in " + number(report.elapsed_s, 1) + " s on graph version " +
+      report.kg_version + " (kept until the graph changes)." }));
   }
 
   // The builders of the map's HTML and the plan reader, for the browser test to feed directly.
   window.waitrRender = {
     esc: esc, hazardTooltip: hazardTooltip, waypointTooltip: waypointTooltip, stepPopup: stepPopup,
-    normalise: normalise
+    normalise: normalise, showComparison: showComparison
   };
 
   // ---- start ----
