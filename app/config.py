@@ -50,7 +50,9 @@ class Settings(BaseSettings):
     # Planner defaults (ALGORITHMS.md).
     horizon: int = Field(6, ge=1)
     gamma: float = Field(0.9, gt=0, le=1)
-    lambda_: float = Field(0.01, ge=0, alias="WAITR_LAMBDA", description="per km travelled")
+    # 0.001: at 0.01 the distance cost held WAITR to 0.974 of the optimum on a box where 0.001
+    # reaches 0.990 (bench_quality); of its 28 cases one lost, by 0.001 of the optimum.
+    lambda_: float = Field(0.001, ge=0, alias="WAITR_LAMBDA", description="per km travelled")
     alpha: float = 1.0
     beta: float = 1.0
     mu: float = Field(10.0, ge=0, description="km of weight per unit of hazard exposure")

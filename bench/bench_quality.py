@@ -91,7 +91,17 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
         settings=settings,
     )
     cache: dict = {}
-    common = {"reach_cache": cache, "oracle_time_limit_s": args.oracle_time_limit}
+    # The objective's weights as `waitr evaluate` and the service take them: the settings'.
+    common = {
+        "reach_cache": cache,
+        "oracle_time_limit_s": args.oracle_time_limit,
+        "gamma": settings.gamma,
+        "lam": settings.lambda_,
+        "alpha": settings.alpha,
+        "beta": settings.beta,
+        "mu": settings.mu,
+        "confidence_decay": settings.confidence_decay,
+    }
     records = []
     for target in TARGETS:
         ev = evaluate_scenario(scenario, PLANNERS, target=target, **common)
