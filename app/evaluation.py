@@ -137,12 +137,17 @@ def run_protocol(
     oracle_time_limit_s: float,
     settings: Settings,
     target: str = "waypoints",
+    **options,
 ) -> Evaluation:
-    """The paper's protocol on a scenario, with the objective's weights from the settings."""
+    """The paper's protocol on a scenario, with the objective's weights from the settings.
+
+    options go to evaluate_scenario as they are (reach_cache, forecast_error_km).
+    """
     return evaluate_scenario(
         scenario,
         specs,
         target=target,
+        **options,
         horizon=horizon,
         gamma=gamma,
         predictor=predictor,

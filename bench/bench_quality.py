@@ -39,9 +39,9 @@ import time
 from pathlib import Path
 
 from app.config import get_settings
-from app.evaluation import load_scenario
+from app.evaluation import load_scenario, run_protocol
 from app.ingest.synth import write_synthetic
-from app.planner.evaluate import TARGETS, PlannerSpec, evaluate_scenario
+from app.planner.evaluate import TARGETS, PlannerSpec
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "hycom"
 REAL_SERIES = REAL / "gulf_of_mexico_2020-11-01-10_5h.nc4"
@@ -65,6 +65,7 @@ PLANNERS = [
 ]
 NO_FUTURE = ["waitr@persistence", "waitr@ted", "waitr@blend"]
 ERRORS_KM = (10.0, 25.0, 50.0, 100.0)
+HORIZON = 6
 LONG_HORIZON = 12
 
 
@@ -91,22 +92,19 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
         settings=settings,
     )
     cache: dict = {}
-    # The objective's weights as `waitr evaluate` and the service take them: the settings'.
+    # run_protocol: the objective's weights as `waitr evaluate` and the service take them.
     common = {
         "reach_cache": cache,
         "oracle_time_limit_s": args.oracle_time_limit,
         "gamma": settings.gamma,
-        "lam": settings.lambda_,
-        "alpha": settings.alpha,
-        "beta": settings.beta,
-        "mu": settings.mu,
-        "confidence_decay": settings.confidence_decay,
+        "predictor": "forecast",
+        "settings": settings,
     }
     records = []
     for target in TARGETS:
-        ev = evaluate_scenario(scenario, PLANNERS, target=target, **common)
+        ev = run_protocol(scenario, PLANNERS, target=target, horizon=HORIZON, **common)
         runs = {label: r for label, r in ev.runs.items()}
-        long = evaluate_scenario(
+        long = run_protocol(
             scenario,
             [PlannerSpec("waitr-h12", "waitr")],
             target=target,
@@ -117,8 +115,13 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
         if target == "waypoints":
             for error in ERRORS_KM:
                 spec = PlannerSpec(f"waitr~err{error:g}", "waitr")
-                noisy = evaluate_scenario(
-                    scenario, [spec], target=target, forecast_error_km=error, **common
+                noisy = run_protocol(
+                    scenario,
+                    [spec],
+                    target=target,
+                    horizon=HORIZON,
+                    forecast_error_km=error,
+                    **common,
                 )
                 runs.update(noisy.runs)
         oracle, greedy = runs["oracle"], runs["greedy"]

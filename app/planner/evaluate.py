@@ -18,7 +18,6 @@ import numpy as np
 from app.errors import InvalidRequestError, NoDataError
 from app.planner import PLANNERS, run_planner
 from app.planner.coverage import Coverage, truth_coverage
-from app.planner.metrics import evaluate
 from app.planner.models import Agent, Frame, Node, PlanResult, Problem
 from app.planner.movement import entry, reach_table
 from app.planner.objective import agent_plan
@@ -293,15 +292,12 @@ class _Protocol:
     def score(self, spec: PlannerSpec, paths: list[list[int]], seconds: float, calls: int):
         """The PlannerRun of realised paths on the true events."""
         result = realised_result(self.episode, self.truth, paths, spec.label)
-        metrics = evaluate(self.episode, result)
         masks = covered_masks(self.truth, paths, self.scenario.radius_km)
-        (per_frame, totals), (per_frame_other, totals_other) = (
-            (
-                [int((m & s).sum()) for m, s in zip(masks, chosen, strict=True)],
-                [int(s.sum()) for s in chosen],
-            )
-            for chosen in self.sets
-        )
+        chosen, other = self.sets
+        per_frame = [int((m & s).sum()) for m, s in zip(masks, chosen, strict=True)]
+        per_frame_other = [int((m & s).sum()) for m, s in zip(masks, other, strict=True)]
+        totals = [int(s.sum()) for s in chosen]
+        totals_other = [int(s.sum()) for s in other]
         covered, total = sum(per_frame), sum(totals)
         covered_other, total_other = sum(per_frame_other), sum(totals_other)
         return PlannerRun(
@@ -319,8 +315,8 @@ class _Protocol:
             total_other=total_other,
             ecr=covered / total if total else 0.0,
             ecr_other=covered_other / total_other if total_other else 0.0,
-            hazard_exposure=metrics.hazard_exposure,
-            distance_km=metrics.distance_km,
+            hazard_exposure=float(sum(sum(p.hazard_exposure) for p in result.agents)),
+            distance_km=float(sum(sum(p.distance_km) for p in result.agents)),
             seconds=seconds,
             planner_calls=calls,
         )

@@ -63,21 +63,12 @@ def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarra
     return int(reach[np.lexsort((reach, time_s, arrival[reach]))[0]])
 
 
-def greedy_paths(
-    problem: Problem, rule: Rule, rewards: Coverage, memo: dict | None = None
-) -> list[list[int]]:
-    """Each agent's node per frame under a greedy rule that moves on rewards' values.
-
-    The greedies move on the true target events; WAITR rolls them out on its own beliefs to
-    score the greedy plan of a window. memo keeps rewards and distances for another rollout on
-    the same rewards. Raises NoFeasiblePlanError when an agent is boxed in.
-    """
-    waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
+def _moves(problem: Problem) -> tuple:
+    """What bounds every greedy move: reach tables, blocked and per-agent masks, arrival frames."""
     blocked = blocked_masks(problem)
     agents = problem.agents
     tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
     require_recovery(problem, tables, blocked)
-    last = [last_step(problem, a) for a in agents]
     # Per agent: Problem.blocked plus the others' recovery holds (they stay there from their K).
     masks = [recovery_masks(problem, blocked, a) for a in range(len(agents))]
     # Only agents with an end to keep need the look-up (it costs as much as a WAITR pass).
@@ -87,10 +78,28 @@ def greedy_paths(
         else finish_frames(problem, agent, tables[agent.speed_mps], masks[a])
         for a, agent in enumerate(agents)
     ]
+    return tables, blocked, masks, arrival
+
+
+def greedy_paths(
+    problem: Problem, rule: Rule, rewards: Coverage, memo: dict | None = None
+) -> list[list[int]]:
+    """Each agent's node per frame under a greedy rule that moves on rewards' values.
+
+    The greedies move on the true target events; WAITR rolls them out on its own beliefs to
+    score the greedy plan of a window. memo keeps the legal moves, rewards and distances for
+    another rollout on the same rewards. Raises NoFeasiblePlanError when an agent is boxed in.
+    """
+    memo = {} if memo is None else memo
+    if "moves" not in memo:
+        memo["moves"] = _moves(problem)
+    tables, blocked, masks, arrival = memo["moves"]
+    waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
+    agents = problem.agents
+    last = [last_step(problem, a) for a in agents]
     paths = [[int(a.start)] for a in agents]
     # Greedy claims nothing, so a frame's rewards and a node's distances hold for every agent
     # (and agents that stay ask for the same node again).
-    memo = {} if memo is None else memo
     rho_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("rho", {})
     km_from: dict[int, np.ndarray] = memo.setdefault("km", {})
     for k in range(len(problem.frames) - 1):
