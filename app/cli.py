@@ -451,7 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma", type=float, default=0.9)
     p.add_argument("--radius-km", type=float, default=55.6, help="observation radius")
     p.add_argument("--waypoints", type=int, default=20, help="number of PR/WPR waypoints (top-K)")
-    p.add_argument("--predictor", default="forecast", help="forecast, persistence, oracle, ...")
+    p.add_argument(
+        "--predictor", default="forecast", help="forecast, persistence, ted, blend, station, oracle"
+    )
     p.add_argument("--oracle-time-limit", type=float, default=60.0, help="seconds for the MILP")
     p.add_argument(
         "--frame-hours",

@@ -20,9 +20,11 @@ Planners: "waitr" is the planner as POST /v1/plans and `waitr evaluate` run it (
 predictor, the default options). Beside it, what each of its parts buys: "waitr-1pass" (one
 sequential pass, no greedy candidates: the planner before the re-planning rounds and the
 guard), "waitr-noguard" (the rounds, no guard); the predictors that see no future frame
-("waitr@persistence", "waitr@ted", "waitr@blend"); "waitr-h12" (horizon 12: looking past the
-default horizon where the episode is longer). Then "greedy" (the paper's), "greedy-reachable"
-and "oracle". For the target "waypoints" also WAITR under an imperfect forecast
+("waitr@persistence", "waitr@ted", "waitr@blend", "waitr@station"); "waitr-h12" (horizon 12:
+looking past the default horizon where the episode is longer). Then "greedy" (the paper's),
+"greedy-reachable" and "oracle", and "hold": agents that never leave their starts (the top-3
+WPR waypoints, which PR chose from every frame of the episode), to show what standing still
+alone is worth. For the target "waypoints" also WAITR under an imperfect forecast
 ("waitr~err<E>": the forecast predictor's error model with E km at one frame of lead, see
 app.planner.predictors.forecast).
 
@@ -38,10 +40,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from app.config import get_settings
 from app.evaluation import load_scenario, run_protocol
 from app.ingest.synth import write_synthetic
-from app.planner.evaluate import TARGETS, PlannerSpec
+from app.planner.coverage import Coverage
+from app.planner.evaluate import TARGETS, PlannerSpec, Scenario, covered_masks, near_masks
+from app.planner.geo import unit_vectors
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "hycom"
 REAL_SERIES = REAL / "gulf_of_mexico_2020-11-01-10_5h.nc4"
@@ -59,11 +65,12 @@ PLANNERS = [
     PlannerSpec("waitr@persistence", "waitr", "persistence"),
     PlannerSpec("waitr@ted", "waitr", "ted"),
     PlannerSpec("waitr@blend", "waitr", "blend"),
+    PlannerSpec("waitr@station", "waitr", "station"),
     PlannerSpec("greedy", "greedy"),
     PlannerSpec("greedy-reachable", "greedy-reachable"),
     PlannerSpec("oracle", "oracle"),
 ]
-NO_FUTURE = ["waitr@persistence", "waitr@ted", "waitr@blend"]
+NO_FUTURE = ["waitr@persistence", "waitr@ted", "waitr@blend", "waitr@station"]
 ERRORS_KM = (10.0, 25.0, 50.0, 100.0)
 HORIZON = 6
 LONG_HORIZON = 12
@@ -125,6 +132,19 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
                 )
                 runs.update(noisy.runs)
         oracle, greedy = runs["oracle"], runs["greedy"]
+        held = hold_covered(scenario, target)
+        emit_hold = {
+            "bench": "quality",
+            "scenario": name,
+            "group": group,
+            "target": target,
+            "planner": "hold",
+            "covered": held,
+            "ratio_to_greedy": _ratio(held, greedy.covered),
+            "ratio_to_oracle": _ratio(held, oracle.covered),
+        }
+        emit(emit_hold)
+        records.append(emit_hold)
         for label, r in runs.items():
             record = {
                 "bench": "quality",
@@ -156,6 +176,21 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
             emit(record)
             records.append(record)
     return records
+
+
+def hold_covered(scenario: Scenario, target: str) -> int:
+    """Target events covered by agents that never leave their starts: what inertia alone gets."""
+    xyz = unit_vectors(np.array([(n.lat, n.lon) for n in scenario.nodes], dtype=float))
+    events = [np.asarray(f.events, dtype=float).reshape(-1, 2) for f in scenario.frames]
+    truth = Coverage(xyz, events, [np.ones(len(e)) for e in events])
+    paths = [[start] * len(events) for start in scenario.starts]
+    covered = covered_masks(truth, paths, scenario.radius_km)
+    chosen = (
+        near_masks(truth, scenario.waypoints, scenario.radius_km)
+        if target == "waypoints"
+        else [np.ones(len(e), dtype=bool) for e in events]
+    )
+    return sum(int((c & t).sum()) for c, t in zip(covered, chosen, strict=True))
 
 
 def _by(records: list[dict], scenario: str, target: str) -> dict[str, dict]:
@@ -224,8 +259,9 @@ def markdown(records: list[dict]) -> str:
     keys = list(dict.fromkeys((r["scenario"], r["target"]) for r in rows))
     lines = [
         "| scenario | target | nodes | optimum (s) | WAITR | 1 pass | greedy | greedy-reach. "
-        "| WAITR / greedy | persistence / greedy | ted / greedy | blend / greedy |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| WAITR / greedy | persistence / greedy | ted / greedy | blend / greedy "
+        "| station / greedy | hold / greedy |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, target in keys:
         c = _by(rows, scenario, target)
@@ -240,7 +276,7 @@ def markdown(records: list[dict]) -> str:
             f"{o['covered']} ({o['seconds']:.0f}{proof})",
             *(f"{c[x]['ratio_to_oracle']:.3f}" for x in ("waitr", "waitr-1pass", "greedy")),
             f"{c['greedy-reachable']['ratio_to_oracle']:.3f}",
-            *(f"{c[x]['ratio_to_greedy']:.3f}" for x in ("waitr", *NO_FUTURE)),
+            *(f"{c[x]['ratio_to_greedy']:.3f}" for x in ("waitr", *NO_FUTURE, "hold")),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines += [

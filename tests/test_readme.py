@@ -95,7 +95,11 @@ def served(workdir, tmp_path_factory):
     )
     log = (state / "serve.log").open("w")
     process = subprocess.Popen(
-        ["make", "serve"], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+        ["make", "serve"],
+        cwd=REPO,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
         start_new_session=True,
     )
     url = f"http://127.0.0.1:{port}"
@@ -202,7 +206,10 @@ def _run_replicas(block, workdir: Path, request) -> None:
         # The block leaves its servers running in the background, as it does for a reader.
         process = subprocess.Popen(
             ["bash", "-euo", "pipefail", "-c", PREAMBLE + text + "wait\n"],
-            cwd=workdir, env=_reader_env(workdir), stdout=out, stderr=subprocess.STDOUT,
+            cwd=workdir,
+            env=_reader_env(workdir),
+            stdout=out,
+            stderr=subprocess.STDOUT,
             start_new_session=True,
         )
     try:
@@ -223,8 +230,12 @@ def _run_opendap(block, workdir: Path, request) -> None:
     folder = workdir / "dap"
     folder.mkdir(exist_ok=True)
     source = write_synthetic(
-        folder / "expt_90.1m000.nc", seed=5, frames=7, start="2020-11-01T00:00:00",
-        lat_range=(23.0, 29.0), lon_range=(-91.0, -83.0),
+        folder / "expt_90.1m000.nc",
+        seed=5,
+        frames=7,
+        start="2020-11-01T00:00:00",
+        lat_range=(23.0, 29.0),
+        lon_range=(-91.0, -83.0),
     )
     with serve_dap(folder, {name: source.name}) as base:
         (text,) = substitute(

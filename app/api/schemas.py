@@ -20,7 +20,7 @@ from app.errors import InvalidRequestError
 from app.kg.terms import ID_PATTERN, IRI_MAX_LENGTH, IRI_PATTERN, NAME_PATTERN, check_iri
 
 PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
-PredictorName = Literal["forecast", "persistence", "ted", "blend", "oracle"]
+PredictorName = Literal["forecast", "persistence", "ted", "blend", "station", "oracle"]
 TargetName = Literal["waypoints", "all"]
 
 ID_RULE = "letters, digits, '.', '_', '~', '-' (1-100, the first a letter or digit)"

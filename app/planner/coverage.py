@@ -12,13 +12,17 @@ from app.planner.predictors import predict
 
 # Coverage matrices one shared dict keeps at most (a few per frame, predictor and radius).
 SHARED_MATRICES = 256
+# Stacked matrices (every frame of a window in one) it keeps, the newest.
+SHARED_STACKS = 4
 
 
 class Coverage:
     """Events of frames k = 0..T with a value each; claiming an event sets its value to 0.
 
-    fork() copies the values but shares the (immutable) coverage matrices, so planners can try
-    claims per agent without recomputing the geometry.
+    The values of all frames live in one array, flat (frame k's are value[k], a view of it), so
+    that a whole path's events are claimed, counted or summed in one step. fork() copies the
+    values but shares the (immutable) coverage matrices, so planners can try claims per agent
+    without recomputing the geometry.
     """
 
     def __init__(
@@ -30,35 +34,58 @@ class Coverage:
     ):
         """shared: a dict that keeps matrices for later Coverages of the same geometry."""
         self.node_xyz = node_xyz
-        self.event_xyz = [unit_vectors(e) for e in events]
-        self.value = [np.asarray(v, dtype=float).copy() for v in values]
-        self._matrices: dict[tuple[int, float], sp.csr_matrix] = {}
-        self._trees: dict[int, cKDTree] = {}
         self._shared = shared
-        self._geometry: list[tuple] | None = None
-        # node_values by (k, radius) until a claim in frame k changes them; the arrays are
+        self._geometry: list[tuple] = []
+        if shared is None:
+            self.event_xyz = [unit_vectors(e) for e in events]
+        else:
+            # Digests of the coordinates key what the shared dict keeps: a plan over other
+            # nodes or other believed events can never pick up a wrong matrix.
+            latlon = [np.ascontiguousarray(e, dtype=float).reshape(-1, 2) for e in events]
+            nodes = _digest(node_xyz)
+            self._geometry = [(nodes, _digest(e)) for e in latlon]
+            self.event_xyz = [
+                self._shared_xyz(e, key[1]) for e, key in zip(latlon, self._geometry, strict=True)
+            ]
+        counts = [len(e) for e in self.event_xyz]
+        self._offsets = np.concatenate(([0], np.cumsum(counts, dtype=np.int64)))
+        self.event_frames = np.repeat(np.arange(len(counts)), counts)  # the frame of flat[j]
+        self._matrices: dict[tuple, sp.csr_matrix] = {}
+        self._paths: dict[tuple, np.ndarray] = {}  # path_events by (radius, path)
+        self._trees: dict[int, cKDTree] = {}
+        flat = [np.asarray(v, dtype=float).ravel() for v in values]
+        self._set_flat(np.concatenate(flat) if flat else np.zeros(0))
+        # node_values of every frame by radius until a claim changes them; the arrays are
         # never changed in place, so forks may share them.
-        self._node_values: dict[tuple[int, float], np.ndarray] = {}
+        self._node_values: dict[float, np.ndarray] = {}
+
+    def _set_flat(self, flat: np.ndarray) -> None:
+        self.flat = flat
+        bounds = self._offsets.tolist()
+        self.value = [flat[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False)]
 
     def fork(self) -> "Coverage":
         """A copy with its own values and the same shared geometry."""
-        other = self.with_values([v.copy() for v in self.value])
+        other = self.with_flat(self.flat.copy())
         other._node_values = dict(self._node_values)
         return other
 
-    def with_values(self, values: list[np.ndarray]) -> "Coverage":
-        """A Coverage of the same geometry whose events have the given values, one per frame.
+    def with_flat(self, flat: np.ndarray) -> "Coverage":
+        """A Coverage of the same geometry whose events have the given values (as flat is).
 
-        The arrays are taken as they are, not copied: claims on it change them.
+        The array is taken as it is, not copied: claims on it change it.
         """
         other = Coverage.__new__(Coverage)
         other.node_xyz = self.node_xyz
         other.event_xyz = self.event_xyz
-        other.value = [np.asarray(v, dtype=float) for v in values]
+        other._offsets = self._offsets
+        other.event_frames = self.event_frames
         other._matrices = self._matrices
+        other._paths = self._paths
         other._trees = self._trees
         other._shared = self._shared
         other._geometry = self._geometry
+        other._set_flat(np.asarray(flat, dtype=float))
         other._node_values = {}
         return other
 
@@ -69,21 +96,66 @@ class Coverage:
             self._matrices[key] = self._shared_matrix(k, float(radius_km))
         return self._matrices[key]
 
+    def stacked(self, radius_km: float) -> sp.csr_matrix:
+        """Every frame's matrix in one: row k * n_nodes + i holds frame k's row i, over flat."""
+        key = ("stacked", float(radius_km))
+        if key not in self._matrices:
+            self._matrices[key] = self._shared_stack(float(radius_km))
+        return self._matrices[key]
+
+    def _shared_stack(self, radius_km: float) -> sp.csr_matrix:
+        """The stacked matrix from the shared dict (keyed by every frame's geometry), or built."""
+        if self._shared is None:
+            return self._stack(radius_km)
+        key = ("stacked", tuple(self._geometry), radius_km)
+        matrix = self._shared.get(key)
+        if matrix is None:
+            matrix = self._stack(radius_km)
+            # A stack repeats its frames' matrices, so only the newest few are kept (a planning
+            # step's window moves on with every frame).
+            # list(): a copy taken at once, as concurrent plans may share the dict.
+            stacks = [other for other in list(self._shared) if other[0] == "stacked"]
+            for old in stacks[: max(0, len(stacks) + 1 - SHARED_STACKS)]:
+                self._shared.pop(old, None)
+            self._shared[key] = matrix
+        return matrix
+
+    def _stack(self, radius_km: float) -> sp.csr_matrix:
+        """The frames' matrices as one: frame k's rows after frame k - 1's, columns over flat."""
+        mats = [self.matrix(k, radius_km) for k in range(len(self.event_xyz))]
+        n = len(self.node_xyz)
+        shape = (len(mats) * n, int(self._offsets[-1]))
+        if not mats:
+            return sp.csr_matrix(shape)
+        starts = np.concatenate(([0], np.cumsum([m.nnz for m in mats], dtype=np.int64)))
+        indptr = np.concatenate(
+            [m.indptr[:-1] + s for m, s in zip(mats, starts, strict=False)] + [starts[-1:]]
+        )
+        indices = np.concatenate([m.indices + o for m, o in zip(mats, self._offsets, strict=False)])
+        data = np.concatenate([m.data for m in mats])
+        return sp.csr_matrix((data, indices, indptr), shape=shape)
+
+    def _shared_xyz(self, latlon: np.ndarray, digest: tuple) -> np.ndarray:
+        """Unit vectors of (lat, lon) rows from the shared dict, or computed and kept."""
+        key = ("xyz", digest)
+        xyz = self._shared.get(key)
+        if xyz is None:
+            xyz = unit_vectors(latlon)
+            xyz.flags.writeable = False  # shared by every Coverage of these events
+            if sum(1 for key in list(self._shared) if key[0] == "xyz") < SHARED_MATRICES:
+                self._shared[key] = xyz
+        return xyz
+
     def _shared_matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
         """The matrix from the shared dict, keyed by the geometry itself, or computed."""
         if self._shared is None:
             return coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
-        if self._geometry is None:
-            # Digests of the coordinates: a plan over other nodes or other believed events
-            # can never pick up a wrong matrix.
-            nodes = _digest(self.node_xyz)
-            self._geometry = [(nodes, _digest(e)) for e in self.event_xyz]
         key = ("coverage", *self._geometry[k], radius_km)
         matrix = self._shared.get(key)
         if matrix is None:
             matrix = coverage_matrix(self.node_xyz, self.event_xyz[k], radius_km)
             # Bounded: radii come from requests, and beliefs change with each planning step.
-            if sum(1 for key in self._shared if key[0] == "coverage") < SHARED_MATRICES:
+            if sum(1 for key in list(self._shared) if key[0] == "coverage") < SHARED_MATRICES:
                 self._shared[key] = matrix
         return matrix
 
@@ -92,20 +164,47 @@ class Coverage:
         m = self.matrix(k, radius_km)
         return m.indices[m.indptr[node] : m.indptr[node + 1]]
 
+    def path_events(self, path: list[int], radius_km: float) -> tuple[np.ndarray, np.ndarray]:
+        """The flat indices of the events a path covers (frame k at path[k]), and per frame
+        how many of them there are (frame k's come k-th)."""
+        key = (float(radius_km), *map(int, path))
+        found = self._paths.get(key)
+        if found is None:
+            m = self.stacked(radius_km)
+            rows = np.arange(len(path)) * len(self.node_xyz) + np.asarray(path, dtype=np.int64)
+            lo = m.indptr[rows]
+            lengths = m.indptr[rows + 1] - lo
+            # Row k's entries lo[k]:lo[k] + lengths[k], all rows in one gather.
+            shift = np.repeat(lo - (np.cumsum(lengths) - lengths), lengths)
+            found = (m.indices[np.arange(len(shift)) + shift], lengths)
+            self._paths[key] = found
+        return found
+
+    def path_values(self, path: list[int], radius_km: float) -> np.ndarray:
+        """Per frame k, the summed value of the events path[k] covers."""
+        events, lengths = self.path_events(path, radius_km)
+        frames = np.repeat(np.arange(len(path)), lengths)
+        return np.bincount(frames, weights=self.flat[events], minlength=len(path))
+
+    def claim_path(self, path: list[int], radius_km: float) -> None:
+        """Make the events a path covers (frame k at path[k]) worth nothing."""
+        self.flat[self.path_events(path, radius_km)[0]] = 0.0
+        self._node_values.clear()
+
     def node_values(self, k: int, radius_km: float) -> np.ndarray:
         """Per node, the summed value of the events of frame k within radius_km (read-only)."""
-        key = (k, float(radius_km))
+        return self.all_node_values(radius_km)[k]
+
+    def all_node_values(self, radius_km: float) -> np.ndarray:
+        """(frames, nodes): node_values of every frame, in one product (read-only)."""
+        key = float(radius_km)
         values = self._node_values.get(key)
         if values is None:
-            values = self.matrix(k, radius_km) @ self.value[k]
+            n = len(self.node_xyz)
+            values = (self.stacked(key) @ self.flat).reshape(len(self.event_xyz), n)
             values.flags.writeable = False  # shared by forks
             self._node_values[key] = values
         return values
-
-    def _changed(self, k: int) -> None:
-        """Forget the node values of frame k: its event values changed."""
-        for key in [key for key in self._node_values if key[0] == k]:
-            del self._node_values[key]
 
     def value_at(self, k: int, node: int, radius_km: float) -> float:
         """Summed value of the events of frame k within radius_km of node."""
@@ -114,12 +213,12 @@ class Coverage:
     def zero(self, k: int, indices: np.ndarray) -> None:
         """Make the events of frame k at the given indices worth nothing."""
         self.value[k][np.asarray(indices, dtype=np.int64)] = 0.0
-        self._changed(k)
+        self._node_values.clear()
 
     def claim_node(self, k: int, node: int, radius_km: float) -> None:
         """Make the events of frame k within radius_km of node worth nothing."""
         self.value[k][self.covered(k, node, radius_km)] = 0.0
-        self._changed(k)
+        self._node_values.clear()
 
     def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:
         """Make the events of frame k within radius_km of a (lat, lon) point worth nothing."""
@@ -135,7 +234,7 @@ class Coverage:
         hits = self._trees[k].query_ball_point(unit_vectors(latlon), chord(radius_km))
         claimed = [i for near in hits for i in near]
         self.value[k][np.asarray(claimed, dtype=np.int64)] = 0.0
-        self._changed(k)
+        self._node_values.clear()
 
 
 def node_xyz(problem: Problem) -> np.ndarray:

@@ -24,8 +24,11 @@ def chord(radius_km: float) -> float:
 
 def great_circle_km(xyz: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Great-circle km from each unit vector row of xyz to one unit vector point."""
-    c = np.linalg.norm(np.asarray(xyz) - np.asarray(point), axis=-1)
-    return 2.0 * EARTH_RADIUS_KM * np.arcsin(np.clip(c / 2.0, 0.0, 1.0))
+    d = np.asarray(xyz) - np.asarray(point)
+    # The chord's length as np.linalg.norm computes it, without its checks (planners ask this
+    # for every node they stand on); chords are >= 0, so only the top needs a clip.
+    c = np.sqrt(np.add.reduce(d * d, axis=-1))
+    return 2.0 * EARTH_RADIUS_KM * np.arcsin(np.minimum(c / 2.0, 1.0))
 
 
 def coverage_matrix(node_xyz: np.ndarray, event_xyz: np.ndarray, radius_km: float) -> sp.csr_matrix:

@@ -17,14 +17,15 @@ from app.planner.movement import (
     ReachTable,
     farthest_toward,
     finish_frames,
-    horizon_tables,
     require_recovery,
+    speed_tables,
 )
 from app.planner.objective import sequential_plans
 
 # A rule gets (table, current node, reward rho per node, km from the current node per node,
-# the agent's radius, the waypoint mask) and returns the positions for k+1, best first.
-Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, float, np.ndarray], Iterator[int]]
+# the waypoints within the agent's observation radius of the current node) and returns the
+# positions for k+1, best first.
+Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, np.ndarray], Iterator[int]]
 
 
 def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
@@ -33,17 +34,17 @@ def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
 
 
 def waypoint_rule(
-    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
+    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, near: np.ndarray
 ) -> Iterator[int]:
     """Toward the rewarding waypoints within observation range, best first (the paper's rule)."""
-    targets = _ranked(np.flatnonzero(wp & (km <= radius) & (rho > 0)), rho, km)
+    targets = _ranked(near[rho[near] > 0], rho, km)
     steps = (farthest_toward(table, i, int(t)) for t in targets)
     # A waypoint with no path at all cannot be moved toward: the next one is tried.
     return (s for s in steps if s is not None)
 
 
 def reachable_rule(
-    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, radius: float, wp: np.ndarray
+    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, near: np.ndarray
 ) -> Iterator[int]:
     """The rewarding nodes of any kind reachable within this frame, best first."""
     reach = table.reachable(i)
@@ -67,7 +68,7 @@ def _moves(problem: Problem) -> tuple:
     """What bounds every greedy move: reach tables, blocked and per-agent masks, arrival frames."""
     blocked = blocked_masks(problem)
     agents = problem.agents
-    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
+    tables = speed_tables(problem)
     require_recovery(problem, tables, blocked)
     # Per agent: Problem.blocked plus the others' recovery holds (they stay there from their K).
     masks = [recovery_masks(problem, blocked, a) for a in range(len(agents))]
@@ -87,14 +88,17 @@ def greedy_paths(
     """Each agent's node per frame under a greedy rule that moves on rewards' values.
 
     The greedies move on the true target events; WAITR rolls them out on its own beliefs to
-    score the greedy plan of a window. memo keeps the legal moves, rewards and distances for
-    another rollout on the same rewards. Raises NoFeasiblePlanError when an agent is boxed in.
+    score the greedy plan of a window. memo keeps the legal moves, waypoint mask, rewards and
+    distances for another rollout on the same rewards. Raises NoFeasiblePlanError when an
+    agent is boxed in.
     """
     memo = {} if memo is None else memo
     if "moves" not in memo:
         memo["moves"] = _moves(problem)
+    if "waypoint" not in memo:
+        memo["waypoint"] = np.array([n.kind == "waypoint" for n in problem.nodes])
     tables, blocked, masks, arrival = memo["moves"]
-    waypoint = np.array([n.kind == "waypoint" for n in problem.nodes])
+    waypoint = memo["waypoint"]
     agents = problem.agents
     last = [last_step(problem, a) for a in agents]
     paths = [[int(a.start)] for a in agents]
@@ -102,6 +106,7 @@ def greedy_paths(
     # (and agents that stay ask for the same node again).
     rho_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("rho", {})
     km_from: dict[int, np.ndarray] = memo.setdefault("km", {})
+    near_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("near", {})
     for k in range(len(problem.frames) - 1):
         taken = blocked[k + 1].copy()
         # Agents past their K stay put: their nodes are held before anyone moves.
@@ -113,7 +118,7 @@ def greedy_paths(
             if k >= last[a]:
                 paths[a].append(i)
                 continue
-            free = ~(taken | masks[a][k + 1])
+            held = masks[a][k + 1]
             table = tables[agent.speed_mps][k]
             radius = agent.observation_radius_km
             if (k, radius) not in rho_of:
@@ -122,21 +127,23 @@ def greedy_paths(
             if i not in km_from:
                 km_from[i] = great_circle_km(rewards.node_xyz, rewards.node_xyz[i])
             km = km_from[i]
+            if (i, radius) not in near_of:
+                near_of[i, radius] = np.flatnonzero(waypoint & (km <= radius))
             # Fallbacks when a position is taken: the next candidate, staying, then the free
             # reachable node nearest to the current one. Candidates are made lazily: the
             # first free one ends the search.
-            options = itertools.chain(rule(table, i, rho, km, radius, waypoint), [i])
-            pick = next((j for j in options if free[j]), None)
+            options = itertools.chain(rule(table, i, rho, km, near_of[i, radius]), [i])
+            pick = next((j for j in options if not (taken[j] or held[j])), None)
             if pick is None:
                 reach = table.reachable(i)
                 nearest = reach[np.lexsort((reach, km[reach]))]
-                nearest = nearest[free[nearest]]
+                nearest = nearest[~(taken[nearest] | held[nearest])]
                 pick = int(nearest[0]) if len(nearest) else None
             ends = arrival[a]
             if pick is not None and ends is not None and not np.isfinite(ends[k + 1][pick]):
                 # Return when you must: the rule's move would leave no legal way to end the
                 # path in time (recovery point, endurance), so head home instead.
-                pick = _return_step(table, i, ends[k + 1], free)
+                pick = _return_step(table, i, ends[k + 1], ~(taken | held))
             if pick is None:
                 raise NoFeasiblePlanError(
                     f"agent {agent.id}: every node reachable at frame {k + 1} is taken"
@@ -152,7 +159,7 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
     truth = truth_coverage(problem, targeted=True)
     belief = belief_coverage(problem)  # only to score the paths, like WAITR's (fails fast too)
     paths = greedy_paths(problem, rule, truth)
-    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in problem.agents}
+    tables = speed_tables(problem)
     order = list(range(len(problem.agents)))
     plans = sequential_plans(problem, order, dict(enumerate(paths)), belief, tables)
     # What greedy "expects" is the plain true reward where it stands, not the belief.

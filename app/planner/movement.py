@@ -210,6 +210,12 @@ def horizon_tables(problem: Problem, speed_mps: float) -> list[ReachTable]:
     return [reach_table(problem, k, speed_mps) for k in range(len(problem.frames) - 1)]
 
 
+def speed_tables(problem: Problem) -> dict[float, list[ReachTable]]:
+    """horizon_tables for each speed the agents move at, once per speed."""
+    speeds = dict.fromkeys(a.speed_mps for a in problem.agents)
+    return {speed: horizon_tables(problem, speed) for speed in speeds}
+
+
 def finish_frames(
     problem: Problem, agent: Agent, tables: list[ReachTable], blocked: list[np.ndarray]
 ) -> list[np.ndarray]:

@@ -7,13 +7,12 @@ from app.planner.models import Agent, AgentPlan, Problem
 from app.planner.movement import ReachTable, entry
 
 
-def step_rewards(problem: Problem, agent: Agent, cov: Coverage) -> list[np.ndarray]:
-    """Undiscounted per-node reward of each frame: alpha * W_hat - beta * node hazard."""
-    r = agent.observation_radius_km
-    return [
-        problem.alpha * cov.node_values(k, r) - problem.beta * np.asarray(f.node_hazard, float)
-        for k, f in enumerate(problem.frames)
-    ]
+def step_rewards(problem: Problem, agent: Agent, cov: Coverage) -> np.ndarray:
+    """(frames, nodes) undiscounted reward: alpha * W_hat - beta * node hazard."""
+    rewards = problem.alpha * cov.all_node_values(agent.observation_radius_km)
+    if problem.beta:
+        rewards = rewards - problem.beta * np.array([f.node_hazard for f in problem.frames], float)
+    return rewards
 
 
 def move_costs(problem: Problem, table: ReachTable) -> np.ndarray:
@@ -25,25 +24,24 @@ def agent_plan(
     problem: Problem, agent: Agent, path: list[int], cov: Coverage, tables: list[ReachTable]
 ) -> AgentPlan:
     """An agent's path with its believed events, moves and score S(p) under cov's values."""
-    r = agent.observation_radius_km
-    expected, distance, exposure = [], [0.0], [0.0]
-    score = 0.0
-    for k, node in enumerate(path):
-        w = cov.value_at(k, node, r)
-        expected.append(w)
-        discount = problem.gamma**k
-        hazard = float(problem.frames[k].node_hazard[node])
-        score += discount * (problem.alpha * w - problem.beta * hazard)
-        if k + 1 < len(path):
-            e = entry(tables[k], node, path[k + 1])
-            d, x = float(tables[k].distance_km[e]), float(tables[k].hazard_exposure[e])
-            distance.append(d)
-            exposure.append(x)
-            score -= problem.lam * discount * (d + problem.mu * x)
+    expected = cov.path_values(path, agent.observation_radius_km)
+    distance, exposure = [0.0], [0.0]
+    for k in range(len(path) - 1):
+        e = entry(tables[k], path[k], path[k + 1])
+        distance.append(float(tables[k].distance_km[e]))
+        exposure.append(float(tables[k].hazard_exposure[e]))
+    discount = problem.gamma ** np.arange(len(path))
+    hazard = np.array([problem.frames[k].node_hazard[n] for k, n in enumerate(path)], float)
+    # A move k -> k+1 is discounted like frame k; the entries at 0 are the start's (none).
+    moves = np.array(distance[1:]) + problem.mu * np.array(exposure[1:])
+    score = float(
+        discount @ (problem.alpha * expected - problem.beta * hazard)
+        - problem.lam * (discount[: len(moves)] @ moves)
+    )
     return AgentPlan(
         agent_id=agent.id,
         nodes=[int(n) for n in path],
-        expected_events=expected,
+        expected_events=[float(w) for w in expected],
         hazard_exposure=exposure,
         distance_km=distance,
         score=score,
@@ -52,8 +50,7 @@ def agent_plan(
 
 def claim_path(cov: Coverage, agent: Agent, path: list[int]) -> None:
     """Make the events an agent covers along its path worth nothing to later agents."""
-    for k, node in enumerate(path):
-        cov.claim_node(k, node, agent.observation_radius_km)
+    cov.claim_path(path, agent.observation_radius_km)
 
 
 def sequential_plans(

@@ -36,7 +36,7 @@ from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
 from app.planner.coverage import Coverage, belief_coverage, truth_coverage
 from app.planner.models import Agent, PlanResult, Problem
-from app.planner.movement import ReachTable, entry, horizon_tables, require_recovery
+from app.planner.movement import ReachTable, entry, require_recovery, speed_tables
 from app.planner.objective import sequential_plans
 from app.planner.waitr import plan_waitr
 
@@ -368,7 +368,7 @@ def plan_oracle(
     if hazard_weight < 0:
         raise InvalidRequestError(f"hazard_weight must be >= 0, got {hazard_weight!r}")
     agents = problem.agents
-    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
+    tables = speed_tables(problem)
     require_recovery(problem, tables, blocked_masks(problem))
     last = [last_step(problem, a) for a in agents]
     truth = _truth_values(problem)

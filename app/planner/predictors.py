@@ -101,6 +101,82 @@ def blend(problem: Problem) -> list[Belief]:
     return beliefs
 
 
+# The station predictor (see station): an agent's own waypoint is believed worth at least this
+# share of the best waypoint's present count, plus STATION_FLOOR events, which outweighs any
+# node hazard penalty (at most 1 per frame at the default beta).
+STATION_SHARE = 0.75
+STATION_FLOOR = 2.0
+# The skill (share of a waypoint's count still there one frame later) believed before the past
+# frames can measure it.
+PRIOR_SKILL = 0.8
+# A waypoint's believed count is spread over RING points at RING_SHARE of the observation
+# radius around it: its own node sees all of them, its neighbours only some.
+RING = 12
+RING_SHARE = 0.97
+
+
+def _waypoint_rows(problem: Problem) -> tuple[list[int], np.ndarray]:
+    """The waypoint nodes' indices and their (lat, lon) rows."""
+    index = [i for i, n in enumerate(problem.nodes) if n.kind == "waypoint"]
+    rows = np.array([(problem.nodes[i].lat, problem.nodes[i].lon) for i in index], dtype=float)
+    return index, rows.reshape(-1, 2)
+
+
+def _rings(centres: np.ndarray, radius_km: float) -> np.ndarray:
+    """RING points radius_km from each (lat, lon) centre, centre after centre."""
+    angle = 2.0 * np.pi * np.arange(RING) / RING
+    lat, lon = centres[:, :1], centres[:, 1:]
+    cos_lat = np.maximum(np.cos(np.radians(lat)), 0.05)
+    ring_lat = lat + radius_km * np.cos(angle) / KM_PER_DEG
+    ring_lon = lon + radius_km * np.sin(angle) / (KM_PER_DEG * cos_lat)
+    return np.column_stack((ring_lat.ravel(), ring_lon.ravel()))
+
+
+def waypoint_skill(problem: Problem, waypoints: np.ndarray, radius_km: float) -> float | None:
+    """Of the events near the waypoints in one known frame, the share still there a frame later.
+
+    Measured over Problem.history and frame 0 as sum_w min(c_t(w), c_t+1(w)) / sum_w c_t(w),
+    c_t(w) counting frame t's events within radius_km of waypoint w; None when no known frame
+    but the last has events near a waypoint.
+    """
+    known = [np.asarray(h, dtype=float).reshape(-1, 2) for h in problem.history]
+    counts = [_counts_around(waypoints, f, radius_km) for f in [*known, _events(problem, 0)]]
+    kept = sum(float(np.minimum(a, b).sum()) for a, b in zip(counts, counts[1:], strict=False))
+    seen = sum(float(a.sum()) for a in counts[:-1])
+    return kept / seen if seen > 0 else None
+
+
+def station(problem: Problem) -> list[Belief]:
+    """Each waypoint's present count, fading by its measured skill; an agent's own waypoint kept.
+
+    No future frame is looked at. Events recur at the waypoints (PR placed them where events
+    recurred) rather than in the cells between, and today's clusters fade: at lead k >= 1 a
+    waypoint is believed worth s^k times the events within the observation radius of it now (s:
+    waypoint_skill, PRIOR_SKILL without history), spread over a ring only its own node sees
+    whole. The waypoint an agent stands on is believed worth at least STATION_SHARE of the best
+    waypoint's count now, plus STATION_FLOOR: moving costs frames in transit, so an agent leaves
+    its station only for a clearly richer one. Frame 0 is the present, observed exactly.
+    """
+    present = _events(problem, 0)
+    beliefs = [Belief(present, np.ones(len(present)), is_truth=True)]
+    index, waypoints = _waypoint_rows(problem)
+    if not index:
+        return persistence(problem)
+    radius = _density_radius_km(problem)
+    now = _counts_around(waypoints, present, radius)
+    skill = waypoint_skill(problem, waypoints, radius)
+    skill = PRIOR_SKILL if skill is None else min(skill, 1.0)
+    position = {node: w for w, node in enumerate(index)}
+    stations = [position[a.start] for a in problem.agents if a.start in position]
+    rings = _rings(waypoints, RING_SHARE * radius)
+    for k in range(1, len(problem.frames)):
+        worth = skill**k * now
+        for w in stations:
+            worth[w] = max(worth[w], STATION_SHARE * now.max()) + STATION_FLOOR
+        beliefs.append(Belief(rings, np.repeat(worth, RING) / RING, is_truth=False))
+    return beliefs
+
+
 def persistence(problem: Problem) -> list[Belief]:
     """Frame 0's events believed to persist in every frame, with confidence c0^k."""
     c0 = problem.confidence_decay
@@ -175,6 +251,7 @@ PREDICTORS: dict[str, Callable[[Problem], list[Belief]]] = {
     "oracle": oracle,
     "ted": ted,
     "blend": blend,
+    "station": station,
 }
 
 

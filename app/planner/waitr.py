@@ -9,7 +9,7 @@ from app.planner.checks import blocked_masks, last_step, recovery_masks, validat
 from app.planner.coverage import Coverage, belief_coverage
 from app.planner.greedy import greedy_paths, reachable_rule, waypoint_rule
 from app.planner.models import Agent, PlanResult, Problem
-from app.planner.movement import ReachTable, horizon_tables, require_recovery
+from app.planner.movement import ReachTable, require_recovery, speed_tables
 from app.planner.objective import (
     agent_plan,
     claim_path,
@@ -60,12 +60,18 @@ def _values(
         at_recovery = value[agent.recovery]
         value = np.full_like(value, -np.inf)
         value[agent.recovery] = at_recovery
+    cand = np.empty(max((len(t.targets) for t in tables[:last]), default=0))
     for k in range(last - 1, -1, -1):
         values[k + 1] = value
         table = tables[k]
-        cand = value[table.targets] - costs[k]
-        best = np.maximum.reduceat(cand, table.indptr[:-1])
-        value = gamma**k * rewards[k] + best
+        # The best move out of each node: max over its entries of value - cost. take into one
+        # buffer, without bounds checks (targets are node indices), is the kernel's hot line.
+        moves = cand[: len(table.targets)]
+        np.take(value, table.targets, out=moves, mode="clip")
+        moves -= costs[k]
+        best = np.maximum.reduceat(moves, table.indptr[:-1])
+        best += gamma**k * rewards[k]
+        value = best
         if k > 0:
             value[blocked[k]] = -np.inf
     values[0] = value
@@ -128,20 +134,20 @@ def best_path(
     return score, _path(problem, agent, values, tables, costs)
 
 
-def _alone_scores(
+def _alone_values(
     problem: Problem,
     cov: Coverage,
     tables: dict[float, list[ReachTable]],
     costs: dict[float, list[np.ndarray]],
     base: list[list[np.ndarray]],
-) -> list[float]:
-    """Each agent's best score on its own (best_path's score, same errors in the same order).
+) -> list[list[np.ndarray]]:
+    """Each agent's dynamic programme on its own (no others' claims or positions), by agent.
 
     The values do not depend on the start, so agents that agree on speed, radius, K, recovery
-    node and masks share one dynamic programme.
+    node and masks share one. Raises best_path's error for the first agent with no path.
     """
-    shared: list[tuple[tuple, list[np.ndarray], np.ndarray]] = []
-    scores = []
+    shared: list[tuple[tuple, list[np.ndarray], list[np.ndarray]]] = []
+    by_agent = []
     for a, agent in enumerate(problem.agents):
         key = (
             agent.speed_mps,
@@ -149,19 +155,18 @@ def _alone_scores(
             last_step(problem, agent),
             agent.recovery,
         )
-        value = next(
+        values = next(
             (v for k, masks, v in shared if k == key and all(map(np.array_equal, masks, base[a]))),
             None,
         )
-        if value is None:
+        if values is None:
             speed = agent.speed_mps
-            value = _values(problem, agent, cov, tables[speed], base[a], costs[speed])[0]
-            shared.append((key, base[a], value))
-        score = float(value[agent.start])
-        if not np.isfinite(score):
+            values = _values(problem, agent, cov, tables[speed], base[a], costs[speed])
+            shared.append((key, base[a], values))
+        if not np.isfinite(values[0][agent.start]):
             raise _no_plan(agent)
-        scores.append(score)
-    return scores
+        by_agent.append(values)
+    return by_agent
 
 
 def _occupied(base: list[np.ndarray], paths: list[list[int]]) -> list[np.ndarray]:
@@ -182,21 +187,47 @@ def _best_order(
     tables: dict[float, list[ReachTable]],
     costs: dict[float, list[np.ndarray]],
     base: list[np.ndarray],
-) -> tuple[list[int], dict[int, list[int]]]:
-    """The agent order (and its paths) with the best team objective, each event counted once.
+    alone_values: list[list[np.ndarray]],
+) -> tuple[list[int], dict[int, list[int]], dict[int, float]]:
+    """The agent order with the best team objective, each event counted once: its paths, scores.
 
-    Agents plan in turn, each against the claims and positions of those before it. With
-    every_order, every order is searched depth first (orders sharing a prefix share its dynamic
-    programmes); otherwise only the default. The default comes first, so it wins ties.
+    Agents plan in turn, each against the claims and positions of those before it; an agent's
+    score is its path's S(p) then. With every_order, every order is searched depth first
+    (orders sharing a prefix share its dynamic programmes); otherwise only the default. The
+    default comes first, so it wins ties.
     """
-    best: list = [-np.inf, default, {}]
+    best: list = [-np.inf, default, {}, {}]
     failure: list[NoFeasiblePlanError] = []
+    # An agent's view is the set of the others' paths before it, whatever their order: orders
+    # that reach the same set (a, b, c and b, a, c when a and b do not meet) share its plan.
+    planned: dict[tuple, tuple[float, list[int]] | NoFeasiblePlanError] = {}
 
-    def visit(paths: dict[int, list[int]], total: float, cov: Coverage) -> None:
+    def plan(a: int, paths: dict[int, list[int]], cov: Coverage) -> tuple[float, list[int]]:
+        agent = problem.agents[a]
+        speed = agent.speed_mps
+        if not paths:  # the first agent plans alone: its programme is done already
+            values = alone_values[a]
+            score = float(values[0][agent.start])
+            return score, _path(problem, agent, values, tables[speed], costs[speed])
+        key = (a, frozenset((b, tuple(p)) for b, p in paths.items()))
+        if key not in planned:
+            blocked = _occupied(base[a], list(paths.values()))
+            try:
+                planned[key] = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
+            except NoFeasiblePlanError as exc:
+                planned[key] = exc
+        found = planned[key]
+        if isinstance(found, NoFeasiblePlanError):
+            raise found
+        return found
+
+    def visit(
+        paths: dict[int, list[int]], scores: dict[int, float], total: float, cov: Coverage
+    ) -> None:
         rest = [a for a in default if a not in paths]
         if not rest:
             if total > best[0] + _IMPROVEMENT_TOL:
-                best[:] = [total, list(paths), paths]
+                best[:] = [total, list(paths), paths, scores]
             return
         # Claims and positions taken only lower what an agent can get, so its score alone
         # bounds it: a prefix that cannot beat the best order even so is not worth finishing.
@@ -204,11 +235,8 @@ def _best_order(
             return
         choices = rest if every_order else rest[:1]
         for a in choices:
-            agent = problem.agents[a]
-            blocked = _occupied(base[a], list(paths.values()))
-            speed = agent.speed_mps
             try:
-                score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
+                score, path = plan(a, paths, cov)
             except NoFeasiblePlanError as exc:
                 # Positions one order leaves no way around may not block another.
                 failure.append(exc)
@@ -217,64 +245,82 @@ def _best_order(
             if len(rest) > 1:
                 # Siblings still need cov as it is; a lone branch may claim in place.
                 child = cov.fork() if len(choices) > 1 else cov
-                claim_path(child, agent, path)
-            visit({**paths, a: path}, total + score, child)
+                claim_path(child, problem.agents[a], path)
+            visit({**paths, a: path}, {**scores, a: score}, total + score, child)
 
-    visit({}, 0.0, base_cov.fork())
+    visit({}, {}, 0.0, base_cov.fork())
     if not best[2]:
         raise failure[0]
-    return best[1], best[2]
+    return best[1], best[2], best[3]
 
 
 class _Team:
     """Who covers each event and who stands on each node, per frame, over the team's paths.
 
     Re-planning agent a needs the events and nodes no other agent holds: with counts that is
-    one pass over the frames, not a claim per other agent and frame.
+    one step over the frames, not a claim per other agent and frame.
     """
 
     def __init__(self, cov: Coverage, agents: list[Agent], paths: dict[int, list[int]]):
         self.cov, self.agents = cov, agents
-        self.covers = [np.zeros(len(v), dtype=np.int64) for v in cov.value]
+        self.covers = np.zeros(len(cov.flat), dtype=np.int64)
         self.stands = np.zeros((len(cov.value), len(cov.node_xyz)), dtype=np.int64)
         for a, path in paths.items():
             self.add(a, path, 1)
 
     def add(self, a: int, path: list[int], sign: int) -> None:
         """Count agent a's path in (sign 1) or out (sign -1)."""
-        radius = self.agents[a].observation_radius_km
-        for k, node in enumerate(path):
-            self.covers[k][self.cov.covered(k, node, radius)] += sign
-            self.stands[k, node] += sign
+        # A path covers an event at most once and stands on one node per frame.
+        events, _ = self.cov.path_events(path, self.agents[a].observation_radius_km)
+        self.covers[events] += sign
+        self.stands[np.arange(len(path)), path] += sign
+
+    def shares(self, a: int, path: list[int]) -> bool:
+        """Whether another agent also covers one of the valued events on agent a's path."""
+        events, _ = self.cov.path_events(path, self.agents[a].observation_radius_km)
+        return bool(((self.covers[events] > 1) & (self.cov.flat[events] > 0)).any())
 
     def without(self, a: int, path: list[int], base: list[np.ndarray]):
         """Agent a's view, its path counted out (add it back after): coverage, blocked masks."""
         self.add(a, path, -1)
-        values = [v * (c == 0) for v, c in zip(self.cov.value, self.covers, strict=True)]
-        masks = [m | (taken > 0) for m, taken in zip(base, self.stands, strict=True)]
+        masks = list(np.asarray(base) | (self.stands > 0))
         masks[0] = base[0]  # starts are given
-        return self.cov.with_values(values), masks
+        return self.cov.with_flat(self.cov.flat * (self.covers == 0)), masks
 
 
 def _replan_rounds(
     problem: Problem,
     order: list[int],
     paths: dict[int, list[int]],
+    planned: dict[int, float],
     rounds: int,
     base_cov: Coverage,
     tables: dict[float, list[ReachTable]],
     costs: dict[float, list[np.ndarray]],
     base: list[list[np.ndarray]],
 ) -> None:
-    """Re-plan each agent against all the others, in place, until no agent improves."""
+    """Re-plan each agent against all the others, in place, until no agent improves.
+
+    planned: each agent's score when the sequential pass planned it (against those before it).
+    """
     agents = problem.agents
     team = _Team(base_cov, agents, paths)
-    for _ in range(rounds):
+    for round_ in range(rounds):
         improved = False
         for a in order:
             agent, speed = agents[a], agents[a].speed_mps
+            # Until a path changes, an agent sees the claims and positions it planned against
+            # plus those of the agents after it, which only lower what it can get: its best is
+            # at most its planned score. If the others took nothing of its path, that path is
+            # still its best, and the dynamic programme would find no improvement.
+            settled = round_ == 0 and not improved
+            if settled and not team.shares(a, paths[a]):
+                continue  # no other agent covers any of its events: its score is as planned
             cov, blocked = team.without(a, paths[a], base[a])
             current = agent_plan(problem, agent, paths[a], cov, tables[speed]).score
+            if settled and current + _IMPROVEMENT_TOL >= planned[a]:
+                team.add(a, paths[a], 1)
+                continue
             score, path = best_path(problem, agent, cov, tables[speed], blocked, costs[speed])
             if score > current + _IMPROVEMENT_TOL:
                 paths[a] = path
@@ -292,16 +338,15 @@ def team_count(
     An event counts its value over decay^k (the confidence at lead k taken off): 1 under the
     forecast and persistence, a trend's or a climatology's share under ted and blend.
     """
-    total = 0.0
-    for k, value in enumerate(cov.value):
-        confidence = decay**k
-        if confidence <= 0:
-            continue  # nothing is believed this far ahead
-        seen = np.zeros(len(value), dtype=bool)
-        for a, agent in enumerate(agents):
-            seen[cov.covered(k, paths[a][k], agent.observation_radius_km)] = True
-        total += float(value[seen].sum()) / confidence
-    return total
+    seen = np.zeros(len(cov.flat), dtype=bool)
+    for a, agent in enumerate(agents):
+        seen[cov.path_events(paths[a], agent.observation_radius_km)[0]] = True
+    n_frames = len(cov.value)
+    confidence = float(decay) ** np.arange(n_frames)
+    per_frame = np.bincount(cov.event_frames[seen], weights=cov.flat[seen], minlength=n_frames)
+    # Nothing is believed where the confidence is 0.
+    live = confidence > 0
+    return float((per_frame[live] / confidence[live]).sum())
 
 
 def _greedy_rollouts(problem: Problem, cov: Coverage) -> list[dict[int, list[int]]]:
@@ -321,9 +366,10 @@ def plan_waitr(
     """Plan every agent with WAITR in turn, then re-plan each against all the others.
 
     iterations - 1 rounds re-plan each agent against all the others, stopping early when none
-    improves (1: a single sequential pass). One round costs about one more pass; on the
-    scenarios tried, a second round never changed a plan, while the first lifted one from
-    0.94 to 0.998 of the optimum (bench_quality).
+    improves (1: a single sequential pass). One round costs up to one more pass (agents the
+    others took nothing from are skipped until a path changes); on the scenarios tried, a
+    second round never changed a plan, while the first lifted one from 0.94 to 0.998 of the
+    optimum (bench_quality).
 
     Which agent plans first matters (the first takes the best path for itself, which may leave
     the others little): with at most max_orders agent orders (6: up to 3 agents) every order is
@@ -341,7 +387,7 @@ def plan_waitr(
         raise InvalidRequestError(f"guard must be true or false, got {guard!r}")
     agents = problem.agents
     base_cov = belief_coverage(problem)
-    tables = {a.speed_mps: horizon_tables(problem, a.speed_mps) for a in agents}
+    tables = speed_tables(problem)
     reserved = blocked_masks(problem)
     require_recovery(problem, tables, reserved)
     # Every legal plan has each recovering agent on its recovery node from its K on, so the
@@ -351,13 +397,17 @@ def plan_waitr(
 
     # Default order: highest unconstrained best score first; the stable sort keeps the given
     # order on ties.
-    alone = _alone_scores(problem, base_cov, tables, costs, base)
+    alone_values = _alone_values(problem, base_cov, tables, costs, base)
+    alone = [float(v[0][a.start]) for v, a in zip(alone_values, agents, strict=True)]
     default = sorted(range(len(agents)), key=lambda a: -alone[a])
     every_order = math.factorial(len(agents)) <= max_orders
-    order, paths = _best_order(problem, default, every_order, alone, base_cov, tables, costs, base)
-
+    order, paths, planned = _best_order(
+        problem, default, every_order, alone, base_cov, tables, costs, base, alone_values
+    )
     if iterations > 1:
-        _replan_rounds(problem, order, paths, iterations - 1, base_cov, tables, costs, base)
+        _replan_rounds(
+            problem, order, paths, planned, iterations - 1, base_cov, tables, costs, base
+        )
 
     if guard:
         decay = problem.confidence_decay

@@ -231,7 +231,7 @@ def test_the_pathlet_cache_serves_repeated_requests(served):
 def test_every_planner_and_predictor_is_selectable(served):
     tops = top_waypoints(served.url)
     for planner in ("waitr", "greedy", "greedy-reachable", "oracle"):
-        for predictor in ("forecast", "persistence", "ted", "blend", "oracle"):
+        for predictor in ("forecast", "persistence", "ted", "blend", "station", "oracle"):
             body = {
                 "agents": agents(tops[:2], prefix=f"{planner}-{predictor}"),
                 "planner": planner,

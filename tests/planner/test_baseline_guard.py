@@ -53,7 +53,7 @@ def _paths(result) -> dict[int, list[int]]:
     return dict(enumerate(p.nodes for p in result.agents))
 
 
-@pytest.mark.parametrize("predictor", ["forecast", "persistence", "ted", "blend"])
+@pytest.mark.parametrize("predictor", ["forecast", "persistence", "ted", "blend", "station"])
 @pytest.mark.parametrize("seed", range(60))
 def test_the_team_covers_at_least_the_greedy_rollouts(seed, predictor):
     problem = _random(seed, predictor=predictor, recovery=seed % 3 == 0)

@@ -240,8 +240,10 @@ def test_reach_tables_are_built_once_per_frame(monkeypatch):
     evaluate_scenario(scenario, ["waitr", "greedy", "oracle"], horizon=3, reach_cache=cache)
     # Frames 0..5 have a move out of them; each table is built once for all planners and steps.
     assert sorted(built) == [0, 1, 2, 3, 4, 5]
-    # Besides the tables, the dict keeps coverage matrices (keyed by their geometry).
-    assert {key for key in cache if key[0] != "coverage"} == {(k, 1.0) for k in range(6)}
+    # Besides the tables, the dict keeps coverage matrices, by frame and stacked, and the events'
+    # unit vectors (keyed by their coordinates).
+    matrices = ("coverage", "stacked", "xyz")
+    assert {key for key in cache if key[0] not in matrices} == {(k, 1.0) for k in range(6)}
 
 
 def test_no_events_scores_zero_with_ratio_one():

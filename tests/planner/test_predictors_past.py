@@ -1,4 +1,4 @@
-"""The blend predictor (the present relaxed toward the past) and the forecast's error model."""
+"""The predictors that see no future frame (blend, station) and the forecast's error model."""
 
 import dataclasses
 
@@ -6,7 +6,19 @@ import numpy as np
 import pytest
 
 from app.errors import InvalidRequestError
-from app.planner.predictors import BLEND_PRESENT, DRIFT_SHARE, blend, forecast, persistence
+from app.planner.predictors import (
+    BLEND_PRESENT,
+    DRIFT_SHARE,
+    PRIOR_SKILL,
+    RING,
+    STATION_FLOOR,
+    STATION_SHARE,
+    blend,
+    forecast,
+    persistence,
+    station,
+    waypoint_skill,
+)
 from app.planner.waitr import plan_waitr
 from tests.planner.helpers import KM_PER_DEGREE, events_at, line_problem
 
@@ -78,3 +90,58 @@ def test_forecast_error_displaces_by_lead_and_keeps_the_present():
 def test_bad_settings_are_refused(change):
     with pytest.raises(InvalidRequestError):
         plan_waitr(dataclasses.replace(_problem(), **change))
+
+
+def _per_waypoint(belief) -> np.ndarray:
+    # station's believed events come RING per waypoint, waypoint after waypoint.
+    return belief.confidence.reshape(-1, RING).sum(axis=1)
+
+
+def test_station_by_hand():
+    # The known frames: node 4 held 3 events twice, then frame 0 has 2 at node 0. Of the 6
+    # waypoint events of the first two known frames, 3 were still there a frame later: skill
+    # 0.5. The agent stands on waypoint 2: worth max(0, 0.75 x 2) + 2 whatever the lead.
+    problem = dataclasses.replace(_problem(), predictor="station")
+    assert waypoint_skill(problem, np.array([(n.lat, n.lon) for n in problem.nodes]), 4.0) == 0.5
+    beliefs = station(problem)
+    assert beliefs[0].is_truth and np.array_equal(beliefs[0].events, problem.frames[0].events)
+    for k in range(1, 5):
+        expected = [0.5**k * 2, 0, STATION_SHARE * 2 + STATION_FLOOR, 0, 0]
+        assert _per_waypoint(beliefs[k]) == pytest.approx(expected)
+        assert not beliefs[k].is_truth
+
+
+def test_station_sees_no_future_frame():
+    problem = dataclasses.replace(_problem(), predictor="station")
+    other = line_problem(
+        5, [2], [FRAME_0, [40.0] * 9, [0.0] * 9, [], [10.0]], predictor="station", history=PAST
+    )
+    for mine, theirs in zip(station(problem), station(other), strict=True):
+        assert np.array_equal(mine.events, theirs.events)
+        assert np.array_equal(mine.confidence, theirs.confidence)
+    assert plan_waitr(problem).agents[0].nodes == plan_waitr(other).agents[0].nodes
+
+
+@pytest.mark.parametrize(("history", "path"), [([], [2, 2, 2, 2, 2]), (None, [2, 3, 3, 3, 3])])
+def test_station_leaves_only_for_a_place_that_stays_richer(history, path):
+    # 40 events at the next waypoint now. Without a past, they are believed to fade by 0.8 a
+    # frame: 32, 25.6, ... against the 0.75 x 40 + 2 = 32 of staying, so the agent stays (where
+    # persistence would go). When the past shows them staying (skill 1), it goes.
+    recurring = [events_at([30.0] * 40)] * 2 if history is None else history
+    problem = line_problem(
+        5, [2], [[30.0] * 40, [], [], [], []], predictor="station", history=recurring
+    )
+    assert plan_waitr(problem).agents[0].nodes == path
+    if not recurring:
+        assert PRIOR_SKILL == 0.8
+        moved = plan_waitr(dataclasses.replace(problem, predictor="persistence"))
+        assert moved.agents[0].nodes[1] == 3
+
+
+def test_station_without_waypoints_is_persistence():
+    problem = line_problem(
+        5, [2], [FRAME_0, [], []], predictor="station", kinds=["bridge"] * 5, history=PAST
+    )
+    for mine, theirs in zip(station(problem), persistence(problem), strict=True):
+        assert np.array_equal(mine.events, theirs.events)
+        assert np.allclose(mine.confidence, theirs.confidence)

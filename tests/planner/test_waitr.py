@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 
 from app.errors import NoFeasiblePlanError
+from app.planner.coverage import belief_coverage
 from app.planner.greedy import plan_greedy
 from app.planner.metrics import evaluate
 from app.planner.models import Agent, Frame, Node, Problem
+from app.planner.movement import horizon_tables
+from app.planner.objective import agent_plan, claim_path
 from app.planner.waitr import plan_waitr
 from tests.planner.helpers import (
     add_edge,
@@ -237,6 +240,26 @@ def test_each_agent_in_turn_is_optimal_given_the_earlier_ones(seed):
     assert plans[first.id].score == pytest.approx(alone[first.id], abs=1e-9)
     best_second = _brute_best(problem, second, [(first, plans[first.id].nodes)])
     assert plans[second.id].score == pytest.approx(best_second, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(200, 230))
+def test_rounds_that_stop_leave_each_agent_its_best_path_against_the_others(seed):
+    # Rounds until none improves: then no agent has a better path against all the others'
+    # paths (by brute force), also when the round skipped agents the others took nothing from.
+    problem = _random_problem(seed, n_agents=3)
+    try:
+        result = plan_waitr(problem, iterations=50, max_orders=1, guard=False)
+    except NoFeasiblePlanError:
+        return
+    cov = belief_coverage(problem)
+    for a, agent in enumerate(problem.agents):
+        tables = horizon_tables(problem, agent.speed_mps)
+        others = [(problem.agents[b], p.nodes) for b, p in enumerate(result.agents) if b != a]
+        view = cov.fork()
+        for other, path in others:
+            claim_path(view, other, path)
+        current = agent_plan(problem, agent, result.agents[a].nodes, view, tables).score
+        assert _brute_best(problem, agent, others) <= current + 1e-9
 
 
 @pytest.mark.parametrize("seed", range(100, 110))
