@@ -165,8 +165,8 @@ class Coverage:
         return m.indices[m.indptr[node] : m.indptr[node + 1]]
 
     def path_events(self, path: list[int], radius_km: float) -> tuple[np.ndarray, np.ndarray]:
-        """The flat indices of the events a path covers (frame k at path[k]), and per frame
-        how many of them there are (frame k's come k-th)."""
+        """The flat indices of the events a path covers (path[k] in frame k), frame by frame,
+        and how many there are in each frame."""
         key = (float(radius_km), *map(int, path))
         found = self._paths.get(key)
         if found is None:
@@ -213,11 +213,6 @@ class Coverage:
     def zero(self, k: int, indices: np.ndarray) -> None:
         """Make the events of frame k at the given indices worth nothing."""
         self.value[k][np.asarray(indices, dtype=np.int64)] = 0.0
-        self._node_values.clear()
-
-    def claim_node(self, k: int, node: int, radius_km: float) -> None:
-        """Make the events of frame k within radius_km of node worth nothing."""
-        self.value[k][self.covered(k, node, radius_km)] = 0.0
         self._node_values.clear()
 
     def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:

@@ -336,7 +336,9 @@ def team_count(
     """Believed events the team's paths cover, each once and undiscounted.
 
     An event counts its value over decay^k (the confidence at lead k taken off): 1 under the
-    forecast and persistence, a trend's or a climatology's share under ted and blend.
+    forecast and persistence, a trend's or a climatology's share under ted and blend. Under
+    station, whose worth carries no c0^k, it is that worth over decay^k: the same scale for
+    every candidate plan, which is all the guard needs.
     """
     seen = np.zeros(len(cov.flat), dtype=bool)
     for a, agent in enumerate(agents):

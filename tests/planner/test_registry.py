@@ -11,7 +11,7 @@ from tests.planner.helpers import line_problem
 
 def test_registry_names():
     assert set(PLANNERS) == {"waitr", "greedy", "greedy-reachable", "oracle"}
-    assert set(PREDICTORS) == {"forecast", "persistence", "ted", "blend", "oracle"}
+    assert set(PREDICTORS) == {"forecast", "persistence", "ted", "blend", "station", "oracle"}
 
 
 @pytest.mark.parametrize("name", ["waitr", "greedy", "greedy-reachable"])
