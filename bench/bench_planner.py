@@ -49,7 +49,8 @@ Scales:
 - large: 2,000 nodes = 20 waypoints + a 36 x 55 lattice (9 x 13.75 degrees), 50 agents, 48 frames.
 
 Planners: waitr (its defaults, as the service runs it), waitr-1pass (one sequential pass
-without the greedy guard: the planner before issue 19), greedy (the paper's) and
+without the greedy guard: the plans of WAITR before issue 19; bench_planner_versus.py times the
+code of any revision), greedy (the paper's) and
 greedy-reachable. Each planner line has the ratio of its warm time to greedy's measured in the
 same run (the peer).
 
@@ -96,7 +97,7 @@ START = datetime(2024, 1, 1)
 
 PLANNERS = (
     ("waitr", plan_waitr, {}),
-    # The planner before the re-planning rounds and the greedy guard (issue 19): what they cost.
+    # The plans before the re-planning rounds and the greedy guard (issue 19): what they cost.
     ("waitr-1pass", plan_waitr, {"iterations": 1, "guard": False}),
     ("greedy", plan_greedy, {}),
     ("greedy-reachable", plan_greedy_reachable, {}),
