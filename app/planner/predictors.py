@@ -103,7 +103,7 @@ def blend(problem: Problem) -> list[Belief]:
 
 # The station predictor (see station): an agent's own waypoint is believed worth at least this
 # share of the best waypoint's present count, plus STATION_FLOOR events, which outweighs any
-# node hazard penalty (at most 1 per frame at the default beta).
+# node hazard penalty (severity is at most 1, and beta 1 by default).
 STATION_SHARE = 0.75
 STATION_FLOOR = 2.0
 # The skill (share of a waypoint's count still there one frame later) believed before the past
@@ -157,11 +157,11 @@ def station(problem: Problem) -> list[Belief]:
     waypoint's count now, plus STATION_FLOOR: moving costs frames in transit, so an agent leaves
     its station only for a clearly richer one. Frame 0 is the present, observed exactly.
     """
-    present = _events(problem, 0)
-    beliefs = [Belief(present, np.ones(len(present)), is_truth=True)]
     index, waypoints = _waypoint_rows(problem)
     if not index:
         return persistence(problem)
+    present = _events(problem, 0)
+    beliefs = [Belief(present, np.ones(len(present)), is_truth=True)]
     radius = _density_radius_km(problem)
     now = _counts_around(waypoints, present, radius)
     skill = waypoint_skill(problem, waypoints, radius)
