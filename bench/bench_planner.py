@@ -48,9 +48,10 @@ Scales:
 - medium: 200 nodes = 20 waypoints + a 10 x 18 lattice (2.5 x 4.5 degrees), 10 agents, 24 frames.
 - large: 2,000 nodes = 20 waypoints + a 36 x 55 lattice (9 x 13.75 degrees), 50 agents, 48 frames.
 
-Planners: waitr (its defaults, as the service runs it), waitr-1pass (one sequential pass
-without the greedy guard: the plans of WAITR before issue 19; bench_planner_versus.py times the
-code of any revision), greedy (the paper's) and
+Planners: waitr (its defaults, as the service runs it), waitr-round (with the re-planning
+round whatever the team's size: its score next to waitr's is what the round buys), waitr-1pass
+(one sequential pass without the greedy guard: the plans of WAITR before issue 19;
+bench_planner_versus.py times the code of any revision), greedy (the paper's) and
 greedy-reachable. Each planner line has the ratio of its warm time to greedy's measured in the
 same run (the peer).
 
@@ -99,6 +100,8 @@ PLANNERS = (
     ("waitr", plan_waitr, {}),
     # The plans before the re-planning rounds and the greedy guard (issue 19): what they cost.
     ("waitr-1pass", plan_waitr, {"iterations": 1, "guard": False}),
+    # The re-planning round, a default for up to 3 agents only: what it costs and buys beyond.
+    ("waitr-round", plan_waitr, {"iterations": 2}),
     ("greedy", plan_greedy, {}),
     ("greedy-reachable", plan_greedy_reachable, {}),
 )

@@ -14,6 +14,13 @@ from app.planner.predictors import predict
 SHARED_MATRICES = 256
 # Stacked matrices (every frame of a window in one) it keeps, the newest.
 SHARED_STACKS = 4
+# Changed values recompute only the node values near them when the matrix has more than
+# INCREMENTAL_FLOOR entries beyond INCREMENTAL_SHARE times those the changed events touch.
+# Measured: at bench_planner's large scale (2.3 M entries) a path's events touch 2 % and the
+# update takes 0.4 of the full product's time; below about 100 k entries its fixed cost of
+# some 0.1 ms is more than the product's.
+INCREMENTAL_SHARE = 8
+INCREMENTAL_FLOOR = 100_000
 
 
 class Coverage:
@@ -55,9 +62,12 @@ class Coverage:
         self._trees: dict[int, cKDTree] = {}
         flat = [np.asarray(v, dtype=float).ravel() for v in values]
         self._set_flat(np.concatenate(flat) if flat else np.zeros(0))
-        # node_values of every frame by radius until a claim changes them; the arrays are
-        # never changed in place, so forks may share them.
+        # node_values of every frame by radius, as they were before the value changes listed
+        # in _changes (flat indices), which all_node_values applies when it is next asked: a
+        # claim nobody reads after costs nothing. The arrays are never changed in place, so
+        # forks may share them.
         self._node_values: dict[float, np.ndarray] = {}
+        self._changes: list[np.ndarray] = []
 
     def _set_flat(self, flat: np.ndarray) -> None:
         self.flat = flat
@@ -66,15 +76,24 @@ class Coverage:
 
     def fork(self) -> "Coverage":
         """A copy with its own values and the same shared geometry."""
-        other = self.with_flat(self.flat.copy())
+        other = self._bare(self.flat.copy())
         other._node_values = dict(self._node_values)
+        other._changes = list(self._changes)
         return other
 
     def with_flat(self, flat: np.ndarray) -> "Coverage":
         """A Coverage of the same geometry whose events have the given values (as flat is).
 
-        The array is taken as it is, not copied: claims on it change it.
+        The array is taken as it is, not copied: claims on it change it. Node values already
+        known here carry over, recomputed only where an event's value differs.
         """
+        other = self._bare(flat)
+        other._node_values = dict(self._node_values)
+        other._changes = [*self._changes, np.flatnonzero(other.flat != self.flat)]
+        return other
+
+    def _bare(self, flat: np.ndarray) -> "Coverage":
+        """A Coverage of the same geometry with the given values and no node values yet."""
         other = Coverage.__new__(Coverage)
         other.node_xyz = self.node_xyz
         other.event_xyz = self.event_xyz
@@ -87,7 +106,41 @@ class Coverage:
         other._geometry = self._geometry
         other._set_flat(np.asarray(flat, dtype=float))
         other._node_values = {}
+        other._changes = []
         return other
+
+    def _values_after(self, changed: np.ndarray) -> dict[float, np.ndarray]:
+        """The known node values by radius, brought up to date with the values now in flat.
+
+        changed: the flat indices whose value may differ from what the known values were
+        computed on. Only the rows of nodes near them are recomputed, each by the same row sum
+        as all_node_values, so the values are exactly those a full product would give.
+        """
+        flat = self.flat
+        after = {}
+        for radius, values in self._node_values.items():
+            if not len(changed):
+                after[radius] = values
+                continue
+            by_event = self.by_event(radius)
+            pairs = int((by_event.indptr[changed + 1] - by_event.indptr[changed]).sum())
+            if pairs * INCREMENTAL_SHARE + INCREMENTAL_FLOOR > by_event.nnz:
+                continue  # many rows change: all_node_values' one product is cheaper
+            touched = np.zeros(values.size, dtype=bool)
+            touched[by_event.indices[row_entries(by_event.indptr, changed)[0]]] = True
+            rows = np.flatnonzero(touched)
+            stacked = self.stacked(radius)
+            entries, lengths = row_entries(stacked.indptr, rows)
+            indptr = np.concatenate(([0], np.cumsum(lengths)))
+            part = sp.csr_matrix(
+                (stacked.data[entries], stacked.indices[entries], indptr),
+                shape=(len(rows), stacked.shape[1]),
+            )
+            new = values.copy()
+            new.reshape(-1)[rows] = part @ flat
+            new.flags.writeable = False  # shared by forks
+            after[radius] = new
+        return after
 
     def matrix(self, k: int, radius_km: float) -> sp.csr_matrix:
         """(n_nodes, n_events) 0/1 matrix of the events of frame k within radius_km of each node."""
@@ -103,14 +156,22 @@ class Coverage:
             self._matrices[key] = self._shared_stack(float(radius_km))
         return self._matrices[key]
 
-    def _shared_stack(self, radius_km: float) -> sp.csr_matrix:
-        """The stacked matrix from the shared dict (keyed by every frame's geometry), or built."""
+    def by_event(self, radius_km: float) -> sp.csr_matrix:
+        """The stacked matrix transposed: row j holds the (frame, node) rows flat[j] is near."""
+        key = ("by event", float(radius_km))
+        if key not in self._matrices:
+            self._matrices[key] = self._shared_stack(float(radius_km), transposed=True)
+        return self._matrices[key]
+
+    def _shared_stack(self, radius_km: float, transposed: bool = False) -> sp.csr_matrix:
+        """The stacked matrix (or its transpose) from the shared dict, keyed by every frame's
+        geometry, or built."""
         if self._shared is None:
-            return self._stack(radius_km)
-        key = ("stacked", tuple(self._geometry), radius_km)
+            return self._stack(radius_km, transposed)
+        key = ("stacked", tuple(self._geometry), radius_km, transposed)
         matrix = self._shared.get(key)
         if matrix is None:
-            matrix = self._stack(radius_km)
+            matrix = self._stack(radius_km, transposed)
             # A stack repeats its frames' matrices, so only the newest few are kept (a planning
             # step's window moves on with every frame).
             # list(): a copy taken at once, as concurrent plans may share the dict.
@@ -120,8 +181,10 @@ class Coverage:
             self._shared[key] = matrix
         return matrix
 
-    def _stack(self, radius_km: float) -> sp.csr_matrix:
+    def _stack(self, radius_km: float, transposed: bool = False) -> sp.csr_matrix:
         """The frames' matrices as one: frame k's rows after frame k - 1's, columns over flat."""
+        if transposed:
+            return self.stacked(radius_km).T.tocsr()
         mats = [self.matrix(k, radius_km) for k in range(len(self.event_xyz))]
         n = len(self.node_xyz)
         shape = (len(mats) * n, int(self._offsets[-1]))
@@ -172,11 +235,8 @@ class Coverage:
         if found is None:
             m = self.stacked(radius_km)
             rows = np.arange(len(path)) * len(self.node_xyz) + np.asarray(path, dtype=np.int64)
-            lo = m.indptr[rows]
-            lengths = m.indptr[rows + 1] - lo
-            # Row k's entries lo[k]:lo[k] + lengths[k], all rows in one gather.
-            shift = np.repeat(lo - (np.cumsum(lengths) - lengths), lengths)
-            found = (m.indices[np.arange(len(shift)) + shift], lengths)
+            entries, lengths = row_entries(m.indptr, rows)
+            found = (m.indices[entries], lengths)
             self._paths[key] = found
         return found
 
@@ -188,8 +248,9 @@ class Coverage:
 
     def claim_path(self, path: list[int], radius_km: float) -> None:
         """Make the events a path covers (frame k at path[k]) worth nothing."""
-        self.flat[self.path_events(path, radius_km)[0]] = 0.0
-        self._node_values.clear()
+        events = self.path_events(path, radius_km)[0]
+        self.flat[events] = 0.0
+        self._changes.append(events)
 
     def node_values(self, k: int, radius_km: float) -> np.ndarray:
         """Per node, the summed value of the events of frame k within radius_km (read-only)."""
@@ -198,6 +259,9 @@ class Coverage:
     def all_node_values(self, radius_km: float) -> np.ndarray:
         """(frames, nodes): node_values of every frame, in one product (read-only)."""
         key = float(radius_km)
+        if self._changes:
+            self._node_values = self._values_after(np.concatenate(self._changes))
+            self._changes = []
         values = self._node_values.get(key)
         if values is None:
             n = len(self.node_xyz)
@@ -213,7 +277,7 @@ class Coverage:
     def zero(self, k: int, indices: np.ndarray) -> None:
         """Make the events of frame k at the given indices worth nothing."""
         self.value[k][np.asarray(indices, dtype=np.int64)] = 0.0
-        self._node_values.clear()
+        self._node_values, self._changes = {}, []
 
     def claim_point(self, k: int, latlon: tuple[float, float], radius_km: float) -> None:
         """Make the events of frame k within radius_km of a (lat, lon) point worth nothing."""
@@ -229,7 +293,17 @@ class Coverage:
         hits = self._trees[k].query_ball_point(unit_vectors(latlon), chord(radius_km))
         claimed = [i for near in hits for i in near]
         self.value[k][np.asarray(claimed, dtype=np.int64)] = 0.0
-        self._node_values.clear()
+        self._node_values, self._changes = {}, []
+
+
+def row_entries(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of the given rows' entries in a CSR layout with this indptr, row after row,
+    and how many each row has."""
+    lo = indptr[rows]
+    lengths = indptr[rows + 1] - lo
+    # Row r's entries lo[r]:lo[r] + lengths[r], all rows in one step.
+    shift = np.repeat(lo - (np.cumsum(lengths) - lengths), lengths)
+    return np.arange(len(shift)) + shift, lengths
 
 
 def node_xyz(problem: Problem) -> np.ndarray:

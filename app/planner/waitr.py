@@ -36,7 +36,7 @@ def _values(
     agent: Agent,
     cov: Coverage,
     tables: list[ReachTable],
-    blocked: list[np.ndarray],
+    blocked: np.ndarray | list[np.ndarray],
     costs: list[np.ndarray],
 ) -> list[np.ndarray]:
     """Per frame k = 0..T, per node: the best S of a legal rest of the path from there (-inf: none).
@@ -47,15 +47,19 @@ def _values(
     rewards = step_rewards(problem, agent, cov)
     gamma, horizon = problem.gamma, len(problem.frames) - 1
     last = last_step(problem, agent)
+    # gamma^k * the reward of standing on each node at k, -inf where the agent may not stand
+    # (frames k >= 1; the start is given): one step for all frames, so the loops below only add.
+    gains = np.array([gamma**k for k in range(horizon + 1)])[:, None] * rewards
+    masked = np.array(blocked, dtype=bool)
+    if horizon:
+        masked[0] = False
+    gains[masked] = -np.inf
     values: list[np.ndarray] = [np.empty(0)] * (horizon + 1)
-    value = gamma**horizon * rewards[horizon]
-    value[blocked[horizon]] = -np.inf
-    # After K only staying is allowed, and staying costs nothing: value adds up in place.
+    value = gains[horizon]
+    # After K only staying is allowed, and staying costs nothing: the gains add up.
     for k in range(horizon - 1, last - 1, -1):
         values[k + 1] = value
-        value = gamma**k * rewards[k] + value
-        if k > 0:
-            value[blocked[k]] = -np.inf
+        value = gains[k] + value
     if agent.recovery is not None:
         at_recovery = value[agent.recovery]
         value = np.full_like(value, -np.inf)
@@ -69,11 +73,8 @@ def _values(
         moves = cand[: len(table.targets)]
         np.take(value, table.targets, out=moves, mode="clip")
         moves -= costs[k]
-        best = np.maximum.reduceat(moves, table.indptr[:-1])
-        best += gamma**k * rewards[k]
-        value = best
-        if k > 0:
-            value[blocked[k]] = -np.inf
+        value = np.maximum.reduceat(moves, table.indptr[:-1])
+        value += gains[k]
     values[0] = value
     return values
 
@@ -116,7 +117,7 @@ def best_path(
     agent: Agent,
     cov: Coverage,
     tables: list[ReachTable],
-    blocked: list[np.ndarray],
+    blocked: np.ndarray | list[np.ndarray],
     costs: list[np.ndarray] | None = None,
 ) -> tuple[float, list[int]]:
     """The path maximising S(p) for one agent, and its score; NoFeasiblePlanError if none.
@@ -139,7 +140,7 @@ def _alone_values(
     cov: Coverage,
     tables: dict[float, list[ReachTable]],
     costs: dict[float, list[np.ndarray]],
-    base: list[list[np.ndarray]],
+    base: list[np.ndarray],
 ) -> list[list[np.ndarray]]:
     """Each agent's dynamic programme on its own (no others' claims or positions), by agent.
 
@@ -156,7 +157,7 @@ def _alone_values(
             agent.recovery,
         )
         values = next(
-            (v for k, masks, v in shared if k == key and all(map(np.array_equal, masks, base[a]))),
+            (v for k, masks, v in shared if k == key and np.array_equal(masks, base[a])),
             None,
         )
         if values is None:
@@ -169,12 +170,12 @@ def _alone_values(
     return by_agent
 
 
-def _occupied(base: list[np.ndarray], paths: list[list[int]]) -> list[np.ndarray]:
+def _occupied(base: np.ndarray, paths: list[list[int]]) -> np.ndarray:
     # Positions other agents hold at k >= 1 (starts are given, so frame 0 needs no mask).
-    masks = [m.copy() for m in base]
+    masks = base.copy()
+    frames = np.arange(1, len(masks))
     for path in paths:
-        for k in range(1, len(path)):
-            masks[k][path[k]] = True
+        masks[frames, path[1:]] = True
     return masks
 
 
@@ -263,6 +264,9 @@ class _Team:
 
     def __init__(self, cov: Coverage, agents: list[Agent], paths: dict[int, list[int]]):
         self.cov, self.agents = cov, agents
+        # The last view handed out: the next one differs from it in a few events only, so
+        # its node values carry over (Coverage.with_flat).
+        self.view = cov
         self.covers = np.zeros(len(cov.flat), dtype=np.int64)
         self.stands = np.zeros((len(cov.value), len(cov.node_xyz)), dtype=np.int64)
         for a, path in paths.items():
@@ -280,12 +284,13 @@ class _Team:
         events, _ = self.cov.path_events(path, self.agents[a].observation_radius_km)
         return bool(((self.covers[events] > 1) & (self.cov.flat[events] > 0)).any())
 
-    def without(self, a: int, path: list[int], base: list[np.ndarray]):
+    def without(self, a: int, path: list[int], base: np.ndarray):
         """Agent a's view, its path counted out (add it back after): coverage, blocked masks."""
         self.add(a, path, -1)
-        masks = list(np.asarray(base) | (self.stands > 0))
+        masks = base | (self.stands > 0)
         masks[0] = base[0]  # starts are given
-        return self.cov.with_flat(self.cov.flat * (self.covers == 0)), masks
+        self.view = self.view.with_flat(self.cov.flat * (self.covers == 0))
+        return self.view, masks
 
 
 def _replan_rounds(
@@ -297,7 +302,7 @@ def _replan_rounds(
     base_cov: Coverage,
     tables: dict[float, list[ReachTable]],
     costs: dict[float, list[np.ndarray]],
-    base: list[list[np.ndarray]],
+    base: list[np.ndarray],
 ) -> None:
     """Re-plan each agent against all the others, in place, until no agent improves.
 
@@ -363,15 +368,17 @@ def _greedy_rollouts(problem: Problem, cov: Coverage) -> list[dict[int, list[int
 
 
 def plan_waitr(
-    problem: Problem, *, iterations: int = 2, max_orders: int = 6, guard: bool = True
+    problem: Problem, *, iterations: int | None = None, max_orders: int = 6, guard: bool = True
 ) -> PlanResult:
     """Plan every agent with WAITR in turn, then re-plan each against all the others.
 
     iterations - 1 rounds re-plan each agent against all the others, stopping early when none
-    improves (1: a single sequential pass). One round costs up to one more pass (agents the
-    others took nothing from are skipped until a path changes); on the scenarios tried, a
-    second round never changed a plan, while the first lifted one from 0.94 to 0.998 of the
-    optimum (bench_quality).
+    improves (1: a single sequential pass). None: 2 when every agent order is searched (see
+    max_orders), else 1. For such a small team a round adds at most one programme per agent to
+    the several the order search runs, and it lifted one scenario from 0.94 to 0.998 of the
+    optimum (bench_quality); for a larger one it re-plans nearly every agent, doubling the time
+    for 2.6 to 2.7 % of the objective (bench_planner's medium and large scales), which the
+    caller may buy with iterations=2.
 
     Which agent plans first matters (the first takes the best path for itself, which may leave
     the others little): with at most max_orders agent orders (6: up to 3 agents) every order is
@@ -383,6 +390,8 @@ def plan_waitr(
     """
     validate_problem(problem)
     for name, value in (("iterations", iterations), ("max_orders", max_orders)):
+        if name == "iterations" and value is None:
+            continue
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InvalidRequestError(f"{name} must be an integer >= 1, got {value!r}")
     if not isinstance(guard, bool):
@@ -394,7 +403,8 @@ def plan_waitr(
     require_recovery(problem, tables, reserved)
     # Every legal plan has each recovering agent on its recovery node from its K on, so the
     # others may as well avoid those (node, frame) pairs from the start: nothing is lost.
-    base = [recovery_masks(problem, reserved, a) for a in range(len(agents))]
+    # One (frames, nodes) array per agent, so masks compare and combine in one step each.
+    base = [np.array(recovery_masks(problem, reserved, a)) for a in range(len(agents))]
     costs = {speed: step_costs(problem, t) for speed, t in tables.items()}
 
     # Default order: highest unconstrained best score first; the stable sort keeps the given
@@ -403,6 +413,8 @@ def plan_waitr(
     alone = [float(v[0][a.start]) for v, a in zip(alone_values, agents, strict=True)]
     default = sorted(range(len(agents)), key=lambda a: -alone[a])
     every_order = math.factorial(len(agents)) <= max_orders
+    if iterations is None:
+        iterations = 2 if every_order else 1
     order, paths, planned = _best_order(
         problem, default, every_order, alone, base_cov, tables, costs, base, alone_values
     )

@@ -173,6 +173,18 @@ def test_iterations_let_an_earlier_agent_make_room():
     assert evaluate(problem, twice).covered == 4
 
 
+@pytest.mark.parametrize(
+    ("seed", "n_agents", "rounds"), [(6, 3, 2), (18, 3, 2), (0, 4, 1), (1, 4, 1)]
+)
+def test_the_default_re_plans_small_teams_only(seed, n_agents, rounds):
+    # Seeds where the re-planning round changes the plan. With 3 agents every order is searched
+    # and the default adds the round; with 4 it is one pass, the round an option.
+    problem = lattice_problem(seed, n_agents=n_agents, horizon=4)
+    plans = {r: plan_waitr(problem, iterations=r, guard=False) for r in (1, 2)}
+    assert plans[1] != plans[2]
+    assert plan_waitr(problem, guard=False) == plans[rounds]
+
+
 # --- brute force on random small graphs --------------------------------------------------------
 
 
