@@ -40,14 +40,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from app.config import get_settings
 from app.evaluation import load_scenario, run_protocol
 from app.ingest.synth import write_synthetic
-from app.planner.coverage import Coverage
-from app.planner.evaluate import TARGETS, PlannerSpec, Scenario, covered_masks, near_masks
-from app.planner.geo import unit_vectors
+from app.planner.evaluate import TARGETS, PlannerSpec, score_paths
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "hycom"
 REAL_SERIES = REAL / "gulf_of_mexico_2020-11-01-10_5h.nc4"
@@ -132,7 +128,9 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
                 )
                 runs.update(noisy.runs)
         oracle, greedy = runs["oracle"], runs["greedy"]
-        held = hold_covered(scenario, target)
+        # Agents that never leave their starts: what inertia alone gets.
+        stay = [[int(s)] * len(scenario.frames) for s in scenario.starts]
+        held = score_paths(scenario, stay, target=target, label="hold").covered
         emit_hold = {
             "bench": "quality",
             "scenario": name,
@@ -176,21 +174,6 @@ def run(name: str, group: str, source: Path, args, frame_hours: float | None) ->
             emit(record)
             records.append(record)
     return records
-
-
-def hold_covered(scenario: Scenario, target: str) -> int:
-    """Target events covered by agents that never leave their starts: what inertia alone gets."""
-    xyz = unit_vectors(np.array([(n.lat, n.lon) for n in scenario.nodes], dtype=float))
-    events = [np.asarray(f.events, dtype=float).reshape(-1, 2) for f in scenario.frames]
-    truth = Coverage(xyz, events, [np.ones(len(e)) for e in events])
-    paths = [[start] * len(events) for start in scenario.starts]
-    covered = covered_masks(truth, paths, scenario.radius_km)
-    chosen = (
-        near_masks(truth, scenario.waypoints, scenario.radius_km)
-        if target == "waypoints"
-        else [np.ones(len(e), dtype=bool) for e in events]
-    )
-    return sum(int((c & t).sum()) for c, t in zip(covered, chosen, strict=True))
 
 
 def _by(records: list[dict], scenario: str, target: str) -> dict[str, dict]:

@@ -12,7 +12,8 @@ from app.planner.predictors import predict
 
 # Coverage matrices one shared dict keeps at most (a few per frame, predictor and radius).
 SHARED_MATRICES = 256
-# Stacked matrices (every frame of a window in one) it keeps, the newest.
+# Stacked matrices (every frame of a window in one) it keeps, the newest; a large window's
+# transpose (Coverage.by_event) counts as one too.
 SHARED_STACKS = 4
 # Changed values recompute only the node values near them when the matrix has more than
 # INCREMENTAL_FLOOR entries beyond INCREMENTAL_SHARE times those the changed events touch.
@@ -88,8 +89,9 @@ class Coverage:
         known here carry over, recomputed only where an event's value differs.
         """
         other = self._bare(flat)
-        other._node_values = dict(self._node_values)
-        other._changes = [*self._changes, np.flatnonzero(other.flat != self.flat)]
+        if self._node_values:
+            other._node_values = dict(self._node_values)
+            other._changes = [*self._changes, np.flatnonzero(other.flat != self.flat)]
         return other
 
     def _bare(self, flat: np.ndarray) -> "Coverage":
@@ -122,14 +124,16 @@ class Coverage:
             if not len(changed):
                 after[radius] = values
                 continue
-            by_event = self.by_event(radius)
+            stacked = self.stacked(radius)
+            if stacked.nnz < INCREMENTAL_FLOOR:
+                continue  # a small matrix: all_node_values' one product is cheaper
+            by_event = self.by_event(radius)  # only now: it is as big as the stacked matrix
             pairs = int((by_event.indptr[changed + 1] - by_event.indptr[changed]).sum())
-            if pairs * INCREMENTAL_SHARE + INCREMENTAL_FLOOR > by_event.nnz:
-                continue  # many rows change: all_node_values' one product is cheaper
+            if pairs * INCREMENTAL_SHARE + INCREMENTAL_FLOOR > stacked.nnz:
+                continue  # many rows change: the one product is cheaper
             touched = np.zeros(values.size, dtype=bool)
             touched[by_event.indices[row_entries(by_event.indptr, changed)[0]]] = True
             rows = np.flatnonzero(touched)
-            stacked = self.stacked(radius)
             entries, lengths = row_entries(stacked.indptr, rows)
             indptr = np.concatenate(([0], np.cumsum(lengths)))
             part = sp.csr_matrix(
@@ -269,10 +273,6 @@ class Coverage:
             values.flags.writeable = False  # shared by forks
             self._node_values[key] = values
         return values
-
-    def value_at(self, k: int, node: int, radius_km: float) -> float:
-        """Summed value of the events of frame k within radius_km of node."""
-        return float(self.value[k][self.covered(k, node, radius_km)].sum())
 
     def zero(self, k: int, indices: np.ndarray) -> None:
         """Make the events of frame k at the given indices worth nothing."""

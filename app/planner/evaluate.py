@@ -289,9 +289,17 @@ class _Protocol:
         seconds = time.perf_counter() - started
         return [list(map(int, p.nodes)) for p in result.agents], seconds, dict(result.stats)
 
-    def score(self, spec: PlannerSpec, paths: list[list[int]], seconds: float, calls: int):
+    def score(
+        self,
+        label: str,
+        planner: str,
+        predictor: str | None,
+        paths: list[list[int]],
+        seconds: float,
+        calls: int,
+    ) -> PlannerRun:
         """The PlannerRun of realised paths on the true events."""
-        result = realised_result(self.episode, self.truth, paths, spec.label)
+        result = realised_result(self.episode, self.truth, paths, label)
         masks = covered_masks(self.truth, paths, self.scenario.radius_km)
         chosen, other = self.sets
         per_frame = [int((m & s).sum()) for m, s in zip(masks, chosen, strict=True)]
@@ -301,9 +309,9 @@ class _Protocol:
         covered, total = sum(per_frame), sum(totals)
         covered_other, total_other = sum(per_frame_other), sum(totals_other)
         return PlannerRun(
-            label=spec.label,
-            planner=spec.planner,
-            predictor=self.predictor(spec),
+            label=label,
+            planner=planner,
+            predictor=predictor,
             paths=paths,
             per_frame=per_frame,
             total_per_frame=totals,
@@ -320,6 +328,16 @@ class _Protocol:
             seconds=seconds,
             planner_calls=calls,
         )
+
+
+def score_paths(
+    scenario: Scenario, paths: list[list[int]], *, target: str = "waypoints", label: str = "given"
+) -> PlannerRun:
+    """Paths chosen elsewhere (per agent, its node at each frame) scored on the scenario's true
+    events exactly as evaluate_scenario scores a planner's realised paths (planner "given")."""
+    _check_scenario(scenario)
+    protocol = _Protocol(scenario, 1, {"predictor": "forecast"}, check_target(target), {})
+    return protocol.score(label, "given", None, paths, 0.0, 0)
 
 
 def near_masks(truth: Coverage, waypoints: Sequence[int], radius_km: float) -> list[np.ndarray]:
@@ -422,11 +440,15 @@ def evaluate_scenario(
     for spec in specs:
         if spec.planner in WHOLE_EPISODE:
             paths, seconds, stats = protocol.whole(spec, time_limit)
-            run = protocol.score(spec, paths, seconds, 1)
+            run = protocol.score(
+                spec.label, spec.planner, protocol.predictor(spec), paths, seconds, 1
+            )
             run.stats = stats
         else:
             paths, seconds, calls = protocol.receding(spec)
-            run = protocol.score(spec, paths, seconds, calls)
+            run = protocol.score(
+                spec.label, spec.planner, protocol.predictor(spec), paths, seconds, calls
+            )
         runs[spec.label] = run
     optimum = next((r for r in runs.values() if r.planner in WHOLE_EPISODE), None)
     if optimum is not None:

@@ -164,8 +164,8 @@ def _plan(problem: Problem, name: str, rule: Rule) -> PlanResult:
     plans = sequential_plans(problem, order, dict(enumerate(paths)), belief, tables)
     # What greedy "expects" is the plain true reward where it stands, not the belief.
     for plan, agent in zip(plans, problem.agents, strict=True):
-        r = agent.observation_radius_km
-        plan.expected_events = [truth.value_at(k, n, r) for k, n in enumerate(plan.nodes)]
+        expected = truth.path_values(plan.nodes, agent.observation_radius_km)
+        plan.expected_events = [float(w) for w in expected]
     return PlanResult(name, plans)
 
 

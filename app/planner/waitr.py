@@ -147,7 +147,7 @@ def _alone_values(
     The values do not depend on the start, so agents that agree on speed, radius, K, recovery
     node and masks share one. Raises best_path's error for the first agent with no path.
     """
-    shared: list[tuple[tuple, list[np.ndarray], list[np.ndarray]]] = []
+    shared: list[tuple[tuple, np.ndarray, list[np.ndarray]]] = []
     by_agent = []
     for a, agent in enumerate(problem.agents):
         key = (
@@ -207,9 +207,7 @@ def _best_order(
         agent = problem.agents[a]
         speed = agent.speed_mps
         if not paths:  # the first agent plans alone: its programme is done already
-            values = alone_values[a]
-            score = float(values[0][agent.start])
-            return score, _path(problem, agent, values, tables[speed], costs[speed])
+            return alone[a], _path(problem, agent, alone_values[a], tables[speed], costs[speed])
         key = (a, frozenset((b, tuple(p)) for b, p in paths.items()))
         if key not in planned:
             blocked = _occupied(base[a], list(paths.values()))

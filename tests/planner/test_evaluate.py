@@ -12,6 +12,7 @@ from app.planner.evaluate import (
     evaluate_scenario,
     parse_spec,
     realised_result,
+    score_paths,
 )
 from app.planner.greedy import plan_greedy, plan_greedy_reachable
 from app.planner.metrics import coverage_near, evaluate
@@ -129,6 +130,26 @@ class Spy:
             zeros = [0.0] * len(nodes)
             plans.append(AgentPlan(a.id, nodes, zeros, zeros, zeros, 0.0))
         return PlanResult("spy", plans)
+
+
+def test_given_paths_score_as_the_protocol_scores_a_planners():
+    # Standing still on the line above: agent 0 sees frame 1's event at node 0 and agent 4 the
+    # one at node 4; only the first is near a waypoint.
+    scenario = line_scenario(
+        5, [0, 4], [[], [0.0, 10.0, 40.0], [10.0, 30.0, 30.0]], waypoints=[0, 1]
+    )
+    stay = [[0, 0, 0], [4, 4, 4]]
+    near = score_paths(scenario, stay, label="hold")
+    assert (near.label, near.planner, near.predictor) == ("hold", "given", None)
+    assert (near.covered, near.total, near.covered_other, near.total_other) == (1, 3, 2, 6)
+    assert score_paths(scenario, stay, target="all").covered == 2
+    # A planner's realised paths score what its run in the protocol scored.
+    for target in ("waypoints", "all"):
+        ev = evaluate_scenario(lattice_scenario(2), ["waitr", "greedy"], horizon=3, target=target)
+        for run in ev.runs.values():
+            again = score_paths(lattice_scenario(2), run.paths, target=target)
+            assert (again.per_frame, again.per_frame_other) == (run.per_frame, run.per_frame_other)
+            assert again.distance_km == pytest.approx(run.distance_km)
 
 
 def test_receding_horizon_executes_one_move_per_frame(monkeypatch):
