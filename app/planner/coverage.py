@@ -244,6 +244,15 @@ class Coverage:
             self._paths[key] = found
         return found
 
+    def paths_events(self, paths: list[list[int]], radius_km: float) -> np.ndarray:
+        """The flat indices of the events any of the paths covers (once per path), in one step."""
+        if not paths:
+            return np.zeros(0, dtype=np.int64)
+        m = self.stacked(radius_km)
+        steps = np.arange(len(paths[0])) * len(self.node_xyz)
+        rows = (steps + np.asarray(paths, dtype=np.int64)).ravel()
+        return m.indices[row_entries(m.indptr, rows)[0]]
+
     def path_values(self, path: list[int], radius_km: float) -> np.ndarray:
         """Per frame k, the summed value of the events path[k] covers."""
         events, lengths = self.path_events(path, radius_km)

@@ -24,11 +24,19 @@ def chord(radius_km: float) -> float:
 
 def great_circle_km(xyz: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Great-circle km from each unit vector row of xyz to one unit vector point."""
-    d = np.asarray(xyz) - np.asarray(point)
-    # The chord's length as np.linalg.norm computes it, without its checks (planners ask this
-    # for every node they stand on); chords are >= 0, so only the top needs a clip.
-    c = np.sqrt(np.add.reduce(d * d, axis=-1))
-    return 2.0 * EARTH_RADIUS_KM * np.arcsin(np.minimum(c / 2.0, 1.0))
+    d = np.asarray(xyz, dtype=float) - np.asarray(point, dtype=float)
+    # The chord's length summed x, y, z in turn, as np.linalg.norm does, in place and by
+    # component (a reduction over an axis of 3 is slow); chords are >= 0, so only the top
+    # needs a clip.
+    km = d[..., 0] * d[..., 0]
+    km += d[..., 1] * d[..., 1]
+    km += d[..., 2] * d[..., 2]
+    np.sqrt(km, out=km)
+    km /= 2.0
+    np.minimum(km, 1.0, out=km)
+    np.arcsin(km, out=km)
+    km *= 2.0 * EARTH_RADIUS_KM
+    return km
 
 
 def coverage_matrix(node_xyz: np.ndarray, event_xyz: np.ndarray, radius_km: float) -> sp.csr_matrix:

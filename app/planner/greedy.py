@@ -3,8 +3,8 @@
 Both move on the true events of the target set (Problem.targets) of the current frame only.
 """
 
-import itertools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,33 +22,77 @@ from app.planner.movement import (
 )
 from app.planner.objective import sequential_plans
 
-# A rule gets (table, current node, reward rho per node, km from the current node per node,
-# the waypoints within the agent's observation radius of the current node) and returns the
-# positions for k+1, best first.
-Rule = Callable[[ReachTable, int, np.ndarray, np.ndarray, np.ndarray], Iterator[int]]
+
+class Move(NamedTuple):
+    """One agent's move out of frame k: the frame's reach table, its node, the rewards rho of
+    frame k per node, and its observation radius."""
+
+    table: ReachTable
+    node: int
+    rho: np.ndarray
+    radius_km: float
 
 
-def _ranked(nodes: np.ndarray, rho: np.ndarray, km: np.ndarray) -> np.ndarray:
-    # Highest reward first, ties to the nearest, then to the lowest index.
-    return nodes[np.lexsort((nodes, km[nodes], -rho[nodes]))]
+class Distances:
+    """Great-circle km between a problem's nodes, and the waypoints near each."""
+
+    def __init__(self, problem: Problem, xyz: np.ndarray):
+        self.xyz = xyz
+        self.waypoints = np.flatnonzero([n.kind == "waypoint" for n in problem.nodes])
+        self._near: dict[tuple[int, float], np.ndarray] = {}
+
+    def between(self, nodes: np.ndarray, origins: np.ndarray | int) -> np.ndarray:
+        """km from each origin (or the one origin) to the node beside it."""
+        return great_circle_km(self.xyz[nodes], self.xyz[origins])
+
+    def near(self, i: int, radius_km: float) -> np.ndarray:
+        """The waypoints within radius_km of node i, ascending."""
+        key = (i, radius_km)
+        if key not in self._near:
+            self._near[key] = self.waypoints[self.between(self.waypoints, i) <= radius_km]
+        return self._near[key]
 
 
-def waypoint_rule(
-    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, near: np.ndarray
-) -> Iterator[int]:
+# A rule gets one frame's moves of the agents still moving and returns, per move, the
+# positions for k+1 best first; they may be made lazily, as the first free one ends the search.
+Rule = Callable[[Distances, list[Move]], list[Iterable[int]]]
+
+
+def _ranked(distances: Distances, moves: list[Move], candidates: list[np.ndarray]) -> list[list]:
+    """Per move, its candidates with a reward, highest first, ties to the nearest, then to the
+    lowest index: every move's in one sort."""
+    if not moves:
+        return []
+    nodes = np.concatenate(candidates)
+    rho = np.concatenate([move.rho[c] for move, c in zip(moves, candidates, strict=True)])
+    owner = np.repeat(np.arange(len(moves)), [len(c) for c in candidates])
+    keep = rho > 0
+    nodes, rho, owner = nodes[keep], rho[keep], owner[keep]
+    origins = np.array([move.node for move in moves], dtype=np.int64)[owner]
+    order = np.lexsort((nodes, distances.between(nodes, origins), -rho, owner))
+    ranked = nodes[order].tolist()
+    bounds = np.searchsorted(owner[order], np.arange(len(moves) + 1)).tolist()
+    return [ranked[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False)]
+
+
+def waypoint_rule(distances: Distances, moves: list[Move]) -> list[Iterable[int]]:
     """Toward the rewarding waypoints within observation range, best first (the paper's rule)."""
-    targets = _ranked(near[rho[near] > 0], rho, km)
-    steps = (farthest_toward(table, i, int(t)) for t in targets)
-    # A waypoint with no path at all cannot be moved toward: the next one is tried.
-    return (s for s in steps if s is not None)
+    near = [distances.near(move.node, move.radius_km) for move in moves]
+    ranked = _ranked(distances, moves, near)
+    return [_toward(move, targets) for move, targets in zip(moves, ranked, strict=True)]
 
 
-def reachable_rule(
-    table: ReachTable, i: int, rho: np.ndarray, km: np.ndarray, near: np.ndarray
-) -> Iterator[int]:
+def _toward(move: Move, targets: list[int]) -> Iterator[int]:
+    for target in targets:
+        step = farthest_toward(move.table, move.node, target)
+        # A waypoint with no path at all cannot be moved toward: the next one is tried.
+        if step is not None:
+            yield step
+
+
+def reachable_rule(distances: Distances, moves: list[Move]) -> list[Iterable[int]]:
     """The rewarding nodes of any kind reachable within this frame, best first."""
-    reach = table.reachable(i)
-    return (int(j) for j in _ranked(reach[rho[reach] > 0], rho, km))
+    return _ranked(distances, moves, [move.table.reachable(move.node) for move in moves])
 
 
 def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarray) -> int | None:
@@ -65,7 +109,7 @@ def _return_step(table: ReachTable, i: int, arrival: np.ndarray, free: np.ndarra
 
 
 def _moves(problem: Problem) -> tuple:
-    """What bounds every greedy move: reach tables, blocked and per-agent masks, arrival frames."""
+    """What bounds every greedy move: reach tables, per-agent masks, arrival frames."""
     blocked = blocked_masks(problem)
     agents = problem.agents
     tables = speed_tables(problem)
@@ -79,7 +123,7 @@ def _moves(problem: Problem) -> tuple:
         else finish_frames(problem, agent, tables[agent.speed_mps], masks[a])
         for a, agent in enumerate(agents)
     ]
-    return tables, blocked, masks, arrival
+    return tables, masks, arrival
 
 
 def greedy_paths(
@@ -88,68 +132,62 @@ def greedy_paths(
     """Each agent's node per frame under a greedy rule that moves on rewards' values.
 
     The greedies move on the true target events; WAITR rolls them out on its own beliefs to
-    score the greedy plan of a window. memo keeps the legal moves, waypoint mask, rewards and
-    distances for another rollout on the same rewards. Raises NoFeasiblePlanError when an
-    agent is boxed in.
+    score the greedy plan of a window. memo keeps the legal moves and distances for another
+    rollout on the same rewards. Raises NoFeasiblePlanError when an agent is boxed in.
     """
     memo = {} if memo is None else memo
     if "moves" not in memo:
         memo["moves"] = _moves(problem)
-    if "waypoint" not in memo:
-        memo["waypoint"] = np.array([n.kind == "waypoint" for n in problem.nodes])
-    tables, blocked, masks, arrival = memo["moves"]
-    waypoint = memo["waypoint"]
+        memo["km"] = Distances(problem, rewards.node_xyz)
+    tables, masks, arrival = memo["moves"]
+    distances = memo["km"]
     agents = problem.agents
     last = [last_step(problem, a) for a in agents]
     paths = [[int(a.start)] for a in agents]
-    # Greedy claims nothing, so a frame's rewards and a node's distances hold for every agent
-    # (and agents that stay ask for the same node again).
-    rho_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("rho", {})
-    km_from: dict[int, np.ndarray] = memo.setdefault("km", {})
-    near_of: dict[tuple[int, float], np.ndarray] = memo.setdefault("near", {})
+    radii = [a.observation_radius_km for a in agents]
     for k in range(len(problem.frames) - 1):
-        taken = blocked[k + 1].copy()
-        # Agents past their K stay put: their nodes are held before anyone moves.
-        for a in range(len(agents)):
+        # The nodes agents stand on at k + 1 so far (masks[a] holds the blocked ones). Agents
+        # past their K stay put: their nodes are held before anyone moves.
+        taken: set[int] = set()
+        moving = []
+        for a, path in enumerate(paths):
             if k >= last[a]:
-                taken[paths[a][-1]] = True
-        for a, agent in enumerate(agents):
-            i = paths[a][-1]
-            if k >= last[a]:
-                paths[a].append(i)
-                continue
-            held = masks[a][k + 1]
-            table = tables[agent.speed_mps][k]
-            radius = agent.observation_radius_km
-            if (k, radius) not in rho_of:
-                rho_of[k, radius] = rewards.node_values(k, radius)
-            rho = rho_of[k, radius]
-            if i not in km_from:
-                km_from[i] = great_circle_km(rewards.node_xyz, rewards.node_xyz[i])
-            km = km_from[i]
-            if (i, radius) not in near_of:
-                near_of[i, radius] = np.flatnonzero(waypoint & (km <= radius))
-            # Fallbacks when a position is taken: the next candidate, staying, then the free
-            # reachable node nearest to the current one. Candidates are made lazily: the
-            # first free one ends the search.
-            options = itertools.chain(rule(table, i, rho, km, near_of[i, radius]), [i])
-            pick = next((j for j in options if not (taken[j] or held[j])), None)
-            if pick is None:
-                reach = table.reachable(i)
-                nearest = reach[np.lexsort((reach, km[reach]))]
-                nearest = nearest[~(taken[nearest] | held[nearest])]
-                pick = int(nearest[0]) if len(nearest) else None
+                taken.add(path[-1])
+                path.append(path[-1])
+            else:
+                moving.append(a)
+        # Greedy claims nothing, so a frame's rewards hold for every agent.
+        rho = {r: rewards.node_values(k, r) for r in set(radii)}
+        moves = [
+            Move(tables[agents[a].speed_mps][k], paths[a][-1], rho[radii[a]], radii[a])
+            for a in moving
+        ]
+        for a, move, options in zip(moving, moves, rule(distances, moves), strict=True):
+            agent, table, i, held = agents[a], move.table, move.node, masks[a][k + 1]
+            # Fallbacks when every position the rule offers is taken: staying, then the free
+            # reachable node nearest to the current one.
+            pick = next((j for j in options if j not in taken and not held[j]), None)
+            if pick is None and i not in taken and not held[i]:
+                pick = i
             ends = arrival[a]
-            if pick is not None and ends is not None and not np.isfinite(ends[k + 1][pick]):
-                # Return when you must: the rule's move would leave no legal way to end the
-                # path in time (recovery point, endurance), so head home instead.
-                pick = _return_step(table, i, ends[k + 1], ~(taken | held))
+            if pick is None or (ends is not None and not np.isfinite(ends[k + 1][pick])):
+                unavailable = held.copy()
+                unavailable[list(taken)] = True
+                if pick is None:
+                    reach = table.reachable(i)
+                    nearest = reach[np.lexsort((reach, distances.between(reach, i)))]
+                    nearest = nearest[~unavailable[nearest]]
+                    pick = int(nearest[0]) if len(nearest) else None
+                if pick is not None and ends is not None and not np.isfinite(ends[k + 1][pick]):
+                    # Return when you must: the rule's move would leave no legal way to end
+                    # the path in time (recovery point, endurance), so head home instead.
+                    pick = _return_step(table, i, ends[k + 1], ~unavailable)
             if pick is None:
                 raise NoFeasiblePlanError(
                     f"agent {agent.id}: every node reachable at frame {k + 1} is taken"
                     + ("" if agent.recovery is None else " or too far from its recovery point")
                 )
-            taken[pick] = True
+            taken.add(pick)
             paths[a].append(pick)
     return paths
 

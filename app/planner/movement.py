@@ -164,8 +164,9 @@ def reach_table(problem: Problem, k: int, speed_mps: float) -> ReachTable:
 
 def entry(table: ReachTable, i: int, j: int) -> int:
     """Index of the move i -> j in the table's arrays, or -1 when j is out of reach."""
-    lo, hi = table.indptr[i], table.indptr[i + 1]
-    pos = lo + int(np.searchsorted(table.targets[lo:hi], j))
+    # Python ints and the array's own searchsorted: planners ask this at every step of a path.
+    lo, hi = table.indptr[i : i + 2].tolist()
+    pos = lo + int(table.targets[lo:hi].searchsorted(j))
     return pos if pos < hi and table.targets[pos] == j else -1
 
 

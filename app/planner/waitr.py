@@ -344,8 +344,11 @@ def team_count(
     every candidate plan, which is all the guard needs.
     """
     seen = np.zeros(len(cov.flat), dtype=bool)
+    by_radius: dict[float, list[list[int]]] = {}
     for a, agent in enumerate(agents):
-        seen[cov.path_events(paths[a], agent.observation_radius_km)[0]] = True
+        by_radius.setdefault(agent.observation_radius_km, []).append(paths[a])
+    for radius, team in by_radius.items():
+        seen[cov.paths_events(team, radius)] = True
     n_frames = len(cov.value)
     confidence = float(decay) ** np.arange(n_frames)
     per_frame = np.bincount(cov.event_frames[seen], weights=cov.flat[seen], minlength=n_frames)
