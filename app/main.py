@@ -14,7 +14,7 @@ from sqlalchemy.exc import ArgumentError
 
 from app.api import comparison, features, graph_store, health, ingest, map_page, ogc, plans, sparql
 from app.api import errors as api_errors
-from app.api.middleware import BodyLimit, RequestLog
+from app.api.middleware import BodyLimit, CrossSiteGuard, RequestLog
 from app.api.openapi import complete_schema
 from app.api.security import KeyRing, authorize
 from app.auth import any_active_key
@@ -119,6 +119,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(sparql.SparqlLane)
     app.add_middleware(BodyLimit, settings=settings)
     origins = [o.strip() for o in settings.cors_origins.split(",") if o.strip()]
+    # Inside CORS, so that a listed origin's preflight is answered before any check.
+    app.add_middleware(CrossSiteGuard, allowed_origins=origins)
     if origins:
         app.add_middleware(
             CORSMiddleware,

@@ -12,12 +12,12 @@ from app.kg.terms import check_iri
 
 router = APIRouter(tags=["sparql"])
 
-# Request bodies: media type -> parser format.
+# Request bodies: media type -> parser format. Not text/plain, N-Triples' old name: a page on
+# another site can send that without asking first.
 READERS = {
     "text/turtle": ox.RdfFormat.TURTLE,
     "application/x-turtle": ox.RdfFormat.TURTLE,
     "application/n-triples": ox.RdfFormat.N_TRIPLES,
-    "text/plain": ox.RdfFormat.N_TRIPLES,
     "application/rdf+xml": ox.RdfFormat.RDF_XML,
     "application/ld+json": ox.RdfFormat.JSON_LD,
 }

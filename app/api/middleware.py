@@ -175,3 +175,65 @@ class BodyLimit:
             return message
 
         await self.app(scope, counted, send)
+
+
+# Methods that change state: a browser sends them from any page without asking first when they
+# look like a form (urlencoded, multipart, text/plain), so they are checked here.
+WRITE_METHODS = frozenset({"POST", "PUT", "DELETE", "PATCH"})
+DEFAULT_PORTS = {"http": "80", "https": "443"}
+
+
+def _netloc(scheme: str, host: str) -> str:
+    """host[:port] lower-cased, without the scheme's default port."""
+    host = host.strip().lower()
+    default = DEFAULT_PORTS.get(scheme)
+    if default and host.endswith(f":{default}"):
+        host = host[: -len(default) - 1]
+    return host
+
+
+class CrossSiteGuard:
+    """Refuses (403) a write sent by a browser from another site's page, keys or no keys.
+
+    A write is cross-site when Sec-Fetch-Site says so, or when its Origin is neither this
+    service's own (the host the request was sent to: Host, or X-Forwarded-Host behind a proxy)
+    nor one of WAITR_CORS_ORIGINS. Clients that are not browsers send neither header and pass.
+    """
+
+    def __init__(self, app, *, allowed_origins: list[str]) -> None:
+        self.app = app
+        self.allowed = {o.rstrip("/").lower() for o in allowed_origins}
+
+    def refusal(self, scope) -> str | None:
+        """Why the request is refused, or None."""
+        if scope["type"] != "http" or scope.get("method") not in WRITE_METHODS:
+            return None
+        headers = Headers(scope=scope)
+        origin = headers.get("origin")
+        if headers.get("sec-fetch-site", "").lower() == "cross-site":
+            return f"a write from the page of {origin or 'another site'} is refused"
+        if origin is None:
+            return None
+        origin = origin.strip().rstrip("/").lower()
+        if origin in self.allowed:
+            return None
+        scheme, _, host = origin.partition("://")
+        # Behind a proxy the Host may be the proxy's view: a page cannot set X-Forwarded-Host
+        # on a request it sends without asking first, so it counts as the host sent to.
+        sent_to = headers.get("x-forwarded-host") or headers.get("host") or ""
+        own = sent_to.split(",")[0]
+        if host and _netloc(scheme, host) == _netloc(scheme, own):
+            return None
+        return (
+            f"a write from the page of {origin} is refused: not this service's origin nor in "
+            "WAITR_CORS_ORIGINS"
+        )
+
+    async def __call__(self, scope, receive, send) -> None:
+        """Answer 403 for a cross-site write; pass anything else on."""
+        reason = self.refusal(scope)
+        if reason is None:
+            await self.app(scope, receive, send)
+            return
+        response = error_response(403, "cross_site_request", reason)
+        await response(scope, receive, send)
