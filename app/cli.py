@@ -1,6 +1,7 @@
 """The `waitr` command: serve, synth, ingest, plan, evaluate, sparql, keys, db."""
 
 import argparse
+import gc
 import json
 import sys
 from pathlib import Path
@@ -335,11 +336,22 @@ def cmd_serve(args, settings: Settings) -> int:
 
     updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = settings.model_copy(update={**updates, "demo": args.demo or settings.demo})
-    upgrade(settings.database_url)
-    engine = make_engine(settings.database_url)
-    with session_factory(engine)() as session:
-        keys = any_active_key(session=session)
-    engine.dispose()
+    try:
+        upgrade(settings.database_url)
+        engine = make_engine(settings.database_url)
+        with session_factory(engine)() as session:
+            keys = any_active_key(session=session)
+        engine.dispose()
+    except Exception as exc:  # noqa: BLE001 - a bad URL, a missing driver, no server
+        return _unavailable("the database", settings.database_url, exc)
+    try:
+        # Opened and let go before the service opens it: a bad store fails here, in one
+        # line, not in a traceback from inside the server's start.
+        _probe_store(settings)
+    except Exception as exc:  # noqa: BLE001 - a bad URL, a locked folder, no server
+        return _unavailable("the store", settings.store_url, exc)
+    finally:
+        gc.collect()  # an embedded store's folder lock goes with its last reference
     if not keys and not _loopback(settings.host) and not args.insecure:
         raise InvalidRequestError(
             f"refusing to listen on {settings.host}: no API key exists, so anyone who reaches "
@@ -357,6 +369,27 @@ def cmd_serve(args, settings: Settings) -> int:
         log_config=None,
     )
     return 0
+
+
+def _probe_store(settings: Settings) -> None:
+    """Open the configured store and ask it one question."""
+    from app.kg.store import open_configured_store
+
+    store = open_configured_store(settings)
+    try:
+        store.query("ASK {}")
+    finally:
+        store.close()
+
+
+def _unavailable(what: str, url: str, exc: Exception) -> int:
+    """One line on stderr naming the dependency (its password masked) and why; exit status 3."""
+    from app.main import shown_url
+
+    reason = getattr(exc, "message", None) or str(getattr(exc, "orig", None) or exc)
+    reason = reason.strip().splitlines()[0] if reason.strip() else type(exc).__name__
+    print(f"waitr serve: cannot use {what} at {shown_url(url)}: {reason}", file=sys.stderr)
+    return 3
 
 
 def _loopback(host: str) -> bool:

@@ -69,6 +69,11 @@ class Settings(BaseSettings):
     plan_queue_timeout_s: float = Field(
         60.0, gt=0, description="how long a plan request waits for its turn before a 503"
     )
+    database_lock_wait_s: float = Field(
+        30.0,
+        gt=0,
+        description="how long a database write waits for a lock another holds before a 503",
+    )
     plan_attempts: int = Field(
         3,
         ge=1,

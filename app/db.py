@@ -295,6 +295,16 @@ class ApiKey(Base):
     revoked_at: Mapped[datetime | None] = mapped_column()
 
 
+def _configure_postgres(engine: Engine, lock_wait_s: float) -> None:
+    """Bound every lock wait of the engine's sessions (PostgreSQL waits forever by default)."""
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        with dbapi_connection.cursor() as cursor:
+            cursor.execute(f"SET lock_timeout = {int(lock_wait_s * 1000)}")
+        dbapi_connection.commit()
+
+
 def _configure_sqlite(engine: Engine) -> None:
     """Install the pysqlite hooks of SQLAlchemy's "Serializable isolation" recipe."""
 
@@ -322,11 +332,17 @@ def _configure_sqlite(engine: Engine) -> None:
             conn.exec_driver_sql("BEGIN")
 
 
-def make_engine(url: str) -> Engine:
-    """Create the engine for a database URL (SQLite file or memory, or PostgreSQL)."""
+def make_engine(url: str, lock_wait_s: float = SQLITE_BUSY_TIMEOUT_S) -> Engine:
+    """Create the engine for a database URL (SQLite file or memory, or PostgreSQL).
+
+    lock_wait_s bounds how long a statement waits for a lock another transaction holds (then
+    the driver raises OperationalError, which the API answers as a 503).
+    """
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
-        return create_engine(url, pool_pre_ping=True)
+        engine = create_engine(url, pool_pre_ping=True)
+        _configure_postgres(engine, lock_wait_s)
+        return engine
     database = parsed.database or ""
     if database and database != ":memory:" and not database.startswith("file:"):
         Path(database).expanduser().parent.mkdir(parents=True, exist_ok=True)
@@ -334,7 +350,7 @@ def make_engine(url: str) -> Engine:
         url,
         # Sessions move between threads (FastAPI's pool); "timeout" is SQLite's busy
         # timeout, how long BEGIN IMMEDIATE waits for another writer.
-        connect_args={"check_same_thread": False, "timeout": SQLITE_BUSY_TIMEOUT_S},
+        connect_args={"check_same_thread": False, "timeout": lock_wait_s},
     )
     _configure_sqlite(engine)
     return engine

@@ -42,7 +42,7 @@ def open_analyst(store, settings: Settings):
     return LocalAnalyst(store, workers=settings.sparql_max_concurrent, folder=folder)
 
 
-def _shown(url: str) -> str:
+def shown_url(url: str) -> str:
     """A URL fit for the log: any password in it masked."""
     try:
         return make_url(url).render_as_string(hide_password=True)
@@ -63,7 +63,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.demo:
             ensure_demo_data(store, settings)
         upgrade(settings.database_url)
-        engine = make_engine(settings.database_url)
+        engine = make_engine(settings.database_url, settings.database_lock_wait_s)
         with session_factory(engine)() as session:
             closed = any_active_key(session=session)
         app.state.keys = KeyRing(
@@ -88,7 +88,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ingest.start()
         app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
         app.state.sweeper.start()
-        log.info("store %s, database %s", _shown(settings.store_url), _shown(settings.database_url))
+        shown = shown_url(settings.store_url), shown_url(settings.database_url)
+        log.info("store %s, database %s", *shown)
         try:
             yield
         finally:

@@ -817,6 +817,11 @@ def _window(
     ends = [f.end for f in frames]
     if start is not None:
         first = first_open(ends, start)
+        if start < frames[0].start:
+            begins = frames[0].start.isoformat()
+            raise InvalidRequestError(
+                f"start {start.isoformat()} is before the first frame ({begins})"
+            )
         if first is None:
             last = frames[-1].start.isoformat()
             raise InvalidRequestError(f"start {start.isoformat()} is after the last frame ({last})")

@@ -7,7 +7,7 @@ import pytest
 
 from app.errors import StoreError
 from app.kg.store import EmbeddedStore
-from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, run_waitr
+from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, free_port, run_waitr
 
 
 def waitr(*args, store, db=None):
@@ -118,6 +118,25 @@ def test_bad_arguments(tmp_path, small_synth):
     missing = waitr("sparql", f"@{tmp_path / 'no-such.rq'}", store=store)
     assert missing.returncode == 2 and "no-such.rq" in missing.stderr
     assert waitr("serve", "--host", "0.0.0.0", store=store).returncode == 2
+
+
+def test_serve_with_a_bad_database_or_store_says_so_in_one_line_and_exits_3(tmp_path):
+    port = str(free_port())
+    sqlite = f"sqlite:///{tmp_path / 'w.db'}"
+    cases = [
+        ("postgresql+psycopg://mc:secret@127.0.0.1:1/x", "memory:", "the database", "refused"),
+        ("nosuchdb://x", "memory:", "the database", "nosuchdb"),
+        (sqlite, "http://127.0.0.1:1", "the store", "cannot reach"),
+        (sqlite, "ftp://x", "the store", "expected oxigraph:PATH"),
+    ]
+    for database, store, what, why in cases:
+        env = {"WAITR_DATABASE_URL": database, "WAITR_STORE_URL": store}
+        done = run_waitr("serve", "--port", port, env=env)
+        assert done.returncode == 3, (database, store, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1, done.stderr
+        assert lines[0].startswith(f"waitr serve: cannot use {what} at ") and why in lines[0]
+        assert "secret" not in lines[0]
 
 
 def test_bad_plan_input(tmp_path, small_synth):

@@ -1,12 +1,17 @@
 """Domain errors and framework errors as HTTP statuses with one JSON error body."""
 
+import logging
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from app import errors
+
+log = logging.getLogger("waitr.http")
 
 STATUS = {
     errors.InvalidSourceError: 422,
@@ -27,6 +32,44 @@ STATUS = {
 }
 # RFC 6750: a 401 names the scheme the client should use.
 HEADERS = {errors.UnauthorizedError: {"WWW-Authenticate": 'Bearer realm="waitr"'}}
+
+
+# SQLSTATEs of PostgreSQL that mean "not now": a lock not granted within its wait, the server
+# shutting down or starting, too many connections; class 08 is a lost connection.
+_PG_NOT_NOW = {"55P03", "57P01", "57P02", "57P03", "53300"}
+# SQLite's own "not now": another writer kept the lock past the wait, the file went away.
+_SQLITE_NOT_NOW = ("database is locked", "unable to open database file", "disk i/o error")
+DATABASE_RETRY_AFTER_S = 5
+
+
+def database_is_down(exc: BaseException) -> bool:
+    """Whether a database error means the database cannot answer now (no server, a dropped
+    connection, a lock held past its wait, a full pool), rather than a fault of ours."""
+    if isinstance(exc, sa_exc.TimeoutError):
+        return True  # no pooled connection came free in time
+    if not isinstance(exc, sa_exc.DBAPIError):
+        return False
+    if exc.connection_invalidated:
+        return True
+    sqlstate = getattr(exc.orig, "sqlstate", None)
+    if sqlstate is not None:
+        return sqlstate in _PG_NOT_NOW or sqlstate.startswith("08")
+    if isinstance(exc, sa_exc.OperationalError):
+        text = str(exc.orig).lower()
+        # psycopg's failures to connect carry no SQLSTATE: the server never answered.
+        return any(t in text for t in _SQLITE_NOT_NOW) or "connection" in text
+    return isinstance(exc, sa_exc.InterfaceError)
+
+
+def database_unavailable(exc: Exception):
+    """The 503 for a database that cannot answer now; the driver's text goes to the log only."""
+    log.warning("the database is unavailable: %s", " ".join(str(exc).split())[:500])
+    return error_response(
+        503,
+        "database_unavailable",
+        "the database is unavailable or busy; try again shortly",
+        headers={"Retry-After": str(DATABASE_RETRY_AFTER_S)},
+    )
 
 
 def error_response(status: int, code: str, message: str, details=None, headers=None):

@@ -15,7 +15,7 @@ from pydantic import BaseModel, Field
 from pydantic.json_schema import models_json_schema
 
 from app.api.deps import SettingsDep, StoreDep
-from app.api.schemas import ErrorOut, PlanOut
+from app.api.schemas import MAX_SPEED_MPS, MIN_SPEED_MPS, ErrorOut, PlanOut
 from app.errors import InvalidRequestError
 from app.kg import queries
 from app.kg.namespace import WAITR, graph_iri, iri
@@ -484,7 +484,11 @@ def get_pathlet(
     frame: FrameQuery = None,
     speed_mps: Annotated[
         float | None,
-        Query(gt=0, le=10, description="the speed of the travel times (default: the nominal)"),
+        Query(
+            ge=MIN_SPEED_MPS,
+            le=MAX_SPEED_MPS,
+            description="the speed of the travel times (default: the nominal)",
+        ),
     ] = None,
 ) -> GeoJSONResponse:
     """The nodes and edges the planner's SPARQL query cuts out of the graph for a box."""

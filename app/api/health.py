@@ -1,5 +1,7 @@
 """/healthz and /readyz; /metrics for Prometheus."""
 
+import logging
+
 from fastapi import APIRouter, Request
 from fastapi.responses import PlainTextResponse, Response
 from sqlalchemy import text
@@ -8,6 +10,7 @@ from app.api.errors import error_response
 from app.metrics import CONTENT_TYPE
 
 router = APIRouter(tags=["health"])
+log = logging.getLogger("waitr")
 
 
 @router.get("/healthz")
@@ -18,15 +21,51 @@ async def healthz() -> dict:
 
 @router.get("/readyz")
 def readyz(request: Request):
-    """The store and the database answer."""
+    """The store and the database answer, the database as a plan would use it.
+
+    A caller without a key learns which dependency is down; an admin's key also gets the
+    cause, which is always in the log.
+    """
     state = request.app.state
+    checks = {
+        "store": lambda: state.store.query("ASK { ?s ?p ?o }"),
+        # The tables a plan writes, through the engine plans use: ready means plans work.
+        "database": lambda: _read_tables(state.engine),
+    }
+    causes = {}
+    for name, check in checks.items():
+        try:
+            check()
+        except Exception as exc:  # noqa: BLE001 - any failure means not ready
+            causes[name] = " ".join(str(exc).split())[:500]
+            log.warning("not ready: the %s failed: %s", name, causes[name])
+    if not causes:
+        return {"status": "ready", "kg_version": str(state.store.version())}
+    details: dict = {name: "unavailable" if name in causes else "ok" for name in checks}
+    if _is_admin(request):
+        details["causes"] = causes
+    down = " and the ".join(causes)
+    verb = "is" if len(causes) == 1 else "are"
+    return error_response(503, "not_ready", f"not ready: the {down} {verb} unavailable", details)
+
+
+def _read_tables(engine) -> None:
+    with engine.connect() as connection:
+        connection.execute(text("SELECT 1 FROM plan LIMIT 1"))
+        connection.execute(text("SELECT 1 FROM reservation LIMIT 1"))
+
+
+def _is_admin(request: Request) -> bool:
+    """Whether the request carries an admin's key the service already knows (no lookup: the
+    database may be the one that is down)."""
+    header = request.headers.get("authorization")
+    if header is None:
+        return False
     try:
-        state.store.query("ASK { ?s ?p ?o }")
-        with state.engine.connect() as connection:
-            connection.execute(text("SELECT 1"))
-    except Exception as exc:  # noqa: BLE001 - any failure means not ready
-        return error_response(503, "not_ready", f"not ready: {exc}")
-    return {"status": "ready", "kg_version": str(state.store.version())}
+        caller = request.app.state.keys.cached(header)
+    except Exception:  # noqa: BLE001 - an unknown or malformed key is no admin
+        return False
+    return caller is not None and caller.may("admin")
 
 
 @router.get(

@@ -10,7 +10,7 @@ from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 from starlette.routing import Match
 
-from app.api.errors import error_response
+from app.api.errors import database_is_down, database_unavailable, error_response
 from app.api.security import CALLER_SCOPE_KEY
 from app.config import Settings
 from app.logs import request_id
@@ -80,11 +80,15 @@ class RequestLog:
             # The client hung up while its body was read: nobody is left to answer.
             status = status or 499
             log.info("client disconnected during %s %s", scope["method"], scope["path"])
-        except Exception:
-            log.exception("unhandled error on %s %s", scope["method"], scope["path"])
+        except Exception as exc:
             if status is not None:
+                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
                 raise  # the response has begun: the server can only drop the connection
-            response = error_response(500, "internal_error", f"internal server error ({rid})")
+            if database_is_down(exc):
+                response = database_unavailable(exc)  # on every route, the key's lookup too
+            else:
+                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
+                response = error_response(500, "internal_error", f"internal server error ({rid})")
             await response(scope, receive, send_with_id)
         finally:
             seconds = time.perf_counter() - started

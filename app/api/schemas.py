@@ -25,6 +25,9 @@ TargetName = Literal["waypoints", "all"]
 
 ID_RULE = "letters, digits, '.', '_', '~', '-' (1-100, the first a letter or digit)"
 NAME_RULE = "letters, digits, '_', '.', '-' (1-64, the first a letter or digit)"
+# Below this an agent barely moves in a frame (4.3 km a day): a plan for it is a typo's.
+MIN_SPEED_MPS = 0.05
+MAX_SPEED_MPS = 10.0
 
 
 def _absolute_iri(value: str | None) -> str | None:
@@ -88,7 +91,7 @@ class AgentIn(BaseModel):
 
     id: str = Field(pattern=ID_PATTERN, description=f"the agent's id: {ID_RULE}")
     position: Position
-    speed_mps: float = Field(gt=0, le=10)
+    speed_mps: float = Field(ge=MIN_SPEED_MPS, le=MAX_SPEED_MPS)
     observation_radius_km: float | None = Field(None, gt=0, le=500)
     recovery: Position | None = Field(None, description="where the plan must end")
     endurance_h: float | None = Field(

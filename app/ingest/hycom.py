@@ -637,8 +637,12 @@ def _mask(name: str, values: np.ndarray) -> dict[str, int]:
 def _aliases_found(ds: xr.Dataset) -> dict[str, str]:
     """{name in ds: normalised name} for each alias ds holds, the first tried winning."""
     found = {}
+    by_lower = {str(v).lower(): v for v in ds.variables}
     for name, (_, aliases) in _ALIASES.items():
         present = next((alias for alias in aliases if alias in ds.variables), None)
+        if present is None:
+            # The same names in another case: CF files often write latitude, longitude.
+            present = next((by_lower[a.lower()] for a in aliases if a.lower() in by_lower), None)
         if present is not None:
             found[present] = name
     return found

@@ -259,8 +259,8 @@ def plan_continuation(
         )
     if grid_digest(data) != state.grid:
         raise InvalidSourceError(
-            f"{data.source}: its grid or land mask differs from {where}'s; ingest it as another "
-            "data set, or replace the data set"
+            f"{data.source}: its grid or land mask differs from that of {where}; ingest it as "
+            "another data set, or replace the data set"
         )
     if state.theta is None or not state.picks:
         raise InvalidSourceError(
@@ -280,9 +280,9 @@ def plan_continuation(
         stored = state.value_digests.get(first)
         if stored is not None and stored != value_digest(event_steps(data, event_variable)[0]):
             raise InvalidSourceError(
-                f"{data.source}: its first step, {first}, differs from {where}'s; that step is "
-                "only the base of the next frame's differences, so start the source one step "
-                "earlier, or replace the data set"
+                f"{data.source}: its first step, {first}, differs from that of {where}; that "
+                "step is only the base of the next frame's differences, so start the source one "
+                "step earlier, or replace the data set"
             )
         previous = None
         prior = first
@@ -299,7 +299,7 @@ def plan_continuation(
     if inside != known:
         odd = sorted(set(inside) ^ set(known))
         raise InvalidSourceError(
-            f"{data.source}: its steps differ from {where}'s where they overlap (at "
+            f"{data.source}: its steps differ from those of {where} where they overlap (at "
             f"{', '.join(odd[:3])}{'...' if len(odd) > 3 else ''}); give the data set's steps, "
             "or replace it"
         )

@@ -344,11 +344,15 @@ def test_a_job_whose_heartbeat_stops_is_failed_while_the_service_runs(service, s
             break
         time.sleep(0.1)
     assert job["status"] == "failed" and job["error"].startswith("interrupted:")
-    # This process's own jobs keep beating: one running and one queued behind it, each for
-    # longer than the second after which a silent job counts as dead, are not failed.
-    first = httpx.post(url, json={"source": str(small_synth)}).json()["id"]
-    second = httpx.post(url, json={"source": str(REAL_SMALL)}).json()["id"]
-    for job_id in (first, second):
+    # This process's own jobs keep beating: one running and two queued behind it, the last
+    # for longer than the second after which a silent job counts as dead, are not failed.
+    sources = [
+        {"source": str(small_synth)},
+        {"source": str(REAL_SMALL)},
+        {"source": str(small_synth), "dataset": "again"},
+    ]
+    queued = [httpx.post(url, json=source).json()["id"] for source in sources]
+    for job_id in queued:
         done, _ = wait_for(server.url, job_id)
         assert (done["status"], done["error"]) == ("succeeded", None)
     assert when(done["finished_at"]) - when(done["created_at"]) > timedelta(seconds=1)

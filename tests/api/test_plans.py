@@ -113,6 +113,9 @@ def test_greedy_and_greedy_reachable_plans(served):
     [
         (lambda b: b["agents"][0].update(speed_mps=0), "agents.0.speed_mps"),
         (lambda b: b["agents"][0].update(speed_mps=-1), "agents.0.speed_mps"),
+        # An agent that would never move (the floor is 0.05 m/s).
+        (lambda b: b["agents"][0].update(speed_mps=1e-300), "agents.0.speed_mps"),
+        (lambda b: b["agents"][0].update(speed_mps=0.049), "agents.0.speed_mps"),
         (lambda b: b["agents"][0]["position"].update(lat=91), "agents.0.position.lat"),
         (lambda b: b["agents"][0]["position"].update(lon=-181), "agents.0.position.lon"),
         (lambda b: b["agents"].append(dict(b["agents"][0])), "agents"),
@@ -179,6 +182,11 @@ def test_start_must_carry_a_zone_and_lie_within_the_data(served):
     body["start"] = "2031-01-01T00:00:00Z"
     r = httpx.post(served.url + "/v1/plans", json=body)
     assert r.status_code == 422 and "after the last frame" in r.json()["error"]["message"]
+    # Before the data is refused the same way, not moved to the first frame.
+    body["start"] = "2023-12-31T23:00:00Z"
+    r = httpx.post(served.url + "/v1/plans", json=body)
+    assert r.status_code == 422, r.text
+    assert "before the first frame (2024-01-01T00:00:00+00:00)" in r.json()["error"]["message"]
 
 
 def test_a_later_start_plans_from_that_frame(served):

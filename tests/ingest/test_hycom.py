@@ -281,6 +281,14 @@ def test_bad_lat_lon(tmp_path, series):
     _expect(tmp_path / "no_lat.nc", "has no latitude: tried lat, Latitude")
 
 
+def test_axis_names_match_in_any_case(tmp_path, series):
+    renamed = series.rename({"lat": "latitude", "lon": "LONGITUDE"})
+    renamed.to_netcdf(tmp_path / "cased.nc")
+    data = open_hycom(tmp_path / "cased.nc")
+    assert np.array_equal(data.lat, series["lat"].values)
+    assert np.array_equal(data.lon, series["lon"].values)
+
+
 def test_all_land(tmp_path, series):
     series["water_u"][:] = np.nan
     series.to_netcdf(tmp_path / "land.nc")

@@ -198,7 +198,7 @@ def test_a_changed_base_step_is_refused(parts, tmp_path):
         changed = ds.load()
     changed["water_u"][0] = changed["water_u"][0] * 0.5  # the step the head already has
     path = write_steps(changed, slice(None), tmp_path / "changed.nc")
-    with pytest.raises(InvalidSourceError, match="its first step, .* differs from data set"):
+    with pytest.raises(InvalidSourceError, match="its first step, .* differs from that of data"):
         run_ingest(store, path, dataset="gulf")
     assert store.version() == version
 
