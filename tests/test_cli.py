@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pyoxigraph as ox
 import pytest
 
@@ -257,7 +258,39 @@ def test_a_load_over_the_configured_limit_is_refused(tmp_path, hycom_dir):
         env={"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": "10000"},
     )
     assert done.returncode == 2 and "max_load_bytes" in done.stderr
-    assert "one time step of water_u, water_v" in done.stderr
+    assert "(2,601 cells)" in done.stderr  # refused before its fields were read
+
+
+def _declared_grid(path, n: int):
+    """A netCDF4 file declaring n x n cells of three float32 fields, with no data written."""
+    import netCDF4
+
+    with netCDF4.Dataset(path, "w") as ds:
+        for name, size in (("time", 2), ("depth", 1), ("lat", n), ("lon", n)):
+            ds.createDimension(name, size)
+        axes = {"time": [0.0, 24.0], "depth": [0.0]}
+        axes |= {"lat": 18 + 12 * np.arange(n) / n, "lon": -98 + 17 * np.arange(n) / n}
+        for name, values in axes.items():
+            var = ds.createVariable(name, "f8", (name,))
+            var[:] = values
+        ds["time"].units = "hours since 2000-01-01 00:00:00"
+        for name in ("water_u", "water_v", "water_temp"):
+            ds.createVariable(
+                name, "f4", ("time", "depth", "lat", "lon"), chunksizes=(1, 1, 500, 500)
+            )
+    return path
+
+
+def test_a_grid_too_large_for_the_load_limit_is_refused_before_its_fields_are_read(tmp_path):
+    env = {"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": str(1024**3)}
+    done = run_waitr("ingest", _declared_grid(tmp_path / "8000.nc", 8000), env=env)
+    assert done.returncode == 2, done.stderr
+    # The grid's own count, not the ocean's: the scan of the fields never began.
+    assert "(64,000,000 cells) needs about" in done.stderr and "max_load_bytes" in done.stderr
+    del env["WAITR_MAX_LOAD_BYTES"]  # the default, 8 GiB
+    done = run_waitr("ingest", _declared_grid(tmp_path / "20000.nc", 20000), env=env)
+    assert done.returncode == 2 and "(400,000,000 cells) needs about" in done.stderr
+    assert snapshot(tmp_path / "kg") == set()
 
 
 def test_synth_writes_the_box_asked_for(tmp_path):

@@ -35,6 +35,17 @@ _CHUNK_CACHE_LOCK = threading.Lock()
 
 FLAVOURS = ("GOMu0.04", "GOMl0.04", "GLBy0.08")
 
+# What an ingest holds per cell of its grid beyond the idle process, measured by
+# bench/bench_ingest_memory.py (peak RSS of `waitr ingest` on grids of 0.16 to 1.44 M cells, all
+# ocean and half land, 3 and 8 steps, fitted on the largest): about 500 bytes per ocean cell
+# (the events, hazards and waypoint candidates found there, and a frame's graph as text), 20
+# more per ocean cell and step (what each step leaves for the frames after it) and 16 per cell
+# whatever it holds (axes, masks, indexes).
+INGEST_BYTES_PER_OCEAN_CELL = 500
+INGEST_BYTES_PER_OCEAN_CELL_STEP = 20
+INGEST_BYTES_PER_CELL = 16
+FLOAT64 = 8
+
 # Counts HycomData.quality always holds (zero when nothing was found).
 QUALITY_KEYS = (
     "masked_out_of_bounds",
@@ -510,15 +521,10 @@ def _read(
     lon, lon_order = _axis(path, ds, "lon", -180.0, 360.0)
     depth_m = _depth(path, ds, depth_index)
 
-    cells = lat.size * lon.size * (1 if lazy else times.size)
-    needed = sum(cells * np.dtype(var.dtype).itemsize for var in variables.values())
-    if needed > max_load_bytes:
-        what = "one time step of" if lazy else "loading"
-        _fail(
-            path,
-            f"{what} {', '.join(variables)} at one depth needs {needed / 1024**3:.2f} GiB, more "
-            f"than max_load_bytes ({max_load_bytes / 1024**3:.2f} GiB); use a smaller extract",
-        )
+    cells = lat.size * lon.size
+    loaded = 0 if lazy else sum(cells * times.size * FLOAT64 for _ in variables)
+    # Before any field is read: what the grid needs even if it were all land.
+    _check_load(path, cells, None, len(variables), times.size, loaded, max_load_bytes)
 
     fields = {
         name: LazyField(
@@ -531,6 +537,9 @@ def _read(
         for name, var in variables.items()
     }
     ocean = _scan(path, fields, times, report)
+    # The scan is cheap (a step at a time); what follows grows with the ocean it found.
+    ocean_cells = int(ocean.sum())
+    _check_load(path, cells, ocean_cells, len(variables), times.size, loaded, max_load_bytes)
     for lazy_field in fields.values():
         lazy_field.ocean = ocean
 
@@ -546,6 +555,40 @@ def _read(
         flavour=flavour,
         findings=report.findings,
         quality=report.quality,
+    )
+
+
+def load_bytes(
+    cells: int, ocean_cells: int | None, fields: int, steps: int, loaded: int = 0
+) -> int:
+    """The memory an ingest of a grid needs beyond the idle process, by the measured costs
+    (bench/bench_ingest_memory.py); with ocean_cells None, the least any grid of that size
+    needs (all land). loaded: bytes of fields held whole (a source read all at once)."""
+    scan = cells * fields * FLOAT64  # a step of each field, as float64, while it is checked
+    per_ocean_cell = INGEST_BYTES_PER_OCEAN_CELL + steps * INGEST_BYTES_PER_OCEAN_CELL_STEP
+    ocean = 0 if ocean_cells is None else ocean_cells * per_ocean_cell
+    return cells * INGEST_BYTES_PER_CELL + scan + ocean + loaded
+
+
+def _check_load(
+    path: str | Path,
+    cells: int,
+    ocean_cells: int | None,
+    fields: int,
+    steps: int,
+    loaded: int,
+    max_load_bytes: int,
+) -> None:
+    """Refuse a source whose ingest would need more than max_load_bytes."""
+    needed = load_bytes(cells, ocean_cells, fields, steps, loaded)
+    if needed <= max_load_bytes:
+        return
+    what = f"{cells:,} cells" + ("" if ocean_cells is None else f", {ocean_cells:,} of them ocean")
+    _fail(
+        path,
+        f"its grid ({what}) needs about {needed / 1024**3:.2f} GiB to ingest, more than "
+        f"max_load_bytes ({max_load_bytes / 1024**3:.2f} GiB); use a smaller extract "
+        "(lat_range/lon_range)",
     )
 
 

@@ -18,7 +18,7 @@ import pytest
 import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
-from app.ingest.hycom import LazyField, open_hycom
+from app.ingest.hycom import LazyField, load_bytes, open_hycom
 from app.ingest.jobs import run_ingest
 from app.ingest.sources import open_source
 from app.kg.store import EmbeddedStore
@@ -613,9 +613,15 @@ def test_lazy_steps_can_be_picked_and_stay_lazy(series_folder):
         assert np.array_equal(np.asarray(picked), whole[[0, 10, 43]], equal_nan=True)
 
 
-def test_the_load_limit_of_a_lazy_source_is_one_step(series_folder):
-    # 44 steps of two 51 x 51 float32 fields take 0.9 MB; one step takes 21 kB.
-    with open_source(str(series_folder), lazy=True, max_load_bytes=100_000):
+def test_the_load_limit_of_a_lazy_source_counts_one_step(series_folder):
+    with open_source(str(series_folder), lazy=True) as data:
+        cells, ocean, fields = data.ocean.size, int(data.ocean.sum()), len(data.fields)
+        steps = len(data.times)
+    need = load_bytes(cells, ocean, fields, steps)
+    with open_source(str(series_folder), lazy=True, max_load_bytes=need):
         pass
-    with pytest.raises(InvalidSourceError, match="one time step of water_u, water_v at one depth"):
-        open_source(str(series_folder), lazy=True, max_load_bytes=10_000)
+    with pytest.raises(InvalidSourceError, match=rf"\({cells:,} cells, {ocean:,} of them ocean\)"):
+        open_source(str(series_folder), lazy=True, max_load_bytes=need - 1)
+    # Loaded whole, its 44 steps count too.
+    with pytest.raises(InvalidSourceError, match="more than max_load_bytes"):
+        open_source(str(series_folder), max_load_bytes=need)
