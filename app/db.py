@@ -332,17 +332,21 @@ def _configure_sqlite(engine: Engine) -> None:
             conn.exec_driver_sql("BEGIN")
 
 
-def make_engine(url: str, lock_wait_s: float = SQLITE_BUSY_TIMEOUT_S) -> Engine:
+def make_engine(url: str, lock_wait_s: float | None = None) -> Engine:
     """Create the engine for a database URL (SQLite file or memory, or PostgreSQL).
 
     lock_wait_s bounds how long a statement waits for a lock another transaction holds (then
-    the driver raises OperationalError, which the API answers as a 503).
+    the driver raises OperationalError, which the API answers as a 503). None: SQLite's busy
+    timeout of SQLITE_BUSY_TIMEOUT_S, and no bound on PostgreSQL (migrations wait their turn).
     """
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
         engine = create_engine(url, pool_pre_ping=True)
-        _configure_postgres(engine, lock_wait_s)
+        if lock_wait_s is not None:
+            _configure_postgres(engine, lock_wait_s)
         return engine
+    if lock_wait_s is None:
+        lock_wait_s = SQLITE_BUSY_TIMEOUT_S
     database = parsed.database or ""
     if database and database != ":memory:" and not database.startswith("file:"):
         Path(database).expanduser().parent.mkdir(parents=True, exist_ok=True)

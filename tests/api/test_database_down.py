@@ -7,6 +7,7 @@ import time
 
 import httpx
 import pytest
+from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
 
 from tests.api.test_plans import agents
@@ -91,3 +92,23 @@ def test_a_write_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path):
         holder.rollback()
         holder.close()
     assert _plan(server.url, "after").status_code == 201
+
+
+@pytest.mark.postgres
+def test_a_postgres_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path):
+    copy = tmp_path / "kg-copy"
+    shutil.copytree(ingested_kg, copy)
+    with postgres_schema_url(postgres_base_url()) as url:
+        server = live(store_url=f"oxigraph:{copy}", database_url=url, database_lock_wait_s=1.0)
+        assert _plan(server.url, "before").status_code == 201
+        holder = create_engine(url)
+        try:
+            with holder.connect() as connection:
+                # Another session keeps the plans table to itself (a long report, a migration
+                # by hand): a plan's writes would wait for it without a bound.
+                connection.exec_driver_sql("LOCK TABLE plan IN EXCLUSIVE MODE")
+                _unavailable(_plan(server.url, "locked"))
+                connection.rollback()
+        finally:
+            holder.dispose()
+        assert _plan(server.url, "after").status_code == 201
