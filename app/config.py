@@ -74,6 +74,12 @@ class Settings(BaseSettings):
         gt=0,
         description="how long a database write waits for a lock another holds before a 503",
     )
+    plan_graph_wait_s: float = Field(
+        0.5,
+        ge=0,
+        description="how long a plan request waits for its graph's copy in the store (the "
+        "copy goes on after)",
+    )
     plan_attempts: int = Field(
         3,
         ge=1,

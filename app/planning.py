@@ -37,8 +37,6 @@ from app.errors import (
 )
 from app.ingest.geo import haversine_km
 from app.kg.dataset_state import DatasetState, read_state
-from app.kg.graph import plan_lines
-from app.kg.namespace import graph_iri
 from app.kg.pathlets import (
     KM_PER_DEG_LAT,
     FrameInfo,
@@ -60,6 +58,7 @@ from app.kg.pathlets import (
 from app.kg.store import AnyStore
 from app.kg.terms import stamp as frame_stamp
 from app.metrics import NO_METRICS, Recorder
+from app.plan_graphs import PlanGraphs
 from app.planner import run_planner
 from app.planner.models import Agent, Problem
 
@@ -114,6 +113,12 @@ class PlanningService:
         self.contexts = PathletCache(size=16)
         self._filling = threading.Lock()
         self._lane = threading.Semaphore(settings.plan_concurrency)
+        self.graphs = PlanGraphs(
+            store=store,
+            sessions=sessions,
+            read_plan=self._read_plan,
+            wait_s=settings.plan_graph_wait_s,
+        )
 
     def create_plan(
         self,
@@ -201,7 +206,7 @@ class PlanningService:
         finally:
             self._lane.release()
         if revision is not None:
-            self._sync_plan_graph(plan.id)
+            self.graphs.copy(plan.id)
         return plan
 
     def _plan_and_hold(self, ask: _Ask) -> tuple[PlanOut, int | None]:
@@ -344,7 +349,7 @@ class PlanningService:
                 "POST /v1/plans to plan afresh"
             )
         plan = self.create_plan(request, now=now, replaces=plan_id, owner=owner)
-        self._sync_plan_graph(plan_id)
+        self.graphs.copy(plan_id)
         return plan
 
     def _context(self, version: int, name: str | None) -> DatasetContext:
@@ -597,7 +602,7 @@ class PlanningService:
             row = rsv.get_plan(session=session, plan_id=plan_id)
             _check_owner(caller, row.owner_key_id, f"plan {plan_id}")
             rsv.release_plan(session=session, plan_id=plan_id)
-        self._sync_plan_graph(plan_id)
+        self.graphs.copy(plan_id)
 
     def list_reservations(self, *, limit=None, **filters) -> list[ReservationOut]:
         """Reservations filtered by agent, waypoint, plan, status and time (list_reservations)."""
@@ -625,14 +630,14 @@ class PlanningService:
             row = rsv.get_reservation(session=session, reservation_id=reservation_id)
             _check_owner(caller, row.plan.owner_key_id, f"reservation {reservation_id}")
             row = rsv.delete_reservation(session=session, reservation_id=reservation_id)
-        self._sync_plan_graph(row.plan_id)
+        self.graphs.copy(row.plan_id)
 
     def expire_reservations(self, *, now: datetime | None = None) -> int:
         """Mark held reservations past expiry as expired; update their plans' graphs."""
         with self.sessions() as session:
             by_plan = rsv.expire_reservations_by_plan(session=session, now=now)
         for plan_id in sorted(by_plan):
-            self._sync_plan_graph(plan_id, now)
+            self.graphs.copy_now(plan_id, now)
         return sum(by_plan.values())
 
     def default_agents(self, count: int, *, dataset: str | None = None) -> list[dict]:
@@ -648,31 +653,8 @@ class PlanningService:
         with self.sessions() as session:
             behind = rsv.plans_behind_their_graphs(session=session, limit=limit)
         for plan_id in behind:
-            self._sync_plan_graph(plan_id)
+            self.graphs.copy_now(plan_id)
         return len(behind)
-
-    def _sync_plan_graph(self, plan_id: str, now: datetime | None = None) -> None:
-        """Copy a plan as the database has it now to its graph, for analysts (best effort).
-
-        One writer per plan at a time (its row is locked from the read to the mark), so the
-        graph ends as the latest writer read it; the database records which revision that
-        is, and a copy left behind (the store failed, or the process died before writing)
-        is written again by the sweep.
-        """
-        graph = graph_iri("plan", plan_id, base=self.store.base_iri)
-        try:
-            with self.sessions() as session:
-                rsv.lock_plan(session=session, plan_id=plan_id)
-                plan, revision = self._read_plan(plan_id, now, session)
-                self.store.replace_graphs(
-                    {graph: plan_lines(plan.model_dump(mode="json"), base=self.store.base_iri)},
-                    bump_version=False,
-                )
-                rsv.mark_graph_written(session=session, plan_id=plan_id, revision=revision)
-        except Exception:
-            # The database holds the plan and its reservations; the graph is a copy, and a
-            # client must still learn what it now holds. The sweep tries again.
-            log.exception("could not copy plan %s to its graph", plan_id)
 
 
 def _check_owner(caller: Caller, owner_key_id: str, what: str) -> None:

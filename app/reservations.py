@@ -674,17 +674,13 @@ def lock_holds(*, session: Session) -> None:
         session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": HOLDS_LOCK_KEY})
 
 
-def lock_plan(*, session: Session, plan_id: str) -> None:
-    """Begin a transaction that holds a plan's row until it ends: one writer of its graph."""
-    _begin_write(session)
-    session.execute(select(Plan.id).where(Plan.id == plan_id).with_for_update())
-
-
 def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:
-    """Record, in the lock_plan transaction of the writer, the revision its graph shows.
+    """Record, after its graph was written, the revision of the plan the graph shows.
 
-    If the plan has moved on meanwhile, the mark says the graph is behind instead.
+    If the plan has moved on meanwhile, the mark says the graph is behind instead: a writer
+    of an older revision may have written after a newer one, and the sweep writes it again.
     """
+    _begin_write(session)
     try:
         session.execute(
             update(Plan)
@@ -924,7 +920,6 @@ __all__ = [
     "hold_plan",
     "list_reservations",
     "lock_holds",
-    "lock_plan",
     "mark_graph_written",
     "mark_interrupted_jobs_failed",
     "plan_with_key",
