@@ -10,6 +10,7 @@ import pytest
 from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
 
+from tests.api.test_auth import bearer, make_key
 from tests.api.test_plans import agents
 from tests.db_helpers import postgres_base_url, postgres_schema_url
 from tests.tcp_relay import TcpRelay
@@ -112,3 +113,29 @@ def test_a_postgres_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path
         finally:
             holder.dispose()
         assert _plan(server.url, "after").status_code == 201
+
+
+@pytest.mark.postgres
+def test_readiness_gives_the_cause_to_an_admin_only(live, ingested_kg, tmp_path, relayed_postgres):
+    url, relay = relayed_postgres
+    keys = {role: make_key(url, role) for role in ("admin", "analyst")}
+    copy = tmp_path / "kg-copy"
+    shutil.copytree(ingested_kg, copy)
+    server = live(store_url=f"oxigraph:{copy}", database_url=url, auth_cache_s=120.0)
+    for key in keys.values():  # known to the service before the database goes
+        assert httpx.get(server.url + "/v1/reservations", headers=bearer(key)).status_code == 200
+    relay.down()
+    try:
+        answers = {
+            who: httpx.get(server.url + "/readyz", headers=bearer(key) if key else {})
+            for who, key in (("nobody", None), *keys.items())
+        }
+    finally:
+        relay.up()
+    for who, r in answers.items():
+        assert r.status_code == 503, (who, r.text)
+        details = r.json()["error"]["details"]
+        assert (details["store"], details["database"]) == ("ok", "unavailable")
+        assert ("causes" in details) == (who == "admin"), who
+    assert str(relay.port) in answers["admin"].json()["error"]["details"]["causes"]["database"]
+    assert str(relay.port) not in answers["analyst"].text + answers["nobody"].text
