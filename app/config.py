@@ -69,6 +69,12 @@ class Settings(BaseSettings):
     plan_queue_timeout_s: float = Field(
         60.0, gt=0, description="how long a plan request waits for its turn before a 503"
     )
+    store_lock_wait_s: float = Field(
+        10.0,
+        gt=0,
+        description="how long a Graph Store write or SPARQL update waits for another write "
+        "of the store (an ingest's commit) before a 503",
+    )
     database_lock_wait_s: float = Field(
         30.0,
         gt=0,

@@ -31,7 +31,13 @@ STATUS = {
     errors.TooLargeError: 413,
 }
 # RFC 6750: a 401 names the scheme the client should use.
-HEADERS = {errors.UnauthorizedError: {"WWW-Authenticate": 'Bearer realm="waitr"'}}
+# How long a client told to come back (503) should wait.
+RETRY_AFTER_S = 5
+HEADERS = {
+    errors.UnauthorizedError: {"WWW-Authenticate": 'Bearer realm="waitr"'},
+    # Every "busy" is over soon: a plan's turn, a query slot, the store's write lock.
+    errors.BusyError: {"Retry-After": str(RETRY_AFTER_S)},
+}
 
 
 # SQLSTATEs of PostgreSQL that mean "not now": a lock not granted within its wait, the server
@@ -39,7 +45,6 @@ HEADERS = {errors.UnauthorizedError: {"WWW-Authenticate": 'Bearer realm="waitr"'
 _PG_NOT_NOW = {"55P03", "57P01", "57P02", "57P03", "53300"}
 # SQLite's own "not now": another writer kept the lock past the wait, the file went away.
 _SQLITE_NOT_NOW = ("database is locked", "unable to open database file", "disk i/o error")
-DATABASE_RETRY_AFTER_S = 5
 
 
 def database_is_down(exc: BaseException) -> bool:
@@ -68,7 +73,7 @@ def database_unavailable(exc: Exception):
         503,
         "database_unavailable",
         "the database is unavailable or busy; try again shortly",
-        headers={"Retry-After": str(DATABASE_RETRY_AFTER_S)},
+        headers={"Retry-After": str(RETRY_AFTER_S)},
     )
 
 

@@ -29,6 +29,7 @@ RESPONSES = {
     404: {"model": ErrorOut, "description": "no such graph"},
     406: {"model": ErrorOut, "description": "no acceptable RDF format"},
     415: {"model": ErrorOut, "description": "unsupported RDF media type"},
+    503: {"model": ErrorOut, "description": "another write held the store past its wait"},
 }
 
 
@@ -86,8 +87,9 @@ async def _write(request: Request, merge: bool) -> Response:
         )
     data = await request.body()
     write = store.post_graph if merge else store.put_graph
+    wait_s = request.app.state.settings.store_lock_wait_s
     try:
-        created = await run_in_threadpool(write, graph, data, READERS[media])
+        created = await run_in_threadpool(write, graph, data, READERS[media], wait_s)
     except InvalidRequestError as exc:
         # Malformed RDF is a bad request in this protocol (nothing was written).
         return error_response(400, "bad_request", exc.message)
@@ -110,6 +112,7 @@ async def graph_post(request: Request):
 async def graph_delete(request: Request):
     """Remove a graph (404 when there is none)."""
     graph = _graph(request)
-    if not await run_in_threadpool(request.app.state.store.delete_graph, graph):
+    wait_s = request.app.state.settings.store_lock_wait_s
+    if not await run_in_threadpool(request.app.state.store.delete_graph, graph, wait_s):
         return _missing(graph)
     return Response(status_code=204)

@@ -274,7 +274,9 @@ async def _update(request: Request, params: Params) -> Response:
         params.lists["using-graph-uri"],
         params.lists["using-named-graph-uri"],
     )
-    await _measured(request, "update", run_in_threadpool(request.app.state.store.update, text))
+    wait_s = request.app.state.settings.store_lock_wait_s
+    store = request.app.state.store
+    await _measured(request, "update", run_in_threadpool(store.update, text, wait_s))
     return Response(status_code=204)
 
 

@@ -205,9 +205,12 @@ class RemoteStore(SharedStore):
 
     # Writing
 
-    def update(self, sparql: str) -> None:
-        """Run a SPARQL update (one request, one transaction) and bump the version."""
-        with self._write_lock:
+    def update(self, sparql: str, wait_s: float | None = None) -> None:
+        """Run a SPARQL update (one request, one transaction) and bump the version.
+
+        wait_s: how long to wait for another write of this process to end (None: as long as
+        it takes)."""
+        with self._writing(wait_s):
             # On lines of their own: a final comment or ';' of the caller's text must not
             # swallow or break the version operations.
             body = without_trailing_semicolon(sparql)

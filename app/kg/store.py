@@ -3,12 +3,13 @@
 import threading
 import time
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeAlias
 
 import pyoxigraph as ox
 
-from app.errors import InvalidRequestError, NotFoundError, QueryError, StoreError
+from app.errors import BusyError, InvalidRequestError, NotFoundError, QueryError, StoreError
 from app.kg.namespace import BASE_IRI, graph_iri, iri
 from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.staging import BulkStaging, Staging, recover_journals
@@ -77,6 +78,20 @@ class SharedStore:
     def select(self, sparql: str, **kwargs) -> list[dict[str, object]]:
         """A SELECT query's rows as dicts of Python values (unbound variables left out)."""
         return solution_rows(self.query(sparql, **kwargs))
+
+    @contextmanager
+    def _writing(self, wait_s: float | None):
+        """Hold the write lock; with wait_s, refuse (BusyError, a 503) after waiting that long:
+        a replacing ingest's commit may hold it for minutes, and a request must not wait."""
+        if not self._write_lock.acquire(timeout=-1 if wait_s is None else wait_s):
+            raise BusyError(
+                f"the store is busy with another write (an ingest's commit, a large update) "
+                f"for longer than {wait_s:g} s; try again shortly"
+            )
+        try:
+            yield
+        finally:
+            self._write_lock.release()
 
     def version(self) -> int:
         """The graph version: grows on every write that changes data sets or plans."""
@@ -153,28 +168,40 @@ class SharedStore:
             f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
         )
 
-    def put_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
-        """Replace a graph with an RDF document in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=True)
+    def put_graph(
+        self, graph: str | None, data: bytes, format: ox.RdfFormat, wait_s: float | None = None
+    ) -> bool:
+        """Replace a graph with an RDF document in one transaction; True if it was created.
 
-    def post_graph(self, graph: str | None, data: bytes, format: ox.RdfFormat) -> bool:
+        wait_s: how long to wait for another write to end (None: as long as it takes)."""
+        return self._write_graph(graph, data, format, replace=True, wait_s=wait_s)
+
+    def post_graph(
+        self, graph: str | None, data: bytes, format: ox.RdfFormat, wait_s: float | None = None
+    ) -> bool:
         """Add an RDF document to a graph in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=False)
+        return self._write_graph(graph, data, format, replace=False, wait_s=wait_s)
 
-    def delete_graph(self, graph: str | None) -> bool:
+    def delete_graph(self, graph: str | None, wait_s: float | None = None) -> bool:
         """Remove a graph (empty the default graph) and bump the version; False if absent."""
-        with self._write_lock:
+        with self._writing(wait_s):
             if not self.graph_exists(graph):
                 return False
             self._update(drop_graph_update(graph) + "\n;\n" + self._version_update())
             return True
 
     def _write_graph(
-        self, graph: str | None, data: bytes, format: ox.RdfFormat, *, replace: bool
+        self,
+        graph: str | None,
+        data: bytes,
+        format: ox.RdfFormat,
+        *,
+        replace: bool,
+        wait_s: float | None,
     ) -> bool:
         """Parse first (bad RDF writes nothing), then one update with the version bump."""
         ntriples = graph_payload(data, format, graph)
-        with self._write_lock:
+        with self._writing(wait_s):
             created = not self.graph_exists(graph)
             pieces = graph_write_update(graph, ntriples, replace=replace)
             self._update([*pieces, b"\n;\n", self._version_update().encode()])
@@ -250,9 +277,11 @@ class EmbeddedStore(SharedStore):
 
     # Writing
 
-    def update(self, sparql: str) -> None:
-        """Run a SPARQL update (one transaction) and bump the version."""
-        with self._write_lock:
+    def update(self, sparql: str, wait_s: float | None = None) -> None:
+        """Run a SPARQL update (one transaction) and bump the version.
+
+        wait_s: how long to wait for another write to end (None: as long as it takes)."""
+        with self._writing(wait_s):
             # On lines of their own: a final comment or ';' of the caller's text must not
             # swallow or break the version operations.
             body = without_trailing_semicolon(sparql)

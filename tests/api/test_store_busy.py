@@ -107,3 +107,31 @@ def test_copies_of_one_plan_racing_end_at_its_latest_revision(server):
     assert _graph_statuses(url, plan["id"]) == {"released"}
     with planning.sessions() as session:
         assert plan["id"] not in rsv.plans_behind_their_graphs(session=session)
+
+
+def test_writes_asked_for_while_the_store_is_held_are_503_after_their_wait(
+    live, ingested_kg, tmp_path, empty_db_url
+):
+    copy = tmp_path / "kg-copy"
+    shutil.copytree(ingested_kg, copy)
+    server = live(store_url=f"oxigraph:{copy}", database_url=empty_db_url, store_lock_wait_s=1.0)
+    url, store = server.url, server.app.state.store
+    note = "<urn:a> <urn:b> <urn:c> ."
+    turtle = {"content-type": "text/turtle"}
+    before = store.version()
+    store._write_lock.acquire()
+    try:
+        answers = [
+            httpx.put(url + "/graph-store?graph=urn:g:busy", content=note, headers=turtle),
+            httpx.post(url + "/graph-store?graph=urn:g:busy", content=note, headers=turtle),
+            httpx.delete(url + "/graph-store?default"),
+            httpx.post(url + "/sparql", data={"update": "DROP ALL"}),
+        ]
+        for r in answers:
+            assert r.status_code == 503, r.text
+            assert r.json()["error"]["code"] == "busy" and int(r.headers["retry-after"]) > 0
+    finally:
+        store._write_lock.release()
+    assert store.version() == before and not store.graph_exists("urn:g:busy")
+    put = httpx.put(url + "/graph-store?graph=urn:g:busy", content=note, headers=turtle)
+    assert put.status_code == 201, put.text
