@@ -81,14 +81,18 @@ class RequestLog:
             status = status or 499
             log.info("client disconnected during %s %s", scope["method"], scope["path"])
         except Exception as exc:
+            # A database that cannot answer now is a 503 on every route (the key's lookup
+            # too), logged by database_unavailable without a traceback.
+            down = status is None and database_is_down(exc)
+            if not down:
+                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
             if status is not None:
-                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
                 raise  # the response has begun: the server can only drop the connection
-            if database_is_down(exc):
-                response = database_unavailable(exc)  # on every route, the key's lookup too
-            else:
-                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
-                response = error_response(500, "internal_error", f"internal server error ({rid})")
+            response = (
+                database_unavailable(exc)
+                if down
+                else error_response(500, "internal_error", f"internal server error ({rid})")
+            )
             await response(scope, receive, send_with_id)
         finally:
             seconds = time.perf_counter() - started

@@ -23,11 +23,17 @@ def ingested_kg(tmp_path_factory, small_synth):
 
 
 @pytest.fixture
-def served(live, ingested_kg, tmp_path, empty_db_url):
-    """A live server over a fresh copy of the ingested store, on SQLite and on PostgreSQL."""
+def ingested_copy(ingested_kg, tmp_path) -> str:
+    """The store URL of a fresh copy of the ingested store, for this test alone."""
     copy = tmp_path / "kg-copy"
     shutil.copytree(ingested_kg, copy)
-    return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url)
+    return f"oxigraph:{copy}"
+
+
+@pytest.fixture
+def served(live, ingested_copy, empty_db_url):
+    """A live server over a fresh copy of the ingested store, on SQLite and on PostgreSQL."""
+    return live(store_url=ingested_copy, database_url=empty_db_url)
 
 
 @pytest.fixture

@@ -1,7 +1,5 @@
 """No page on another site can make a browser change the graph, keys or no keys."""
 
-import shutil
-
 import httpx
 import pytest
 
@@ -12,11 +10,9 @@ NOTE = '<urn:note:1> <http://www.w3.org/2000/01/rdf-schema#comment> "from a page
 
 
 @pytest.fixture
-def server(live, ingested_kg, tmp_path, empty_db_url):
+def server(live, ingested_copy, empty_db_url):
     """A live server in open mode (no keys) whose CORS list names one front end."""
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
-    return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url, cors_origins=FRONT_END)
+    return live(store_url=ingested_copy, database_url=empty_db_url, cors_origins=FRONT_END)
 
 
 def _quads(url: str) -> int:

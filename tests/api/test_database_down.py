@@ -1,7 +1,6 @@
 """A database that goes away or stays locked: 503s with Retry-After, never a 500, and ready
 only once plans work again."""
 
-import shutil
 import sqlite3
 import time
 
@@ -42,13 +41,9 @@ def relayed_postgres():
 
 
 @pytest.mark.postgres
-def test_while_the_database_is_away_every_route_is_a_503(
-    live, ingested_kg, tmp_path, relayed_postgres
-):
+def test_while_the_database_is_away_every_route_is_a_503(live, ingested_copy, relayed_postgres):
     url, relay = relayed_postgres
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
-    server = live(store_url=f"oxigraph:{copy}", database_url=url)
+    server = live(store_url=ingested_copy, database_url=url)
     assert _plan(server.url, "before").status_code == 201
     relay.down()
     _unavailable(_plan(server.url, "away"))
@@ -72,13 +67,9 @@ def test_while_the_database_is_away_every_route_is_a_503(
     assert _plan(server.url, "after").status_code == 201
 
 
-def test_a_write_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path):
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
+def test_a_write_lock_held_past_its_wait_is_a_503(live, ingested_copy, tmp_path):
     db = tmp_path / "w.db"
-    server = live(
-        store_url=f"oxigraph:{copy}", database_url=f"sqlite:///{db}", database_lock_wait_s=1.0
-    )
+    server = live(store_url=ingested_copy, database_url=f"sqlite:///{db}", database_lock_wait_s=1.0)
     assert _plan(server.url, "before").status_code == 201
     # Another process's writer keeps SQLite's write lock (a stuck job, a manual session).
     holder = sqlite3.connect(db, isolation_level=None, check_same_thread=False)
@@ -96,11 +87,9 @@ def test_a_write_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path):
 
 
 @pytest.mark.postgres
-def test_a_postgres_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path):
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
+def test_a_postgres_lock_held_past_its_wait_is_a_503(live, ingested_copy):
     with postgres_schema_url(postgres_base_url()) as url:
-        server = live(store_url=f"oxigraph:{copy}", database_url=url, database_lock_wait_s=1.0)
+        server = live(store_url=ingested_copy, database_url=url, database_lock_wait_s=1.0)
         assert _plan(server.url, "before").status_code == 201
         holder = create_engine(url)
         try:
@@ -116,12 +105,10 @@ def test_a_postgres_lock_held_past_its_wait_is_a_503(live, ingested_kg, tmp_path
 
 
 @pytest.mark.postgres
-def test_readiness_gives_the_cause_to_an_admin_only(live, ingested_kg, tmp_path, relayed_postgres):
+def test_readiness_gives_the_cause_to_an_admin_only(live, ingested_copy, relayed_postgres):
     url, relay = relayed_postgres
     keys = {role: make_key(url, role) for role in ("admin", "analyst")}
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
-    server = live(store_url=f"oxigraph:{copy}", database_url=url, auth_cache_s=120.0)
+    server = live(store_url=ingested_copy, database_url=url, auth_cache_s=120.0)
     for key in keys.values():  # known to the service before the database goes
         assert httpx.get(server.url + "/v1/reservations", headers=bearer(key)).status_code == 200
     relay.down()

@@ -1,12 +1,10 @@
 """While a long write holds the store (a replacing ingest's commit, a heavy update), plans are
 still made and released, and the database is never held waiting for the store."""
 
-import shutil
 import threading
 import time
 
 import httpx
-import pytest
 
 from app import reservations as rsv
 from tests.api.test_plans import agents, top_waypoints
@@ -17,13 +15,6 @@ SELECT ?status WHERE {
   GRAPH <https://w3id.org/waitr/graph/plan/%s> { ?r a waitr:Reservation ; waitr:status ?status }
 }
 """
-
-
-@pytest.fixture
-def server(live, ingested_kg, tmp_path, empty_db_url):
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
-    return live(store_url=f"oxigraph:{copy}", database_url=empty_db_url)
 
 
 def _graph_statuses(url: str, plan_id: str) -> set[str]:
@@ -39,7 +30,8 @@ def _eventually(check, timeout_s: float = 30) -> None:
         time.sleep(0.1)
 
 
-def test_plans_are_made_and_released_while_the_store_is_held(server):
+def test_plans_are_made_and_released_while_the_store_is_held(served):
+    server = served
     url = server.url
     tops = top_waypoints(url)
     store = server.app.state.store
@@ -76,7 +68,8 @@ def test_plans_are_made_and_released_while_the_store_is_held(server):
     _eventually(caught_up)
 
 
-def test_copies_of_one_plan_racing_end_at_its_latest_revision(server):
+def test_copies_of_one_plan_racing_end_at_its_latest_revision(served):
+    server = served
     url = server.url
     planning = server.app.state.planning
     tops = top_waypoints(url)
@@ -110,11 +103,9 @@ def test_copies_of_one_plan_racing_end_at_its_latest_revision(server):
 
 
 def test_writes_asked_for_while_the_store_is_held_are_503_after_their_wait(
-    live, ingested_kg, tmp_path, empty_db_url
+    live, ingested_copy, empty_db_url
 ):
-    copy = tmp_path / "kg-copy"
-    shutil.copytree(ingested_kg, copy)
-    server = live(store_url=f"oxigraph:{copy}", database_url=empty_db_url, store_lock_wait_s=1.0)
+    server = live(store_url=ingested_copy, database_url=empty_db_url, store_lock_wait_s=1.0)
     url, store = server.url, server.app.state.store
     note = "<urn:a> <urn:b> <urn:c> ."
     turtle = {"content-type": "text/turtle"}
