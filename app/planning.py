@@ -68,6 +68,12 @@ log = logging.getLogger("waitr.planning")
 PATHLET_SLACK = 1.2
 # Pathlets covering more than this share of the data set's extent are widened to all of it.
 WIDEN_SHARE = 0.5
+# How often a plan reads the graph again when an ingest commits during its pathlet's read.
+GRAPH_MOVED_RETRIES = 2
+
+
+class _GraphMoved(Exception):
+    """An ingest committed while a pathlet was read: what was read may be half gone."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -253,6 +259,19 @@ class PlanningService:
         session: take rsv.lock_holds in it before reading the holds (after the pathlet, which
         may take seconds to fetch), and leave the transaction open for _commit.
         """
+        for attempt in range(GRAPH_MOVED_RETRIES + 1):
+            try:
+                return self._plan_on_graph(request, now, replaces, session)
+            except _GraphMoved:
+                if attempt == GRAPH_MOVED_RETRIES:
+                    raise BusyError(
+                        "the data set changed while its pathlet was read, again and again; "
+                        "try again shortly"
+                    ) from None
+        raise AssertionError("unreachable")
+
+    def _plan_on_graph(self, request: PlanRequest, now: datetime, replaces, session):
+        """_make_plan on the graph as it is now (_GraphMoved if an ingest commits meanwhile)."""
         s = self.settings
         # The version first: what is read after it is at least as new, so a plan recorded
         # with it can only look staler than it is, never fresher.
@@ -419,6 +438,10 @@ class PlanningService:
                 else None
             )
             cached = (nodes, frames, {}, merged.significant, previous)
+            if self.store.version() != version:
+                # An ingest committed while the pathlet was read: the frame graphs it read
+                # may be retired ones, partly dropped (app.kg.staging). Read it all again.
+                raise _GraphMoved()
             self.cache.put((prefix, tuple(boxes)), cached)
             return cached
 

@@ -13,9 +13,7 @@ advanced while it ran.
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -27,15 +25,9 @@ import httpx
 import numpy as np
 import xarray as xr
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tests.conftest import free_port  # noqa: E402
-
-TOP = (
-    "PREFIX waitr: <https://w3id.org/waitr/ont#> SELECT ?lat ?lon WHERE { ?w a waitr:Waypoint ; "
-    "waitr:rank ?r ; waitr:lat ?lat ; waitr:lon ?lon } ORDER BY ?r LIMIT 3"
-)
+from demo_server import demo_server, top_agents  # noqa: E402
 
 
 def continuation(demo: Path, out: Path) -> Path:
@@ -81,42 +73,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="waitr-ingest-latency-") as tmp:
         root = Path(tmp)
-        port = free_port()
-        url = f"http://127.0.0.1:{port}"
-        env = {
-            **os.environ,
-            "WAITR_STORE_URL": f"oxigraph:{root / 'kg'}",
-            "WAITR_DATABASE_URL": f"sqlite:///{root / 'waitr.db'}",
-            "WAITR_DEMO_DIR": str(root / "demo"),
-            "WAITR_INGEST_UPLOAD_DIR": str(root / "uploads"),
-            "WAITR_ACCESS_LOG": "false",
-        }
-        log = (root / "server.log").open("w")
-        server = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--demo", "--port", str(port)],
-            cwd=REPO,
-            env=env,
-            stderr=log,
-        )
-        try:
-            deadline = time.monotonic() + 600
-            while True:
-                try:
-                    if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                assert time.monotonic() < deadline and server.poll() is None, "no start"
-                time.sleep(0.5)
-            rows = httpx.get(url + "/sparql", params={"query": TOP}).json()["results"]
-            agents = [
-                {
-                    "id": f"auv-{i}",
-                    "position": {"lat": float(b["lat"]["value"]), "lon": float(b["lon"]["value"])},
-                    "speed_mps": 1.0,
-                }
-                for i, b in enumerate(rows["bindings"])
-            ]
+        with demo_server(root) as url:
+            agents = top_agents(url)
             source = continuation(root / "demo" / "gulf-demo.nc", root / "continued.nc")
             samples: list[tuple[float, float, int]] = []
             stop = threading.Event()
@@ -151,10 +109,6 @@ def main(argv: list[str] | None = None) -> None:
             stop.set()
             for t in threads:
                 t.join()
-        finally:
-            server.terminate()
-            server.wait(timeout=120)
-            log.close()
     phases = {
         "before": [s for s in samples if s[0] < began],
         "during": [s for s in samples if began <= s[0] < ended],

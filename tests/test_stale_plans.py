@@ -84,3 +84,28 @@ def test_replan_replaces_a_stale_plan_and_passes_its_holds_on(service, files):
     assert held_before & held_now
     with pytest.raises(InvalidRequestError, match="only an active plan can be re-planned"):
         service.replan(plan.id)
+
+
+def test_a_plan_whose_pathlet_was_read_while_an_ingest_committed_reads_it_again(
+    service, files, monkeypatch
+):
+    from app import planning
+
+    reads = []
+    real = planning.fetch_pathlet
+
+    def fetch_then_commit(*args, **kwargs):
+        pathlet = real(*args, **kwargs)
+        reads.append(args[2][0].graph)
+        if len(reads) == 1:
+            # The ingest commits just after this read: the frame graphs it read are retired.
+            run_ingest(service.store, files["changed"], dataset="gulf")
+        return pathlet
+
+    monkeypatch.setattr(planning, "fetch_pathlet", fetch_then_commit)
+    before = service.store.version()
+    plan = plan_over_head(service)
+    assert len(reads) == 2
+    # Read again on the graph the ingest left, and made on it.
+    assert int(plan.kg_version) == service.store.version() > before
+    assert not plan.stale

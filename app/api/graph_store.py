@@ -87,9 +87,10 @@ async def _write(request: Request, merge: bool) -> Response:
         )
     data = await request.body()
     write = store.post_graph if merge else store.put_graph
-    wait_s = request.app.state.settings.store_lock_wait_s
+    settings = request.app.state.settings
+    wait_s, timeout_s = settings.store_lock_wait_s, settings.sparql_timeout_s
     try:
-        created = await run_in_threadpool(write, graph, data, READERS[media], wait_s)
+        created = await run_in_threadpool(write, graph, data, READERS[media], wait_s, timeout_s)
     except InvalidRequestError as exc:
         # Malformed RDF is a bad request in this protocol (nothing was written).
         return error_response(400, "bad_request", exc.message)

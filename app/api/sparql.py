@@ -1,7 +1,8 @@
 """/sparql: the SPARQL 1.1 Protocol (query and update), formats by negotiation, limits.
 
 Queries run in the analyst engine (app.kg.analyst: worker processes on a store snapshot, with a
-deadline and a row limit); updates run on the store itself. A bare GET answers the service
+deadline and a row limit); updates run on the store itself, those with patterns rehearsed first
+under the same deadline (app.kg.rehearsal). A bare GET answers the service
 description, or the YASGUI page for browsers.
 """
 
@@ -259,7 +260,7 @@ async def _query(request: Request, params: Params) -> Response:
 
 
 async def _update(request: Request, params: Params) -> Response:
-    """Run one update on the store (one transaction) and answer 204."""
+    """Run one update on the store (one transaction) within its deadline and answer 204."""
     check_role(caller_of(request), "admin", "a SPARQL update")
     _check_length(request, params.update, "update")
     fetching = fetching_keyword(params.update)
@@ -276,7 +277,8 @@ async def _update(request: Request, params: Params) -> Response:
     )
     wait_s = request.app.state.settings.store_lock_wait_s
     store = request.app.state.store
-    await _measured(request, "update", run_in_threadpool(store.update, text, wait_s))
+    timeout_s = _timeout(request, params)
+    await _measured(request, "update", run_in_threadpool(store.update, text, wait_s, timeout_s))
     return Response(status_code=204)
 
 

@@ -206,23 +206,21 @@ def run_ingest(
             durations_s=_continued_durations(previous, data) if previous else None,
         )
         lap("compute", 0.6, "graph")
-        writer = DatasetWriter(products, base=base, previous=previous)
         run_id = str(uuid.uuid4())
-        # Graphs that exist already are rewritten by the commit, each in one step with the rest;
-        # new ones are loaded ahead of it, one at a time, so memory holds one frame, not all.
+        # Frame graphs, new or rewriting a frame, are loaded ahead of the commit one at a time
+        # (a rewritten frame under a name of this run), so memory holds one frame, not all, and
+        # the store's write lock is taken only by the commit, which links the data set to them.
+        # Other graphs that exist already (a replaced data set's static graph) are rewritten by
+        # the commit, in one step with the rest.
         rewritten: dict[str, list[str]] = {}
         quads = 0
         total = (previous is None) + len(data.times) - products.first_written
         with store.staging(run_id) as staging:
             # Listed once the staging has undone any run that failed to undo itself.
             existing = set(store.graphs())
-            stale = []
-            if previous is None:
-                prefix = graph_iri("frame", dataset, base=base) + "/"
-                planned = {
-                    graph_iri("frame", dataset, frame_stamp(t), base=base) for t in data.times
-                }
-                stale = [g for g in existing if g.startswith(prefix) and g not in planned]
+            writer = DatasetWriter(
+                products, base=base, previous=previous, taken=existing, run_id=run_id
+            )
             for k, (graph, lines) in enumerate(writer.graphs()):
                 if k == 0:
                     lap("graph", 0.65, "write")
@@ -234,6 +232,14 @@ def run_ingest(
                 if progress is not None:
                     progress(0.65 + 0.3 * (k + 1) / max(total, 1), "write")
             write = writer.finish()
+            frame_graphs = {write.state.frame_graph(t, base) for t in write.state.stamps}
+            if previous is None:
+                # Replacing a data set: every frame graph of it not written now goes.
+                prefix = graph_iri("frame", dataset, base=base) + "/"
+                retired = [g for g in existing if g.startswith(prefix) and g not in frame_graphs]
+            else:
+                retired = [previous.frame_graph(t, base) for t in write.written]
+                retired = [g for g in retired if g not in frame_graphs]
             append, patches = dict(write.appended), []
             if previous is not None:
                 _check_chain(previous, write, data)
@@ -285,14 +291,19 @@ def run_ingest(
                 # The same data again: nothing to write, so the graph and its version stay.
                 lap("write", 1.0, "done")
                 return report
-            generated = [graph_iri("frame", dataset, t, base=base) for t in write.written]
+            generated = [write.state.frame_graph(t, base) for t in write.written]
             if previous is None:
                 generated.insert(0, graph_iri("static", dataset, base=base))
             generated += write.graphs
             prov = ingest_run_lines(products, run, generated, counts, base=base)
             append[graph_iri("prov", base=base)] = prov
+            if progress is not None:
+                progress(0.95, "commit")
             staging.commit(
-                {**rewritten, **write.graphs}, drop=stale, append=append, patches=patches
+                {**rewritten, **write.graphs},
+                retire=sorted(retired),
+                append=append,
+                patches=patches,
             )
         lap("write", 1.0, "done")
         return report
@@ -341,7 +352,7 @@ def _boundary_end(
     Lines to append to its graph, and the patch that removes the estimated end first.
     """
     stamp = previous.stamps[-1]
-    graph = graph_iri("frame", previous.dataset, stamp, base=base)
+    graph = previous.frame_graph(stamp, base)
     start = np.datetime64(previous.last_time, "s")
     gap = float((next_time - start).astype("timedelta64[s]").astype(float))
     f = u(frame_iri(previous.dataset, stamp, base))

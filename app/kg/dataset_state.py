@@ -49,6 +49,9 @@ class DatasetState:
     # stamp -> digest of X at that step: a step whose field changed where no event shows is
     # still a change (the next frame is measured against it)
     value_digests: dict[str, str] = field(default_factory=dict)
+    # stamp -> the graph holding the frame, for frames not in their first graph (a rewritten
+    # frame is loaded under a new name ahead of the commit that switches to it)
+    frame_graphs: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The state as compact JSON, without the last step's values (kept apart: they are big)."""
@@ -74,6 +77,10 @@ class DatasetState:
     def ingest_options(self) -> IngestOptions:
         """The options of the first ingest, which a continuation keeps."""
         return IngestOptions(**self.options)
+
+    def frame_graph(self, stamp: str, base: str = BASE_IRI) -> str:
+        """The graph that holds a frame of the data set now."""
+        return self.frame_graphs.get(stamp) or graph_iri("frame", self.dataset, stamp, base=base)
 
     def last_field(self) -> np.ndarray:
         """X at the data set's last step."""
@@ -126,10 +133,15 @@ def state_from_products(
     digests: dict[str, str],
     previous: DatasetState | None = None,
     value_digests: dict[str, str] | None = None,
+    frame_graphs: dict[str, str] | None = None,
 ) -> DatasetState:
-    """The state after writing products: a first ingest, or previous continued by them."""
+    """The state after writing products: a first ingest, or previous continued by them.
+
+    frame_graphs: the graphs of the frames written that are not at their first name.
+    """
     data = products.data
     value_digests = value_digests or {}
+    frame_graphs = frame_graphs or {}
     stamps = [frame_stamp(t) for t in data.times]
     densities = {
         stamp: [int(x) for x in products.node_density[s]]
@@ -145,6 +157,7 @@ def state_from_products(
             stamps=merged_stamps,
             digests={**previous.digests, **digests},
             value_digests={**previous.value_digests, **value_digests},
+            frame_graphs=frame_graphs,
             densities={**previous.densities, **densities},
             last_values=_packed(last)
             if stamps[-1] >= previous.stamps[-1]
@@ -167,6 +180,7 @@ def state_from_products(
         digests=digests,
         densities=densities,
         value_digests=value_digests,
+        frame_graphs=frame_graphs,
         last_values=_packed(last),
         last_time=str(data.times[-1]),
     )
@@ -191,34 +205,54 @@ def state_graph(dataset: str, base: str = BASE_IRI) -> str:
 def state_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
     """The state graph: the state, the last step's values, and the data set's frames.
 
-    The frames are listed here, and the service lists and plans on a frame only through this
-    link: it is written by the transaction that commits an ingest, so a frame graph loaded
-    ahead of the commit (app.kg.staging) stays out of sight until then.
+    The frames, and the graph that holds each, are listed here, and the service lists and
+    plans on a frame only through these links: they are written by the transaction that
+    commits an ingest, so a frame graph loaded ahead of the commit (app.kg.staging), new or
+    replacing one, stays out of sight until then.
     """
     subject = u(iri("dataset", state.dataset, base=base))
     return [
         f"{subject} <{WAITR.ingestState}> {string(state.to_json())} .",
         f"{subject} <{WAITR.lastStepValues}> {string(state.last_values)} .",
-        *(
-            f"{subject} <{WAITR.hasFrame}> {u(iri('frame', state.dataset, t, base=base))} ."
-            for t in state.stamps
-        ),
+        *frame_link_lines(state, base),
     ]
 
 
+def frame_link_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
+    """The state graph's links from the data set to its frames and from each to its graph."""
+    subject = u(iri("dataset", state.dataset, base=base))
+    lines = []
+    for t in state.stamps:
+        frame = u(iri("frame", state.dataset, t, base=base))
+        lines.append(f"{subject} <{WAITR.hasFrame}> {frame} .")
+        lines.append(f"{frame} <{WAITR.frameGraph}> <{state.frame_graph(t, base)}> .")
+    return lines
+
+
 def link_committed_frames(store) -> int:
-    """Give data sets ingested before waitr:hasFrame existed their frame links; returns how many.
+    """Give data sets ingested before their state linked frames and frame graphs those links;
+    returns how many.
 
     Their state lists their frames, all committed: without the links the service would no
-    longer list or plan on them.
+    longer list or plan on them. A frame graph that named itself loses that line, so that
+    each frame has one link to its graph.
     """
     rows = store.select(
         f"SELECT ?g ?state WHERE {{ GRAPH ?g {{ ?d <{WAITR.ingestState}> ?state "
-        f"FILTER NOT EXISTS {{ ?d <{WAITR.hasFrame}> ?f }} }} }}"
+        f"FILTER NOT EXISTS {{ ?d <{WAITR.hasFrame}> ?f . ?f <{WAITR.frameGraph}> ?fg }} }} }}"
     )
     for row in rows:
         state = DatasetState.from_json(str(row["state"]), "")
-        store.replace_graphs({}, append={str(row["g"]): state_lines(state, store.base_iri)[2:]})
+        base = store.base_iri
+        patches = [
+            f"DELETE WHERE {{ GRAPH <{state.frame_graph(t, base)}> {{ "
+            f"{u(iri('frame', state.dataset, t, base=base))} <{WAITR.frameGraph}> ?fg }} }}"
+            for t in state.stamps
+        ]
+        # Appended lines already in the graph are not added twice (a graph is a set).
+        store.replace_graphs(
+            {}, append={str(row["g"]): frame_link_lines(state, base)}, patches=patches
+        )
     return len(rows)
 
 

@@ -3,8 +3,9 @@
 Each query reads the graph the service writes (app/kg/graph.py) with the union of all graphs as
 the default graph, the way the /sparql endpoint runs it; none names an instance IRI, so they
 work whatever base IRI the service was configured with. They reach frames through the data
-set's waitr:hasFrame, as the service does, so an ingest still loading its graphs (before its
-commit, app/kg/staging.py) stays out of their answers.
+set's waitr:hasFrame and each frame's waitr:frameGraph, and read a frame inside that graph, as
+the service does, so an ingest still loading its graphs (before its commit, app/kg/staging.py),
+new frames or the next version of a frame, stays out of their answers.
 """
 
 from app.kg.namespace import GEO, PROV, WAITR
@@ -23,14 +24,16 @@ SELECT ?dataset ?start ?poi ?lat ?lon ?value
 WHERE {
   ?ds waitr:hasFrame ?frame ;
       rdfs:label ?dataset .
-  ?frame a waitr:TimeFrame ;
-         waitr:frameIndex 1 ;
-         waitr:startTime ?start .
-  ?poi a waitr:PointOfInterest ;
-       waitr:inFrame ?frame ;
-       waitr:lat ?lat ;
-       waitr:lon ?lon ;
-       waitr:eventValue ?value .
+  ?frame waitr:frameGraph ?frameGraph .
+  GRAPH ?frameGraph {
+    ?frame waitr:frameIndex 1 ;
+           waitr:startTime ?start .
+    ?poi a waitr:PointOfInterest ;
+         waitr:inFrame ?frame ;
+         waitr:lat ?lat ;
+         waitr:lon ?lon ;
+         waitr:eventValue ?value .
+  }
 }
 ORDER BY DESC(?value)
 LIMIT 100
@@ -52,14 +55,17 @@ WHERE {
             waitr:lon ?wlon .
   ?dataset waitr:observationRadiusKm ?radius .
   ?dataset waitr:hasFrame ?frame .
-  ?frame waitr:startTime ?start .
-  ?hazard a waitr:StrongCurrentHazard ;
-          waitr:inFrame ?frame ;
-          waitr:lat ?hlat ;
-          waitr:lon ?hlon ;
-          waitr:severity ?severity ;
-          waitr:maxSpeedMps ?maxSpeedMps ;
-          waitr:cellCount ?cellCount .
+  ?frame waitr:frameGraph ?frameGraph .
+  GRAPH ?frameGraph {
+    ?frame waitr:startTime ?start .
+    ?hazard a waitr:StrongCurrentHazard ;
+            waitr:inFrame ?frame ;
+            waitr:lat ?hlat ;
+            waitr:lon ?hlon ;
+            waitr:severity ?severity ;
+            waitr:maxSpeedMps ?maxSpeedMps ;
+            waitr:cellCount ?cellCount .
+  }
   BIND(?wlat * 3.141592653589793 / 180 AS ?phi)
   BIND(1 - ?phi * ?phi / 2 + ?phi * ?phi * ?phi * ?phi / 24 AS ?cosLat)
   BIND(ABS(?hlat - ?wlat) * 111.195 AS ?dy)
@@ -152,11 +158,13 @@ WHERE {
     SELECT ?waypoint (SUM(IF(?active, 1, 0)) AS ?activeFrames)
            (SUM(?density) AS ?eventDensitySum)
     WHERE {
-      ?state waitr:stateOf ?waypoint ;
-             waitr:inFrame ?frame ;
-             waitr:active ?active ;
-             waitr:eventDensity ?density .
       ?committed waitr:hasFrame ?frame .
+      ?frame waitr:frameGraph ?frameGraph .
+      GRAPH ?frameGraph {
+        ?state waitr:stateOf ?waypoint ;
+               waitr:active ?active ;
+               waitr:eventDensity ?density .
+      }
     }
     GROUP BY ?waypoint
   }
@@ -176,11 +184,15 @@ WHERE {
         waitr:densityChange ?change ;
         waitr:source/waitr:eventDensity ?densityBefore ;
         waitr:target ?state .
-  ?state waitr:stateOf ?waypoint ;
-         waitr:inFrame ?frame ;
-         waitr:eventDensity ?densityAfter .
-  ?frame waitr:frameIndex ?frameIndex ;
-         waitr:startTime ?start .
+  ?ds waitr:hasFrame ?frame .
+  ?frame waitr:frameGraph ?frameGraph .
+  GRAPH ?frameGraph {
+    ?state waitr:stateOf ?waypoint ;
+           waitr:inFrame ?frame ;
+           waitr:eventDensity ?densityAfter .
+    ?frame waitr:frameIndex ?frameIndex ;
+           waitr:startTime ?start .
+  }
   ?waypoint waitr:rank ?rank ;
             waitr:lat ?lat ;
             waitr:lon ?lon .
@@ -199,11 +211,10 @@ WHERE {
     SELECT ?start ?edge ?hazardExposure ?currentAlongMps ?travelS
     WHERE {
       ?ds waitr:hasFrame ?frame .
-      ?frame a waitr:TimeFrame ;
-             waitr:frameIndex 1 ;
-             waitr:startTime ?start ;
-             waitr:frameGraph ?frameGraph .
+      ?frame waitr:frameGraph ?frameGraph .
       GRAPH ?frameGraph {
+        ?frame waitr:frameIndex 1 ;
+               waitr:startTime ?start .
         ?edge waitr:hazardExposure ?hazardExposure ;
               waitr:currentAlongMps ?currentAlongMps .
         OPTIONAL { ?edge waitr:travelTimeS ?travelS }

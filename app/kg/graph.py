@@ -129,11 +129,22 @@ class DatasetWriter:
     """
 
     def __init__(
-        self, products: IngestProducts, base: str = BASE_IRI, previous: DatasetState | None = None
+        self,
+        products: IngestProducts,
+        base: str = BASE_IRI,
+        previous: DatasetState | None = None,
+        *,
+        taken: set[str] = frozenset(),
+        run_id: str = "",
     ) -> None:
+        """taken: graphs in the store now; a frame whose first graph is one of them is written
+        under a name of this run (run_id), which the commit then links to."""
         self.products = products
         self.base = base
         self.previous = previous
+        self.taken = taken
+        self.run_id = run_id
+        self.frame_graphs = dict(previous.frame_graphs) if previous else {}
         self.stamps = [frame_stamp(t) for t in products.data.times]
         self.merged = sorted(set(self.stamps) | set(previous.stamps if previous else ()))
         self.node_iris = [
@@ -158,7 +169,12 @@ class DatasetWriter:
             stamp = self.stamps[s]
             index = self.merged.index(stamp)
             lines = _frame_lines(products, s, stamp, self.node_iris, self.edges, base, index=index)
-            self.digests[stamp] = frame_digest(lines, set(frame_end_lines(lines, ds, stamp, base)))
+            first = graph_iri("frame", ds, stamp, base=base)
+            # Frame graphs once named themselves: the digest still counts that line, so that
+            # data ingested then compares equal to the same data now.
+            self_link = f"{u(frame_iri(ds, stamp, base))} {W['frameGraph']} <{first}> ."
+            ends = set(frame_end_lines(lines, ds, stamp, base))
+            self.digests[stamp] = frame_digest([*lines, self_link], ends)
             self.value_digests[stamp] = value_digest(values[s])
             previous = self.previous
             if previous is not None and (
@@ -168,13 +184,22 @@ class DatasetWriter:
                 self.unchanged.append(stamp)
                 continue
             self.written.append(stamp)
-            yield graph_iri("frame", ds, stamp, base=base), lines
+            graph = (
+                first if first not in self.taken else f"{first}/{self.run_id.replace('-', '')[:12]}"
+            )
+            if graph == first:
+                self.frame_graphs.pop(stamp, None)
+            else:
+                self.frame_graphs[stamp] = graph
+            yield graph, lines
 
     def finish(self) -> DatasetWrite:
         """The temporal graph and the state, once graphs() has been run through."""
         products, base, previous = self.products, self.base, self.previous
         ds = products.dataset
-        state = state_from_products(products, self.digests, previous, self.value_digests)
+        state = state_from_products(
+            products, self.digests, previous, self.value_digests, self.frame_graphs
+        )
         graphs, appended = {}, {}
         if self.written or previous is None:
             temporal = graph_iri("temporal", ds, base=base)
@@ -289,7 +314,6 @@ def _frame_lines(
         f"{f} {W['startTime']} {date_time(start)} .",
         f"{f} {W['endTime']} {date_time(end)} .",
         f"{f} {W['durationS']} {double(products.durations_s[s])} .",
-        f"{f} {W['frameGraph']} <{graph_iri('frame', ds, stamp, base=base)}> .",
     ]
     nodes = products.nodes
     density = products.node_density[s]

@@ -57,6 +57,7 @@ class WAITR(DefinedNamespace):
     lastStepValues: URIRef
     hasFrame: URIRef
     createsGraph: URIRef
+    retiresGraph: URIRef
     ingestParameters: URIRef
     sha256: URIRef
     hazardSpeedThreshold: URIRef

@@ -16,6 +16,14 @@ PREFIX prov: <http://www.w3.org/ns/prov#>
 PREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>
 """
 
+
+def committed(dataset: str, frame: str = "?frame", graph: str = "?graph") -> str:
+    """The pattern of a data set's committed frames and the graph of each: links in its state
+    graph that an ingest's commit writes, so a frame graph loaded ahead of it (new, or the next
+    version of a frame) is not read before then. dataset is SPARQL text (safe_iri)."""
+    return f"GRAPH ?state {{ {dataset} waitr:hasFrame {frame} . {frame} waitr:frameGraph {graph} }}"
+
+
 DATASETS = (
     PREFIXES
     + """SELECT ?dataset ?label ?variable ?threshold ?radius ?source
@@ -24,8 +32,9 @@ WHERE {
   ?dataset a waitr:Dataset ; rdfs:label ?label ; waitr:eventVariable ?variable ;
            waitr:observationRadiusKm ?radius ; waitr:sourceFile ?source .
   OPTIONAL { ?dataset waitr:eventThreshold ?threshold }
-  # Only the frames an ingest has committed (app.kg.staging).
-  ?dataset waitr:hasFrame ?frame . ?frame a waitr:TimeFrame ; waitr:startTime ?start .
+  # Only the frames an ingest has committed, in the graphs it linked (app.kg.staging).
+  GRAPH ?state { ?dataset waitr:hasFrame ?frame . ?frame waitr:frameGraph ?graph }
+  GRAPH ?graph { ?frame a waitr:TimeFrame ; waitr:startTime ?start }
 }
 GROUP BY ?dataset ?label ?variable ?threshold ?radius ?source
 ORDER BY ?label"""
@@ -38,10 +47,11 @@ def frames(dataset_iri: str) -> str:
     return (
         PREFIXES
         + f"""SELECT ?frame ?index ?start ?end ?duration ?graph WHERE {{
-  {d} waitr:hasFrame ?frame .
-  ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
-         waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
-         waitr:frameGraph ?graph .
+  {committed(d)}
+  GRAPH ?graph {{
+    ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
+           waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration .
+  }}
 }} ORDER BY ?index"""
     )
 
@@ -69,9 +79,11 @@ def waypoint_features(static_graph: str, dataset_iri: str, frame: int | None = N
     if frame is not None:
         frame_branch = f"""
   UNION {{
-    {d} waitr:hasFrame ?frame .
-    ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex {int(frame)} ;
-           waitr:frameGraph ?fg ; waitr:startTime ?start .
+    {committed(d, graph="?fg")}
+    GRAPH ?fg {{
+      ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex {int(frame)} ;
+             waitr:startTime ?start .
+    }}
     OPTIONAL {{
       GRAPH ?fg {{ ?s waitr:stateOf ?sw ; waitr:eventDensity ?density ;
                    waitr:hazardSeverity ?severity ; waitr:active ?active . }}
@@ -188,9 +200,12 @@ WHERE {
   { SELECT ?dataset ?label (COUNT(DISTINCT ?frame) AS ?frames) (MIN(?start) AS ?first)
            (MAX(?end) AS ?last) (MIN(?duration) AS ?shortest) (MAX(?duration) AS ?longest)
     WHERE {
-      ?dataset a waitr:Dataset ; rdfs:label ?label ; waitr:hasFrame ?frame .
-      ?frame a waitr:TimeFrame ; waitr:startTime ?start ; waitr:endTime ?end ;
-             waitr:durationS ?duration .
+      ?dataset a waitr:Dataset ; rdfs:label ?label .
+      GRAPH ?state { ?dataset waitr:hasFrame ?frame . ?frame waitr:frameGraph ?graph }
+      GRAPH ?graph {
+        ?frame a waitr:TimeFrame ; waitr:startTime ?start ; waitr:endTime ?end ;
+               waitr:durationS ?duration .
+      }
     } GROUP BY ?dataset ?label }
   OPTIONAL { SELECT ?dataset (COUNT(DISTINCT ?w) AS ?waypoints) WHERE {
     ?w a waitr:Waypoint ; waitr:dataset ?dataset .
@@ -210,18 +225,19 @@ def frame_features(dataset_iri: str) -> str:
     return (
         PREFIXES
         + f"""SELECT ?frame ?index ?start ?end ?duration ?graph ?events ?hazards WHERE {{
-  {d} waitr:hasFrame ?frame .
-  ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
-         waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration ;
-         waitr:frameGraph ?graph .
+  {committed(d)}
+  GRAPH ?graph {{
+    ?frame a waitr:TimeFrame ; waitr:dataset {d} ; waitr:frameIndex ?index ;
+           waitr:startTime ?start ; waitr:endTime ?end ; waitr:durationS ?duration .
+  }}
   # Counted by type and severity alone (every POI and hazard has its place), ten times
   # faster than joining lat and lon too.
   OPTIONAL {{ SELECT ?graph (COUNT(?p) AS ?events) WHERE {{
-    {d} waitr:hasFrame ?f . ?f waitr:frameGraph ?graph .
+    {committed(d, "?f")}
     GRAPH ?graph {{ ?p a waitr:PointOfInterest }}
   }} GROUP BY ?graph }}
   OPTIONAL {{ SELECT ?graph (COUNT(?h) AS ?hazards) WHERE {{
-    {d} waitr:hasFrame ?f . ?f waitr:frameGraph ?graph .
+    {committed(d, "?f")}
     GRAPH ?graph {{ ?h waitr:severity ?severity }}
   }} GROUP BY ?graph }}
 }} ORDER BY ?index"""

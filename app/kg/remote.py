@@ -20,7 +20,6 @@ import pyoxigraph as ox
 
 from app.errors import NotFoundError, QueryError, QueryTimeoutError, StoreError, WaitrError
 from app.kg.namespace import BASE_IRI, graph_iri
-from app.kg.sparql_text import without_trailing_semicolon
 from app.kg.store import (
     SharedStore,
     _lexical,
@@ -205,16 +204,22 @@ class RemoteStore(SharedStore):
 
     # Writing
 
-    def update(self, sparql: str, wait_s: float | None = None) -> None:
-        """Run a SPARQL update (one request, one transaction) and bump the version.
+    def _write_within(
+        self, body: str | list[bytes], timeout_s: float | None, *, heavy: bool, caller: bool
+    ) -> None:
+        """Send an update whose caller holds the write lock; past timeout_s, QueryTimeoutError.
 
-        wait_s: how long to wait for another write of this process to end (None: as long as
-        it takes)."""
-        with self._writing(wait_s):
-            # On lines of their own: a final comment or ';' of the caller's text must not
-            # swallow or break the version operations.
-            body = without_trailing_semicolon(sparql)
-            self._update(body + "\n;\n" + self._version_update(), caller=True)
+        The deadline bounds the wait for the answer only: Oxigraph's server applies
+        --timeout-s to queries, and an update goes on when its connection closes, so the
+        error says it may still be applied rather than claim it was stopped.
+        """
+        try:
+            self._update(body, caller=caller, seconds=timeout_s)
+        except QueryTimeoutError:
+            raise QueryTimeoutError(
+                f"the update ran past its {timeout_s:g} s deadline; the SPARQL server at "
+                f"{_safe(self.update_url)} may still apply it"
+            ) from None
 
     def _replace(
         self, replaced: list[str], lines: dict[str, list[str]], patches: list[str]
@@ -264,12 +269,24 @@ class RemoteStore(SharedStore):
 
     # Internals
 
-    def _update(self, body: str | Iterable[bytes], *, caller: bool = False) -> None:
-        """One SPARQL update request; caller marks text from outside this module."""
+    def _update(
+        self, body: str | Iterable[bytes], *, caller: bool = False, seconds: float | None = None
+    ) -> None:
+        """One SPARQL update request; caller marks text from outside this module, seconds a
+        deadline for the answer (QueryTimeoutError past it; default: the store's timeout)."""
         content = body.encode() if isinstance(body, str) else body
         headers = {"content-type": "application/sparql-update"}
-        with self._reaching(self.update_url, self.timeout_s):
-            response = self._client.post(self.update_url, content=content, headers=headers)
+        if seconds is None:
+            limit, timeout_error = self.timeout_s, StoreError
+        else:
+            limit, timeout_error = seconds, QueryTimeoutError
+        with self._reaching(self.update_url, limit, timeout_error):
+            response = self._client.post(
+                self.update_url,
+                content=content,
+                headers=headers,
+                timeout=httpx.Timeout(limit, connect=min(limit, 10.0)),
+            )
         if response.status_code >= 400:
             # The service's own updates are never the client's fault: those are StoreErrors.
             raise _refusal(response, self.update_url, blame_query=caller, what="update")

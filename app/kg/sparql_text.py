@@ -113,6 +113,16 @@ def fetching_keyword(update: str) -> str | None:
     return None
 
 
+def matches_patterns(update: str) -> bool:
+    """Whether an update has a WHERE (DELETE WHERE, DELETE/INSERT ... WHERE): work that grows
+    with what its patterns match, unlike data and graph operations, which grow with their text
+    or one graph."""
+    return any(
+        match.lastgroup == "word" and match.group().upper() == "WHERE"
+        for match in _TOKEN.finditer(update)
+    )
+
+
 def query_shape(text: str) -> QueryShape:
     """The form of a query, whether it names its dataset and whether it uses SERVICE."""
     first, names_dataset, uses_service = _scan(text)

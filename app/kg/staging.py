@@ -2,15 +2,19 @@
 
 Oxigraph's transactions hold all they write in memory and write about 35k quads/s here; its
 bulk loader writes 135k quads/s in flat memory but is not transactional. An ingest therefore
-bulk-loads the graphs it creates (frames, a new data set's static graph) one by one, and
-writes the rest (graphs it changes, the state that lists the data set's frames, provenance,
-the version) in one transaction: the commit. Until the commit nothing links the new graphs
-to their data set, so the service neither lists nor plans on them.
+bulk-loads the graphs it creates (frames, new or rewriting one under a name of the run, and a
+new data set's static graph) one by one, and writes the rest (the state that lists the data
+set's frames and their graphs, the temporal graph, provenance, the version) in one
+transaction: the commit. Until the commit nothing links the new graphs to their data set, so
+the service neither lists nor plans on them; the commit switches the links, and only it takes
+the store's write lock.
 
-Each graph loaded ahead is first named in the run's journal graph, graph/journal/{run}; the
-commit drops the journal in its own transaction. A failed run drops what its journal names
-at once, and a killed one leaves a journal that the next writable open of the store finds
-and undoes (recover_journals): the store is as it was before the run.
+Each graph loaded ahead is first named in the run's journal graph, graph/journal/{run}. A
+failed run drops what its journal names at once, and a killed one leaves a journal that the
+next writable open of the store finds and undoes (recover_journals): the store is as it was
+before the run. The commit rewrites the journal to name the graphs it retires instead (those
+of the frames it rewrote, which nothing links to any more); the run then drops them one
+transaction each, and the journal last, so a kill in between leaves them to the next open.
 """
 
 import logging
@@ -29,7 +33,8 @@ def journals_query(base: str) -> str:
     """Every journal graph and the graphs it names (only graphs under graph/journal/ count)."""
     prefix = graph_iri("journal", "", base=base)
     return (
-        f"SELECT ?journal ?graph WHERE {{ GRAPH ?journal {{ ?run <{WAITR.createsGraph}> ?graph }} "
+        f"SELECT ?journal ?graph WHERE {{ GRAPH ?journal {{ ?run ?names ?graph }} "
+        f"VALUES ?names {{ <{WAITR.createsGraph}> <{WAITR.retiresGraph}> }} "
         f'FILTER(STRSTARTS(STR(?journal), "{prefix}")) }}'
     )
 
@@ -53,13 +58,14 @@ class Staging:
         self,
         graphs: dict[str, Iterable[str]],
         *,
-        drop: Iterable[str] = (),
+        retire: Iterable[str] = (),
         append: dict[str, Iterable[str]] | None = None,
         patches: Iterable[str] = (),
     ) -> int:
-        """Write graphs (and what was added) in one transaction; returns the quads written."""
+        """Write graphs (and what was added) and drop those retired in one transaction;
+        returns the quads written."""
         written = self.store.replace_graphs(
-            {**self.gathered, **graphs}, drop=drop, append=append, patches=patches
+            {**self.gathered, **graphs}, drop=retire, append=append, patches=patches
         )
         self.committed = True
         return written
@@ -89,8 +95,10 @@ class BulkStaging(Staging):
         # it must go before this run reuses any graph it names.
         store._staging_lock.acquire()
         try:
-            with store._write_lock:
-                recover_journals(store._store, store.base_iri)
+            # Not under the write lock, which only the commit takes: what a journal names is
+            # linked from nothing, and the staging lock keeps other runs out.
+            if recover_journals(store._store, store.base_iri):
+                store.revision += 1
         except BaseException:
             store._staging_lock.release()
             raise
@@ -127,21 +135,44 @@ class BulkStaging(Staging):
         if pending is not None:
             pending.result()
 
-    def commit(self, graphs, *, drop=(), append=None, patches=()) -> int:
-        """Write the rest in one transaction that also drops the journal."""
+    def commit(self, graphs, *, retire=(), append=None, patches=()) -> int:
+        """Write the rest in one transaction that turns the journal into the list of graphs
+        retired; then drop those, one transaction each, and the journal."""
         self.wait()
         self._loader.shutdown()
+        retire = list(retire)
         try:
-            if not self.loaded:
-                return super().commit(graphs, drop=drop, append=append, patches=patches)
+            if not self.loaded and not retire:
+                return super().commit(graphs, append=append, patches=patches)
+            retiring = [f"<{self.run}> <{WAITR.retiresGraph}> <{graph}> ." for graph in retire]
+            # Listed, the journal is rewritten (or dropped, with nothing to retire).
+            journal = {self.journal: retiring} if retiring else {}
             written = self.store.replace_graphs(
-                graphs, drop=[*drop, self.journal], append=append, patches=patches
+                {**graphs, **journal},
+                drop=[] if retiring else [self.journal],
+                append=append,
+                patches=patches,
             )
             self.committed = True
+            if retiring:
+                self._retire(retire)
             return written
         finally:
             if self.committed:
                 self.store._staging_lock.release()
+
+    def _retire(self, graphs: list[str]) -> None:
+        """Drop retired graphs, each under the write lock for as long as it takes, then the
+        journal; readers go through the links the commit switched, so none reads them now."""
+        raw = self.store._store
+        try:
+            for graph in [*graphs, self.journal]:
+                with self.store._write_lock:
+                    raw.update(f"DROP SILENT GRAPH <{graph}>")
+                    self.store.revision += 1
+        except OSError:
+            # Committed all the same: the journal stays, and the next run or open drops them.
+            log.exception("dropping the graphs ingest run %s retired failed", self.journal)
 
     def rollback(self) -> None:
         """Drop every graph the journal names, and the journal."""
@@ -151,10 +182,9 @@ class BulkStaging(Staging):
             pass
         self._loader.shutdown()
         try:
-            with self.store._write_lock:
-                recover_journals(self.store._store, self.store.base_iri, only=self.journal)
-                # Analyst snapshots are keyed by the revision: none may keep the dropped graphs.
-                self.store.revision += 1
+            recover_journals(self.store._store, self.store.base_iri, only=self.journal)
+            # Analyst snapshots are keyed by the revision: none may keep the dropped graphs.
+            self.store.revision += 1
         finally:
             self.store._staging_lock.release()
 

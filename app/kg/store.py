@@ -11,7 +11,8 @@ import pyoxigraph as ox
 
 from app.errors import BusyError, InvalidRequestError, NotFoundError, QueryError, StoreError
 from app.kg.namespace import BASE_IRI, graph_iri, iri
-from app.kg.sparql_text import without_trailing_semicolon
+from app.kg.rehearsal import rehearse
+from app.kg.sparql_text import matches_patterns, without_trailing_semicolon
 from app.kg.staging import BulkStaging, Staging, recover_journals
 from app.kg.terms import integer
 
@@ -25,6 +26,9 @@ ONTOLOGY_DIR = Path(__file__).resolve().parent.parent.parent / "ontology"
 XSD = "http://www.w3.org/2001/XMLSchema#"
 # The store's own version counter, in graph/meta (waitr:kgVersion is what a plan records).
 VERSION_INFO = "http://www.w3.org/2002/07/owl#versionInfo"
+# A Graph Store document up to this many triples writes in well under a second (measured: a
+# PUT of 20k, 0.22 s): no deadline needed. A larger one is kept to the SPARQL deadline.
+HEAVY_WRITE_TRIPLES = 20_000
 
 
 def to_python(term):
@@ -168,19 +172,50 @@ class SharedStore:
             f"INSERT DATA {{ GRAPH <{self.meta_graph}> {{ {self._version_line()} }} }}"
         )
 
+    def update(
+        self, sparql: str, wait_s: float | None = None, timeout_s: float | None = None
+    ) -> None:
+        """Run a SPARQL update (one transaction) and bump the version.
+
+        wait_s: how long to wait for another write to end (None: as long as it takes).
+        timeout_s: the update's deadline (None: none); QueryTimeoutError past it. How it is
+        kept is each store's own (_write_within).
+        """
+        with self._writing(wait_s):
+            # On lines of their own: a final comment or ';' of the caller's text must not
+            # swallow or break the version operations.
+            body = without_trailing_semicolon(sparql)
+            self._write_within(
+                body + "\n;\n" + self._version_update(),
+                timeout_s,
+                heavy=matches_patterns(body),
+                caller=True,
+            )
+
     def put_graph(
-        self, graph: str | None, data: bytes, format: ox.RdfFormat, wait_s: float | None = None
+        self,
+        graph: str | None,
+        data: bytes,
+        format: ox.RdfFormat,
+        wait_s: float | None = None,
+        timeout_s: float | None = None,
     ) -> bool:
         """Replace a graph with an RDF document in one transaction; True if it was created.
 
-        wait_s: how long to wait for another write to end (None: as long as it takes)."""
-        return self._write_graph(graph, data, format, replace=True, wait_s=wait_s)
+        wait_s: how long to wait for another write to end (None: as long as it takes);
+        timeout_s: the write's deadline, as for update()."""
+        return self._write_graph(graph, data, format, True, wait_s, timeout_s)
 
     def post_graph(
-        self, graph: str | None, data: bytes, format: ox.RdfFormat, wait_s: float | None = None
+        self,
+        graph: str | None,
+        data: bytes,
+        format: ox.RdfFormat,
+        wait_s: float | None = None,
+        timeout_s: float | None = None,
     ) -> bool:
         """Add an RDF document to a graph in one transaction; True if it was created."""
-        return self._write_graph(graph, data, format, replace=False, wait_s=wait_s)
+        return self._write_graph(graph, data, format, False, wait_s, timeout_s)
 
     def delete_graph(self, graph: str | None, wait_s: float | None = None) -> bool:
         """Remove a graph (empty the default graph) and bump the version; False if absent."""
@@ -195,16 +230,18 @@ class SharedStore:
         graph: str | None,
         data: bytes,
         format: ox.RdfFormat,
-        *,
         replace: bool,
         wait_s: float | None,
+        timeout_s: float | None,
     ) -> bool:
         """Parse first (bad RDF writes nothing), then one update with the version bump."""
         ntriples = graph_payload(data, format, graph)
         with self._writing(wait_s):
             created = not self.graph_exists(graph)
             pieces = graph_write_update(graph, ntriples, replace=replace)
-            self._update([*pieces, b"\n;\n", self._version_update().encode()])
+            body = [*pieces, b"\n;\n", self._version_update().encode()]
+            heavy = ntriples.count(b"\n") > HEAVY_WRITE_TRIPLES
+            self._write_within(body, timeout_s, heavy=heavy, caller=False)
             return created
 
 
@@ -277,15 +314,18 @@ class EmbeddedStore(SharedStore):
 
     # Writing
 
-    def update(self, sparql: str, wait_s: float | None = None) -> None:
-        """Run a SPARQL update (one transaction) and bump the version.
+    def _write_within(
+        self, body: str | list[bytes], timeout_s: float | None, *, heavy: bool, caller: bool
+    ) -> None:
+        """Run an update whose caller holds the write lock, within timeout_s if it is heavy.
 
-        wait_s: how long to wait for another write to end (None: as long as it takes)."""
-        with self._writing(wait_s):
-            # On lines of their own: a final comment or ';' of the caller's text must not
-            # swallow or break the version operations.
-            body = without_trailing_semicolon(sparql)
-            self._update(body + "\n;\n" + self._version_update())
+        A heavy one (patterns to match, a large document) is first rehearsed on a copy of the
+        store that is stopped at the deadline (app.kg.rehearsal): past it, QueryTimeoutError
+        and nothing changed. Others are bounded by their size and run at once.
+        """
+        if timeout_s is not None and heavy:
+            rehearse(self, body, timeout_s)
+        self._update(body)
 
     def _replace(
         self, replaced: list[str], lines: dict[str, list[str]], patches: list[str]

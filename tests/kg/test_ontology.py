@@ -181,6 +181,7 @@ def test_object_properties_have_a_range_unless_they_name_a_graph(ont):
         if (term(name), RDF.type, OWL.ObjectProperty) in ont and name not in (
             "frameGraph",
             "createsGraph",
+            "retiresGraph",
         ):
             assert ont.value(term(name), RDFS.range) is not None, name
 

@@ -219,3 +219,71 @@ def test_a_data_set_from_before_the_frame_links_gets_them(tmp_path, small_synth)
     assert link_committed_frames(store) == 1
     assert [int(r["frames"]) for r in store.select(queries.DATASETS)] == [6]
     assert link_committed_frames(store) == 0
+
+
+def test_a_data_set_whose_frame_graphs_named_themselves_gets_its_links(tmp_path, small_synth):
+    store = EmbeddedStore(str(tmp_path / "kg"))
+    run_ingest(store, small_synth, dataset="small")
+    frames = store.select(queries.frames(f"{store.base_iri}id/dataset/small"))
+    # What an earlier version wrote: each frame graph links its frame to itself, the state
+    # does not.
+    store.update(f"DELETE WHERE {{ GRAPH ?g {{ ?f <{WAITR.frameGraph}> ?fg }} }}")
+    store.update(
+        f"INSERT {{ GRAPH ?g {{ ?f <{WAITR.frameGraph}> ?g }} }} "
+        f"WHERE {{ GRAPH ?g {{ ?f a <{WAITR.TimeFrame}> }} }}"
+    )
+    assert store.select(queries.DATASETS) == []
+    assert link_committed_frames(store) == 1
+    assert store.select(queries.frames(f"{store.base_iri}id/dataset/small")) == frames
+    links = store.select(f"SELECT ?g WHERE {{ GRAPH ?g {{ ?f <{WAITR.frameGraph}> ?fg }} }}")
+    assert {r["g"] for r in links} == {f"{store.base_iri}graph/state/small"}
+    assert len(links) == 6
+    assert link_committed_frames(store) == 0
+
+
+def test_graphs_a_commit_retired_are_dropped_when_the_store_opens(tmp_path):
+    path = str(tmp_path / "kg")
+    store = EmbeddedStore(path)
+    store.replace_graphs({G1: [_line(1, 1)], G2: [_line(2, 2)]})
+    # What a run killed after its commit leaves: the journal naming the graphs it retired.
+    journal = f"{store.base_iri}graph/journal/killed"
+    run = f"{store.base_iri}id/ingest/killed"
+    store.replace_graphs({journal: [f"<{run}> <{WAITR.retiresGraph}> <{G1}> ."]})
+    del store
+    reopened = EmbeddedStore(path)
+    assert reopened.recovered == [journal]
+    assert G1 not in reopened.graphs() and G2 in reopened.graphs()
+    assert _journals(reopened) == []
+
+
+def test_a_continuation_loads_rewritten_frames_ahead_and_switches_them_at_commit(
+    tmp_path, small_synth
+):
+    from tests.api.test_ingest_while_planning import changed_continuation
+
+    store = EmbeddedStore(str(tmp_path / "kg"))
+    run_ingest(store, small_synth, dataset="small")
+    dataset = f"{store.base_iri}id/dataset/small"
+    before = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
+    source = changed_continuation(small_synth, tmp_path / "continued.nc")
+    report = run_ingest(store, str(source), dataset="small")
+    after = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
+    assert report.replaced and len(after) == len(before) + 1
+    for frame, graph in before.items():
+        stamp = frame.rsplit("/", 1)[1]
+        if stamp in report.replaced:
+            # Under a name of the run, the graph of the frame before it gone.
+            assert after[frame].startswith(graph + "/") and graph not in store.graphs()
+        else:
+            assert after[frame] == graph
+    # A second rewrite of the same frames moves them back to their first names.
+    again = changed_continuation(source, tmp_path / "again.nc", first_changed=3)
+    report = run_ingest(store, str(again), dataset="small")
+    latest = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
+    for frame in latest:
+        stamp = frame.rsplit("/", 1)[1]
+        if stamp in report.replaced and stamp in before:
+            assert latest[frame] == before[frame]
+    frame_graphs = {g for g in store.graphs() if "/graph/frame/" in g}
+    assert frame_graphs == set(latest.values())
+    assert _journals(store) == []
