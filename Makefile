@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 NODE_STAMP := node_modules/.installed
 
-.PHONY: serve test bench lint clean
+.PHONY: serve test check bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,12 @@ serve: $(STAMP)
 test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check app tests bench migrations
 	$(BIN)/python -m pytest
+
+# The fast tier: lint, then every test but the slow and Docker ones, on the embedded store and
+# SQLite only (see the README's Tests).
+check: $(STAMP) $(NODE_STAMP)
+	$(BIN)/ruff check app tests bench migrations
+	$(BIN)/python -m pytest --fast -q
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_pipeline.py

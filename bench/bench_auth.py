@@ -14,7 +14,6 @@ p50 over the peer's.
 import argparse
 import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,7 +26,7 @@ sys.path.insert(0, str(REPO))
 
 from app import auth  # noqa: E402
 from app.db import make_engine, session_factory, upgrade  # noqa: E402
-from tests.conftest import free_port  # noqa: E402
+from tests.harness import WaitrServe  # noqa: E402
 
 SERVERS = {
     "open": {"WAITR_ACCESS_LOG": "false"},
@@ -45,8 +44,8 @@ REQUESTS = {
 }
 
 
-def start(name: str, folder: Path) -> tuple[subprocess.Popen, str, dict]:
-    """One server: its process, URL and the headers its clients send."""
+def start(name: str, folder: Path) -> tuple[WaitrServe, str, dict]:
+    """One server: the running service, its URL and the headers its clients send."""
     folder.mkdir()
     database_url = f"sqlite:///{folder / 'waitr.db'}"
     headers = {}
@@ -57,7 +56,6 @@ def start(name: str, folder: Path) -> tuple[subprocess.Popen, str, dict]:
             key = auth.create_key(session=session, role="planner", name="bench")[1]
         engine.dispose()
         headers = {"Authorization": f"Bearer {key}"}
-    port = free_port()
     env = {
         "PATH": "/usr/bin:/bin",
         "WAITR_DATABASE_URL": database_url,
@@ -65,25 +63,8 @@ def start(name: str, folder: Path) -> tuple[subprocess.Popen, str, dict]:
         "WAITR_LOG_LEVEL": "INFO",
         **SERVERS[name],
     }
-    log = (folder / "server.log").open("w")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=log,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while True:
-        try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                return process, url, headers
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"{name} did not start; see {folder / 'server.log'}")
-        time.sleep(0.2)
+    server = WaitrServe(env, folder / "server.log", ready_path="/readyz", timeout_s=120).start()
+    return server, server.url, headers
 
 
 def timed(client: httpx.Client, url: str, headers: dict, request, count: int) -> list[float]:
@@ -124,9 +105,8 @@ def main() -> None:
                         for q, request in REQUESTS.items():
                             seconds[name, q] += timed(client, url, headers, request, share)
         finally:
-            for process, _, _ in servers.values():
-                process.terminate()
-                process.wait(timeout=60)
+            for server, _, _ in servers.values():
+                server.stop()
     for q in REQUESTS:
         peer = statistics.median(seconds["open", q])
         for name in SERVERS:

@@ -35,7 +35,7 @@ import sqlalchemy as sa
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from tests.conftest import OxigraphServer, free_port  # noqa: E402
+from tests.harness import OxigraphServer, WaitrServe  # noqa: E402
 
 DEMO = r"""
 import sys
@@ -80,37 +80,6 @@ def drop_database(admin_url: str, name: str) -> None:
     with engine.connect() as conn:
         conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
     engine.dispose()
-
-
-def start_replica(env: dict, log_dir: Path) -> tuple[subprocess.Popen, str]:
-    """One `waitr serve` on a free port; its process and URL once /healthz answers."""
-    port = free_port()
-    log = (log_dir / f"replica-{port}.log").open("wb")
-    waitr = Path(sys.executable).with_name("waitr")
-    process = subprocess.Popen(
-        [str(waitr), "serve", "--port", str(port)], env=env, stdout=log, stderr=log, cwd=REPO
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and process.poll() is None:
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return process, url
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    process.kill()
-    raise SystemExit(f"replica on port {port} did not start; see {log.name}")
-
-
-def stop(process: subprocess.Popen) -> None:
-    """Terminate a child and wait for it."""
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 def warm_up(url: str, tops: list[dict]) -> float:
@@ -215,8 +184,14 @@ def main() -> None:
                     "WAITR_STORE_URL": oxigraph.url,
                     "WAITR_DATABASE_URL": database,
                 }
-                processes = [start_replica(env, root) for _ in range(replicas)]
-                urls = [url for _, url in processes]
+                servers = [
+                    WaitrServe(env, root / f"replica-{replicas}-{i}.log", timeout_s=120)
+                    for i in range(replicas)
+                ]
+                for server in servers:
+                    stack.callback(server.stop)
+                    server.start()
+                urls = [server.url for server in servers]
                 got = httpx.get(urls[0] + "/sparql", params={"query": TOP}, timeout=60).json()
                 tops = [
                     {"lat": float(b["lat"]["value"]), "lon": float(b["lon"]["value"])}
@@ -227,8 +202,8 @@ def main() -> None:
                     result = load(urls, tops, args.clients, args.seconds, engine)
                     result["first_plan_ms"] = cold
                 finally:
-                    for process, _ in processes:
-                        stop(process)
+                    for server in servers:
+                        server.stop()
                     engine.dispose()
                 rates[replicas] = result["plans_per_s"]
                 emit({"bench": "coordination", "replicas": replicas, "clients": args.clients,

@@ -12,21 +12,22 @@ The plans' peer is the JSON form of the same plan.
 
 import argparse
 import json
-import socket
 import statistics
+import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import httpx
-import uvicorn
 
 from app.config import Settings
 from app.demo import DEMO_DATASET
 from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.main import create_app
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests.harness import LiveServer  # noqa: E402
 
 BOX = (24.0, -88.0, 26.5, -86.0)  # south, west, north, east: a 2 x 2.5 degree pathlet
 
@@ -48,26 +49,6 @@ def timed(repeat: int, call) -> tuple[float, httpx.Response]:
     return statistics.median(times), response
 
 
-def serve(settings: Settings) -> tuple[uvicorn.Server, str]:
-    """The app on a free loopback port, in a thread: (server, base URL)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning")
-    )
-    threading.Thread(target=server.run, daemon=True).start()
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return server, url
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    raise RuntimeError("the server did not start")
-
-
 def main() -> None:
     """Ingest the demo if needed, then time each endpoint and its SPARQL peer."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -84,62 +65,63 @@ def main() -> None:
         demo=True,
     )
     start = time.perf_counter()
-    server, url = serve(settings)
-    emit(bench="server_start", seconds=round(time.perf_counter() - start, 1))
-    client = httpx.Client(base_url=url, timeout=300)
-    try:
-        frames = client.get("/v1/frames", params={"dataset": DEMO_DATASET}).json()["features"]
-        busiest = max(frames, key=lambda f: f["properties"]["events"])["properties"]
-        base = settings.base_iri
-        peers = {
-            "datasets": queries.dataset_features(),
-            "frames": queries.frame_features(iri("dataset", DEMO_DATASET, base=base)),
-            "hazards": queries.hazard_features(busiest["graph"]),
-            "events": queries.event_features(busiest["graph"]),
-            "pathlet": queries.pathlet(
-                graph_iri("static", DEMO_DATASET, base=base),
-                graph_iri("temporal", DEMO_DATASET, base=base),
-                [busiest["graph"]],
-                BOX,
-                BOX,
+    with LiveServer(create_app(settings)) as server:
+        emit(bench="server_start", seconds=round(time.perf_counter() - start, 1))
+        with httpx.Client(base_url=server.url, timeout=300) as client:
+            bench_endpoints(client, settings, args.repeat)
+            bench_plans(client, args.repeat)
+
+
+def bench_endpoints(client: httpx.Client, settings: Settings, repeat: int) -> None:
+    """Each features endpoint against the raw SPARQL that answers it, through /sparql."""
+    frames = client.get("/v1/frames", params={"dataset": DEMO_DATASET}).json()["features"]
+    busiest = max(frames, key=lambda f: f["properties"]["events"])["properties"]
+    base = settings.base_iri
+    peers = {
+        "datasets": queries.dataset_features(),
+        "frames": queries.frame_features(iri("dataset", DEMO_DATASET, base=base)),
+        "hazards": queries.hazard_features(busiest["graph"]),
+        "events": queries.event_features(busiest["graph"]),
+        "pathlet": queries.pathlet(
+            graph_iri("static", DEMO_DATASET, base=base),
+            graph_iri("temporal", DEMO_DATASET, base=base),
+            [busiest["graph"]],
+            BOX,
+            BOX,
+        ),
+    }
+    south, west, north, east = BOX
+    frame = {"frame": busiest["index"]}
+    requests = {
+        "datasets": ("/v1/datasets", {}),
+        "frames": ("/v1/frames", {}),
+        "hazards": ("/v1/hazards", frame),
+        "events": ("/v1/events", frame),
+        "pathlet": ("/v1/pathlet", {**frame, "bbox": f"{west},{south},{east},{north}"}),
+    }
+    for name, (path, params) in requests.items():
+        ms, response = timed(repeat, lambda p=path, q=params: client.get(p, params=q))
+        peer_ms, peer = timed(
+            repeat,
+            lambda q=peers[name]: client.post(
+                "/sparql",
+                content=q,
+                headers={
+                    "Content-Type": "application/sparql-query",
+                    "Accept": "application/sparql-results+json",
+                },
             ),
-        }
-        south, west, north, east = BOX
-        frame = {"frame": busiest["index"]}
-        requests = {
-            "datasets": ("/v1/datasets", {}),
-            "frames": ("/v1/frames", {}),
-            "hazards": ("/v1/hazards", frame),
-            "events": ("/v1/events", frame),
-            "pathlet": ("/v1/pathlet", {**frame, "bbox": f"{west},{south},{east},{north}"}),
-        }
-        for name, (path, params) in requests.items():
-            ms, response = timed(args.repeat, lambda p=path, q=params: client.get(p, params=q))
-            peer_ms, peer = timed(
-                args.repeat,
-                lambda q=peers[name]: client.post(
-                    "/sparql",
-                    content=q,
-                    headers={
-                        "Content-Type": "application/sparql-query",
-                        "Accept": "application/sparql-results+json",
-                    },
-                ),
-            )
-            emit(
-                endpoint=f"GET {path}",
-                rows=len(response.json()["features"]),
-                ms=round(ms, 1),
-                bytes=len(response.content),
-                peer="raw SPARQL via /sparql",
-                peer_rows=len(peer.json()["results"]["bindings"]),
-                peer_ms=round(peer_ms, 1),
-                ratio=round(ms / peer_ms, 2),
-            )
-        bench_plans(client, args.repeat)
-    finally:
-        client.close()
-        server.should_exit = True
+        )
+        emit(
+            endpoint=f"GET {path}",
+            rows=len(response.json()["features"]),
+            ms=round(ms, 1),
+            bytes=len(response.content),
+            peer="raw SPARQL via /sparql",
+            peer_rows=len(peer.json()["results"]["bindings"]),
+            peer_ms=round(peer_ms, 1),
+            ratio=round(ms / peer_ms, 2),
+        )
 
 
 def bench_plans(client: httpx.Client, repeat: int) -> None:

@@ -23,27 +23,13 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-import xarray as xr
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+BENCH = Path(__file__).resolve().parent
+sys.path[:0] = [str(BENCH), str(BENCH.parent)]
 
 from demo_server import demo_server, top_agents  # noqa: E402
 
-
-def continuation(demo: Path, out: Path) -> Path:
-    """The demo file with noise on water_temp from step 3 on, and one step appended."""
-    rng = np.random.default_rng(0)
-    with xr.open_dataset(demo, decode_times=False) as ds:
-        ds = ds.load()
-    step = float(ds["time"][1] - ds["time"][0])
-    extra = ds.isel(time=[-1]).assign_coords(time=ds["time"][-1:] + step)
-    ds = xr.concat([ds, extra], dim="time")
-    temp = ds["water_temp"].values
-    noise = rng.uniform(-1.5, 1.5, size=temp[3:].shape).astype(temp.dtype)
-    temp[3:] = np.where(np.isfinite(temp[3:]), temp[3:] + noise, temp[3:])
-    ds["water_temp"].values = temp
-    ds.to_netcdf(out)
-    return out
+from tests.sources import noisy_continuation  # noqa: E402
 
 
 def percentile(values: list[float], q: float) -> float | None:
@@ -75,7 +61,14 @@ def main(argv: list[str] | None = None) -> None:
         root = Path(tmp)
         with demo_server(root) as url:
             agents = top_agents(url)
-            source = continuation(root / "demo" / "gulf-demo.nc", root / "continued.nc")
+            source = noisy_continuation(
+                root / "demo" / "gulf-demo.nc",
+                root / "continued.nc",
+                first_changed=3,
+                amplitude=1.5,
+                variables=["water_temp"],
+                seed=0,
+            )
             samples: list[tuple[float, float, int]] = []
             stop = threading.Event()
 

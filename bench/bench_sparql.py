@@ -92,6 +92,9 @@ from app.kg.namespace import graph_iri, iri
 from app.kg.ontology import ensure_tbox
 from app.kg.store import EmbeddedStore
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests.harness import free_port  # noqa: E402
+
 BIN = Path(sys.executable).parent
 SERVERS = ("waitr", "oxigraph", "rdflib-endpoint")
 CONCURRENCY = (1, 8)
@@ -309,13 +312,6 @@ def prepare(size: str, root: Path) -> dict:
 
 
 # Servers
-
-
-def free_port() -> int:
-    """A loopback port nobody listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

@@ -1,9 +1,7 @@
 """`waitr serve --demo` in folders of its own, for the benches that measure a live service."""
 
 import os
-import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,7 +11,7 @@ import httpx
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from tests.conftest import free_port  # noqa: E402
+from tests.harness import WaitrServe  # noqa: E402
 
 TOP = (
     "PREFIX waitr: <https://w3id.org/waitr/ont#> SELECT ?lat ?lon WHERE { ?w a waitr:Waypoint ; "
@@ -24,8 +22,6 @@ TOP = (
 @contextmanager
 def demo_server(root: Path, start_timeout_s: float = 900) -> Iterator[str]:
     """The base URL of a service on the embedded store and SQLite under root, demo ingested."""
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
     env = {
         **os.environ,
         "WAITR_STORE_URL": f"oxigraph:{root / 'kg'}",
@@ -34,27 +30,10 @@ def demo_server(root: Path, start_timeout_s: float = 900) -> Iterator[str]:
         "WAITR_INGEST_UPLOAD_DIR": str(root / "uploads"),
         "WAITR_ACCESS_LOG": "false",
     }
-    with (root / "server.log").open("w") as log:
-        server = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--demo", "--port", str(port)],
-            cwd=REPO,
-            env=env,
-            stderr=log,
-        )
-        try:
-            deadline = time.monotonic() + start_timeout_s
-            while True:
-                try:
-                    if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                assert time.monotonic() < deadline and server.poll() is None, "no start"
-                time.sleep(0.5)
-            yield url
-        finally:
-            server.terminate()
-            server.wait(timeout=120)
+    log = root / "server.log"
+    serve = WaitrServe(env, log, args=("--demo",), ready_path="/readyz", timeout_s=start_timeout_s)
+    with serve as server:
+        yield server.url
 
 
 def top_agents(url: str, prefix: str = "auv") -> list[dict]:

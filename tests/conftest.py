@@ -2,26 +2,20 @@
 
 import os
 import pty
-import shutil
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 
-import httpx
 import pytest
-import uvicorn
 
 from app.config import Settings
+from tests.harness import REPO, STORE_KINDS, LiveServer, OxigraphServer, running
 
 # The database fixtures (SQLite, and PostgreSQL when WAITR_TEST_DATABASE_URL is set).
 pytest_plugins = ["tests.db_helpers"]
 
-REPO = Path(__file__).resolve().parent.parent
 HYCOM_DIR = REPO.parent / "shared" / "data" / "hycom"
 REAL_SMALL = HYCOM_DIR / "gulf_of_mexico_2020-11-17_fixed_cur_small.nc"
 REAL_LARGE = HYCOM_DIR / "gulf_of_mexico_2020-11-17_fixed_cur.nc"
@@ -122,74 +116,6 @@ def make_settings(tmp_path: Path, **overrides) -> Settings:
     return Settings(**values)
 
 
-def free_port() -> int:
-    """A free TCP port on the loopback interface."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-START_TIMEOUT_S = 300
-
-
-class OxigraphServer:
-    """`oxigraph serve` (the oxigraph package) on a free loopback port, as a child process."""
-
-    def __init__(self, location: Path | None = None, *, timeout_s: float | None = None) -> None:
-        self.location = location  # None: in memory
-        self.timeout_s = timeout_s
-        self.process: subprocess.Popen | None = None
-        self.url = ""
-
-    def __enter__(self) -> "OxigraphServer":
-        binary = Path(sys.executable).with_name("oxigraph")
-        binary = str(binary) if binary.exists() else shutil.which("oxigraph")
-        if binary is None:
-            pytest.fail("the `oxigraph` server is missing: install the dev dependencies")
-        log = tempfile.TemporaryFile()
-        # A port can be taken between free_port() and the server's bind: try another.
-        for _ in range(5):
-            port = free_port()
-            args = [binary, "serve", "--bind", f"127.0.0.1:{port}"]
-            if self.location is not None:
-                args += ["--location", str(self.location)]
-            if self.timeout_s is not None:
-                args += ["--timeout-s", f"{self.timeout_s:g}"]
-            self.process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=log)
-            self.url = f"http://127.0.0.1:{port}"
-            if self._answers():
-                return self
-        log.seek(0)
-        raise RuntimeError(f"oxigraph serve did not start: {log.read().decode()[-2000:]}")
-
-    def _answers(self) -> bool:
-        """Wait until the server answers a query (False if it exited first)."""
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and self.process.poll() is None:
-            try:
-                query = {"query": "ASK {}"}
-                if httpx.get(self.url + "/query", params=query, timeout=1).status_code == 200:
-                    return True
-            except httpx.HTTPError:
-                time.sleep(0.02)
-        self.__exit__()
-        return False
-
-    def clear(self) -> None:
-        """Remove every graph (DROP ALL)."""
-        done = httpx.post(self.url + "/update", data={"update": "DROP ALL"}, timeout=60)
-        done.raise_for_status()
-
-    def __exit__(self, *exc) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-
-
 @pytest.fixture(scope="session")
 def oxigraph_server(tmp_path_factory):
     """One `oxigraph serve` for the whole session, on disk in a temporary folder."""
@@ -202,51 +128,6 @@ def remote_url(oxigraph_server) -> str:
     """The session's Oxigraph server, emptied for this test: its base URL."""
     oxigraph_server.clear()
     return oxigraph_server.url
-
-
-class LiveServer:
-    """The app served by uvicorn on a loopback port, in a thread of this process."""
-
-    def __init__(self, app) -> None:
-        self.app = app
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self) -> "LiveServer":
-        self.thread.start()
-        # The demo start ingests a week of data first: a minute and more on a busy machine.
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                time.sleep(0.05)
-        raise RuntimeError(f"the live server did not start within {START_TIMEOUT_S} s")
-
-    def __exit__(self, *exc) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=30)
-
-
-STORE_KINDS = ["embedded", "remote"]
-
-
-@contextmanager
-def running(settings: Settings, store_kind: str):
-    """The app on a live server; "remote": over an `oxigraph serve` of the same storage."""
-    from app.main import create_app
-
-    with ExitStack() as stack:
-        if store_kind == "remote" and not settings.store_url.startswith("http"):
-            url = settings.store_url
-            location = Path(url.removeprefix("oxigraph:")) if url != "memory:" else None
-            oxigraph = stack.enter_context(OxigraphServer(location))
-            settings = settings.model_copy(update={"store_url": oxigraph.url})
-        yield stack.enter_context(LiveServer(create_app(settings)))
 
 
 @pytest.fixture(params=STORE_KINDS)
@@ -271,3 +152,33 @@ def pytest_report_header(config):
     if url:
         return f"postgres tests: {url}"
     return "postgres tests: skipped (no WAITR_TEST_DATABASE_URL)"
+
+
+def pytest_addoption(parser):
+    """--fast: the tier `make check` runs (see the README's Tests)."""
+    parser.addoption(
+        "--fast",
+        action="store_true",
+        help="the fast tier: no slow or Docker tests, and the store x database matrix on "
+        "the embedded store and SQLite only",
+    )
+
+
+# Parameter values that only repeat a test on another store or database (the store and
+# database fixtures' own): the fast tier keeps the embedded store and SQLite.
+SECOND_BACKENDS = {"remote", "postgresql"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """With --fast, leave out what the fast tier does not run (reported as deselected)."""
+    if not config.getoption("--fast"):
+        return
+    kept, dropped = [], []
+    for item in items:
+        params = getattr(getattr(item, "callspec", None), "params", {})
+        slow = item.get_closest_marker("slow") or item.get_closest_marker("docker")
+        other = any(value in SECOND_BACKENDS for value in params.values() if isinstance(value, str))
+        (dropped if slow or other else kept).append(item)
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = kept

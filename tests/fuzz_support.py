@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,7 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import httpx
+from tests.harness import WaitrServe
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -165,57 +164,8 @@ def serving(store: Path, database_url: str, folder: Path) -> Iterator[str]:
     workdir.mkdir()
     env = server_env(f"oxigraph:{copy}", database_url, folder)
     log = folder / "server.log"
-    # A port can be taken between free_port() and the bind: then try another.
-    for _ in range(3):
-        port = free_port()
-        with log.open("ab") as out:
-            process = subprocess.Popen(
-                [str(BIN / "waitr"), "serve", "--port", str(port)],
-                cwd=workdir,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-            )
-        url = f"http://127.0.0.1:{port}"
-        try:
-            if _started(process, url):
-                yield url
-                return
-        finally:
-            _stop(process)
-    raise RuntimeError(f"waitr serve did not start:\n{log.read_text(errors='replace')[-3000:]}")
-
-
-def free_port() -> int:
-    """A free TCP port on the loopback interface."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _started(process: subprocess.Popen, url: str, timeout_s: float = 120) -> bool:
-    """Wait until the service answers /readyz (False if it exited first)."""
-    deadline = time.monotonic() + timeout_s
-    while process.poll() is None and time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                return True
-        except httpx.TransportError:
-            pass
-        time.sleep(0.1)
-    return False
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """Terminate a child (kill it if it lingers) and reap it."""
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    with WaitrServe(env, log, cwd=workdir, ready_path="/readyz", timeout_s=120) as server:
+        yield server.url
 
 
 def fuzz(

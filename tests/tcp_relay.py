@@ -3,7 +3,7 @@
 import socket
 import threading
 
-from tests.conftest import free_port
+from tests.harness import free_port
 
 
 class TcpRelay:

@@ -8,7 +8,8 @@ import pytest
 
 from app.errors import StoreError
 from app.kg.store import EmbeddedStore
-from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, free_port, run_waitr
+from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, run_waitr
+from tests.harness import free_port
 
 
 def waitr(*args, store, db=None):

@@ -1,13 +1,13 @@
 """`waitr keys create|list|revoke`, and `waitr serve` refusing a public address without keys."""
 
 import json
-import subprocess
-import sys
-import time
+import uuid
+from pathlib import Path
 
 import httpx
 
-from tests.conftest import REPO, cli_env, free_port, run_waitr
+from tests.conftest import cli_env, run_waitr
+from tests.harness import WaitrServe, free_port
 
 
 def env_for(tmp_path) -> dict[str, str]:
@@ -68,52 +68,21 @@ def test_serve_refuses_a_public_address_without_keys(tmp_path):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
-def serve_public(env: dict[str, str], *extra: str) -> tuple[int, str]:
-    """Serve on 0.0.0.0, GET /v1/reservations once, stop: (status, the server's stderr)."""
-    port = free_port()
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "serve",
-            "--host",
-            "0.0.0.0",
-            "--port",
-            str(port),
-            *extra,
-        ],
-        cwd=REPO,
-        env=cli_env(env),
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        status = wait_for(f"http://127.0.0.1:{port}/v1/reservations")
-    finally:
-        process.terminate()
-        _, err = process.communicate(timeout=60)
-    return status, err
+def serve_public(folder: Path, env: dict[str, str], *extra: str) -> tuple[int, str]:
+    """Serve on 0.0.0.0, GET /v1/reservations once, stop: (status, the server's output)."""
+    log = folder / f"serve-{uuid.uuid4().hex[:8]}.log"
+    with WaitrServe(cli_env(env), log, args=("--host", "0.0.0.0", *extra)) as server:
+        status = httpx.get(server.url + "/v1/reservations", timeout=30).status_code
+    return status, log.read_text()
 
 
 def test_serve_listens_publicly_with_a_key_and_warns_when_open(tmp_path):
     env = env_for(tmp_path)
     run_waitr("keys", "create", "--role", "analyst", "--name", "only", env=env)
-    status, err = serve_public(env)
+    status, err = serve_public(tmp_path, env)
     assert status == 401 and "no API keys" not in err
     run_waitr("keys", "revoke", "only", env=env)
-    status, err = serve_public(env, "--insecure")
+    status, err = serve_public(tmp_path, env, "--insecure")
     assert status == 200
     warnings = [json.loads(line) for line in err.splitlines() if "no API keys" in line]
     assert [w["level"] for w in warnings] == ["WARNING"], err
-
-
-def wait_for(url: str, timeout_s: float = 120) -> int:
-    """The status of the first answer from url."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            return httpx.get(url, timeout=2).status_code
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    raise AssertionError(f"no answer from {url}")

@@ -38,6 +38,7 @@ from tests.docker_support import (
     pip_ca_bundle,
     start_engine,
 )
+from tests.harness import free_port
 from tests.readme import blocks, substitute
 
 TOKEN = uuid.uuid4().hex[:8]
@@ -65,13 +66,6 @@ def docker_enabled() -> str | None:
         "builds and runs the image (minutes): runs in CI; run it here with CI=true or "
         "WAITR_TEST_DOCKER=1 (as root, with docker.io and debootstrap installed)"
     )
-
-
-def free_port() -> int:
-    """A TCP port nothing listens on now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def record(name: str, seconds: float) -> None:

@@ -3,7 +3,6 @@
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import httpx
@@ -11,13 +10,12 @@ import pytest
 
 from app.kg.store import EmbeddedStore
 from tests.conftest import (
-    REPO,
-    free_port,
     read_terminal,
     recorded_jobs,
     run_waitr,
     waitr_on_a_terminal,
 )
+from tests.harness import WaitrServe
 
 
 @pytest.fixture(scope="module")
@@ -86,26 +84,6 @@ def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_s
     assert jobs[1].error.startswith("interrupted")
 
 
-def serve(env: dict[str, str], port: int) -> subprocess.Popen:
-    """`waitr serve` in a process of its own, once it answers /healthz."""
-    process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-        cwd=REPO,
-        env={**os.environ, **env},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return process
-        except httpx.TransportError:
-            time.sleep(0.1)
-    process.kill()
-    raise AssertionError("the service did not start")
-
-
 @pytest.mark.slow
 def test_a_service_killed_mid_ingest_keeps_its_store_and_fails_the_job(
     tmp_path, small_synth, big_source
@@ -119,26 +97,20 @@ def test_a_service_killed_mid_ingest_keeps_its_store_and_fails_the_job(
     }
     assert run_waitr("ingest", small_synth, "--dataset", "small", env=env).returncode == 0
     before = all_quads(store)
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    service = serve(env, port)
+    service = WaitrServe({**os.environ, **env}, tmp_path / "serve.log", timeout_s=60)
     try:
+        url = service.start().url
         job = httpx.post(url + "/v1/ingest", json={"source": str(big_source)}).json()
         # Killed once the job is past its computations, in the stage that writes the graph.
         deadline = time.monotonic() + 120
         while httpx.get(url + f"/v1/ingest/{job['id']}").json()["progress"] < 0.8:
             assert time.monotonic() < deadline, "the job never reached its write stage"
             time.sleep(0.02)
-        service.send_signal(signal.SIGKILL)
-        service.wait(timeout=30)
-    finally:
         service.kill()
+    finally:
+        service.stop()
     assert all_quads(store) == before
     time.sleep(1.5)  # the dead job's heartbeat is now older than the 1 s the settings allow
-    service = serve(env, port)
-    try:
-        seen = httpx.get(url + f"/v1/ingest/{job['id']}").json()
+    with service:
+        seen = httpx.get(service.url + f"/v1/ingest/{job['id']}").json()
         assert seen["status"] == "failed" and seen["error"].startswith("interrupted")
-    finally:
-        service.kill()
-        service.wait(timeout=30)

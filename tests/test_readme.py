@@ -16,7 +16,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO
+from tests.harness import free_port
 from tests.readme import all_blocks, blocks, runnable_blocks, substitute
 
 pytestmark = pytest.mark.slow

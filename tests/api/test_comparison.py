@@ -9,7 +9,8 @@ import pytest
 from app.config import Settings
 from app.evaluation import evaluate_source
 from tests.api.test_features import assert_error
-from tests.conftest import make_settings, running
+from tests.conftest import make_settings
+from tests.harness import running
 
 # What must agree, planner by planner, with `waitr evaluate` on the same source.
 SAME = (

@@ -28,8 +28,9 @@ from app.ingest.jobs import this_worker, worker_is_dead
 from app.kg.namespace import WAITR, graph_iri, iri
 from app.reservations import create_job, fail_jobs_of_dead_workers, get_job, update_job
 from tests.api.test_replicas import BARE_PLANS, ORPHAN_HOLDS, OVERLAPS, replica_env, scalar
-from tests.conftest import REPO, free_port, run_waitr
+from tests.conftest import REPO, run_waitr
 from tests.db_helpers import sqlite_url
+from tests.harness import WaitrServe
 
 # Every named graph and its size: what an interrupted write must leave as it was.
 GRAPH_SIZES = "SELECT ?g (COUNT(*) AS ?n) WHERE { GRAPH ?g { ?s ?p ?o } } GROUP BY ?g"
@@ -49,70 +50,18 @@ START_TIMEOUT_S = 120
 WAIT_TIMEOUT_S = 180
 
 
-@dataclass
-class Service:
+class Service(WaitrServe):
     """`waitr serve` over one store and database: started, killed and started again."""
 
-    env: dict[str, str]
-    folder: Path
-    process: subprocess.Popen | None = None
-    url: str = ""
-    starts: int = 0
+    def __init__(self, env: dict[str, str], folder: Path) -> None:
+        super().__init__(env, folder / "serve.log", ready_path="/readyz", timeout_s=START_TIMEOUT_S)
+        self.folder = folder
 
-    def start(self) -> None:
-        """Start a server (on a fresh port); return once /healthz and /readyz answer 200."""
-        assert self.process is None or self.process.poll() is not None
-        self.starts += 1
-        port = free_port()
-        self.url = f"http://127.0.0.1:{port}"
-        with self.log.open("ab") as out:
-            out.write(f"\n--- start {self.starts} on port {port}\n".encode())
-            out.flush()
-            self.process = subprocess.Popen(
-                [str(Path(sys.executable).with_name("waitr")), "serve", "--port", str(port)],
-                cwd=REPO,
-                env=self.env,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-            )
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while not self._answers("/healthz"):
-            assert self.process.poll() is None, f"the service exited:\n{self.tail()}"
-            assert time.monotonic() < deadline, f"the service did not start:\n{self.tail()}"
-            time.sleep(0.1)
-        ready = httpx.get(self.url + "/readyz", timeout=30)
-        assert ready.status_code == 200, (ready.text, self.tail())
-
-    def kill(self) -> None:
+    def kill(self) -> int:
         """SIGKILL the server and reap it."""
-        self.process.send_signal(signal.SIGKILL)
-        assert self.process.wait(timeout=30) == -signal.SIGKILL, self.tail()
-
-    def stop(self) -> None:
-        """Terminate the server if it runs (kill it if it lingers)."""
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-
-    @property
-    def log(self) -> Path:
-        """Where every start of the server writes its output."""
-        return self.folder / "serve.log"
-
-    def tail(self) -> str:
-        """The end of the log, for assertion messages."""
-        return self.log.read_text(errors="replace")[-4000:]
-
-    def _answers(self, path: str) -> bool:
-        try:
-            return httpx.get(self.url + path, timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
+        status = super().kill()
+        assert status == -signal.SIGKILL, self.tail()
+        return status
 
 
 @contextmanager

@@ -13,7 +13,8 @@ from sqlalchemy import select
 from app.db import IngestJob, make_engine, session_factory, upgrade, utcnow
 from app.kg.queries import DATASETS
 from app.reservations import create_job, update_job
-from tests.conftest import REAL_SMALL, make_settings, running
+from tests.conftest import REAL_SMALL, make_settings
+from tests.harness import running
 
 COUNT_QUADS = "SELECT (COUNT(*) AS ?n) WHERE { GRAPH ?g { ?s ?p ?o } }"
 

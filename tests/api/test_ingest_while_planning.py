@@ -2,38 +2,18 @@
 commit waits for that lock, keeps its heartbeat, and switches planning to its frames at once."""
 
 import time
-from pathlib import Path
 
 import httpx
-import numpy as np
-import xarray as xr
 
 from app.kg.store import EmbeddedStore
 from tests.api.test_ingest_jobs import wait_for
 from tests.api.test_plans import agents, top_waypoints
+from tests.sources import noisy_continuation
 
 FRAME_GRAPHS = """
 PREFIX waitr: <https://w3id.org/waitr/ont#>
 SELECT ?frame ?graph WHERE { ?d waitr:hasFrame ?frame . ?frame waitr:frameGraph ?graph }
 """
-
-
-def changed_continuation(source: Path, out: Path, first_changed: int = 2) -> Path:
-    """The source with noise on every field from step first_changed on, and one step more."""
-    rng = np.random.default_rng(7)
-    with xr.open_dataset(source, decode_times=False) as ds:
-        ds = ds.load()
-    step = float(ds["time"][1] - ds["time"][0])
-    extra = ds.isel(time=[-1]).assign_coords(time=ds["time"][-1:] + step)
-    ds = xr.concat([ds, extra], dim="time")
-    for name, var in ds.data_vars.items():
-        if "time" in var.dims and np.issubdtype(var.dtype, np.floating):
-            values = var.values
-            noise = rng.uniform(-0.3, 0.3, values[first_changed:].shape).astype(values.dtype)
-            values[first_changed:] = values[first_changed:] + noise
-            ds[name].values = values
-    ds.to_netcdf(out)
-    return out
 
 
 def frame_graphs(url: str) -> dict[str, str]:
@@ -52,7 +32,7 @@ def test_plans_go_on_while_a_replacing_ingest_waits_to_commit(
     url = server.url
     store = server.app.state.store
     tops = top_waypoints(url)
-    source = changed_continuation(small_synth, tmp_path / "continued.nc")
+    source = noisy_continuation(small_synth, tmp_path / "continued.nc")
     before = frame_graphs(url)
     first = httpx.post(url + "/v1/plans", json={"agents": agents(tops[:1])}, timeout=60)
     assert first.status_code == 201, first.text

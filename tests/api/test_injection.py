@@ -23,8 +23,9 @@ import httpx
 import pytest
 import sqlalchemy as sa
 
-from tests.conftest import make_settings, running
+from tests.conftest import make_settings
 from tests.db_helpers import PG_ENV, postgres_base_url, postgres_schema_url, sqlite_url
+from tests.harness import running
 
 WAITR = "https://w3id.org/waitr/"
 STATIC = WAITR + "graph/static/small"

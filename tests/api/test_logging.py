@@ -3,8 +3,6 @@ in a response."""
 
 import json
 import sqlite3
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -12,7 +10,8 @@ import httpx
 import pytest
 
 from tests.api.test_auth import bearer, make_key
-from tests.conftest import REPO, cli_env, free_port
+from tests.conftest import cli_env
+from tests.harness import WaitrServe
 
 
 @pytest.fixture
@@ -22,34 +21,13 @@ def server(tmp_path):
     database_url = f"sqlite:///{database}"
     key = make_key(database_url, "planner", name="ops-planner")
     log = tmp_path / "server.log"
-    port = free_port()
     env = {
         "WAITR_DATABASE_URL": database_url,
         "WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}",
         "WAITR_AUTH_CACHE_S": "0",
     }
-    with log.open("w") as err:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-            cwd=REPO,
-            env=cli_env(env),
-            stderr=err,
-        )
-        url = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + 120
-            while True:
-                try:
-                    httpx.get(url + "/healthz", timeout=2)
-                    break
-                except httpx.HTTPError:
-                    if time.monotonic() > deadline:
-                        raise
-                    time.sleep(0.2)
-            yield url, log, database, key
-        finally:
-            process.terminate()
-            process.wait(timeout=60)
+    with WaitrServe(cli_env(env), log, timeout_s=120) as server:
+        yield server.url, log, database, key
 
 
 def lines(log: Path) -> list[dict]:

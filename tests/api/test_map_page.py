@@ -12,7 +12,8 @@ import pytest
 from app.api.map_page import CONTENT_SECURITY_POLICY, map_page
 from app.main import create_app
 from tests.api.test_auth import make_key
-from tests.conftest import REPO, LiveServer, make_settings
+from tests.conftest import REPO, make_settings
+from tests.harness import LiveServer
 from tests.kg.test_examples import demo_copy
 
 STATIC = REPO / "app" / "api" / "static"

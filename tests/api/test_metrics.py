@@ -15,7 +15,8 @@ from tests.api.test_ingest_jobs import upload, wait_for
 from tests.api.test_plan_conflicts import RivalBetween
 from tests.api.test_plans import agents, top_waypoints
 from tests.api.test_sparql import ENDLESS
-from tests.conftest import make_settings, running
+from tests.conftest import make_settings
+from tests.harness import running
 from tests.readme import blocks, substitute
 
 COUNT_FRAMES = (

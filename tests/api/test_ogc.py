@@ -11,7 +11,8 @@ from app.api import features
 from app.api.ogc import CONFORMANCE
 from app.db import Plan
 from tests.api.test_features import assert_error
-from tests.conftest import make_settings, running
+from tests.conftest import make_settings
+from tests.harness import running
 
 AGENTS = [
     {"id": "auv-a", "position": {"lat": 25.5, "lon": -86.5}, "speed_mps": 1.0},

@@ -12,8 +12,6 @@ import re
 import shutil
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -31,7 +29,8 @@ from app.config import Settings
 from app.db import UTCDateTime, utcnow
 from app.ingest.geo import haversine_km
 from app.kg.pathlets import KM_PER_DEG_LAT
-from tests.conftest import REPO, OxigraphServer, free_port
+from tests.conftest import REPO
+from tests.harness import OxigraphServer, WaitrServe
 
 pytestmark = pytest.mark.slow
 
@@ -87,17 +86,8 @@ EXCEPTION = re.compile(r"^(?:[a-z_]\w*\.)*[A-Z]\w*(?:Error|Exception): .*$", re.
 IDEMPOTENCY = "Idempotency-Key" in (REPO / "app" / "api" / "plans.py").read_text()
 
 
-@dataclass
-class Replica:
+class Replica(WaitrServe):
     """One `waitr serve` child process."""
-
-    process: subprocess.Popen
-    url: str
-    log: Path
-
-    def tail(self) -> str:
-        """The end of its log, for assertion messages."""
-        return self.log.read_text(errors="replace")[-3000:]
 
     def exceptions(self) -> Counter:
         """The exceptions its log reports (the last line of each traceback), counted."""
@@ -119,54 +109,20 @@ def replica_env(store_url: str, database_url: str, folder: Path) -> dict[str, st
     }
 
 
-def stop(process: subprocess.Popen) -> None:
-    """Terminate a child (kill it if it lingers) and reap it."""
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 @contextmanager
 def replicas(count: int, store_url: str, database_url: str, folder: Path) -> Iterator[list]:
     """count `waitr serve` processes started together; yielded once each answers /healthz."""
     env = replica_env(store_url, database_url, folder)
-    waitr = Path(sys.executable).with_name("waitr")
     with ExitStack() as stack:
         started = []
         for i in range(count):
-            port = free_port()
-            log = folder / f"replica-{i}.log"
-            with log.open("wb") as out:
-                process = subprocess.Popen(
-                    [str(waitr), "serve", "--port", str(port)],
-                    cwd=REPO,
-                    env=env,
-                    stdin=subprocess.DEVNULL,
-                    stdout=out,
-                    stderr=subprocess.STDOUT,
-                )
+            replica = Replica(env, folder / f"replica-{i}.log", timeout_s=120)
             # Registered at once, so a failure further on still stops every child.
-            stack.callback(stop, process)
-            started.append(Replica(process, f"http://127.0.0.1:{port}", log))
-        deadline = time.monotonic() + 120
+            stack.callback(replica.stop)
+            started.append(replica.spawn())
         for replica in started:
-            while not answers(replica.url):
-                assert replica.process.poll() is None, f"replica exited:\n{replica.tail()}"
-                assert time.monotonic() < deadline, f"replica did not start:\n{replica.tail()}"
-                time.sleep(0.1)
+            replica.wait_until_up()
         yield started
-
-
-def answers(url: str) -> bool:
-    """Whether GET /healthz answers 200."""
-    try:
-        return httpx.get(url + "/healthz", timeout=1).status_code == 200
-    except httpx.TransportError:
-        return False
 
 
 @pytest.fixture

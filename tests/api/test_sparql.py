@@ -10,7 +10,8 @@ import httpx
 import pyoxigraph as ox
 import pytest
 
-from tests.conftest import STORE_KINDS, make_settings, running
+from tests.conftest import make_settings
+from tests.harness import STORE_KINDS, running
 
 WAITR = "https://w3id.org/waitr/ont#"
 COUNT_FRAMES = f"PREFIX waitr: <{WAITR}> SELECT (COUNT(?f) AS ?n) WHERE {{ ?f a waitr:TimeFrame }}"

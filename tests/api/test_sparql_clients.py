@@ -11,7 +11,8 @@ import rdflib
 from rdflib.plugins.stores.sparqlstore import SPARQLStore, SPARQLUpdateStore
 from SPARQLWrapper import CSV, JSON, JSONLD, TSV, TURTLE, XML, SPARQLWrapper
 
-from tests.conftest import REPO, STORE_KINDS, make_settings, running
+from tests.conftest import REPO, make_settings
+from tests.harness import STORE_KINDS, running
 
 WAITR = "https://w3id.org/waitr/ont#"
 FRAMES = f"SELECT ?f ?index WHERE {{ ?f a <{WAITR}TimeFrame> ; <{WAITR}frameIndex> ?index }}"

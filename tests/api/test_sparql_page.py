@@ -11,7 +11,8 @@ from app.api.sparql_page import yasgui_page
 from app.kg.examples import EXAMPLE_QUERIES
 from app.main import create_app
 from tests.api.test_auth import make_key
-from tests.conftest import REPO, LiveServer, make_settings
+from tests.conftest import REPO, make_settings
+from tests.harness import LiveServer
 from tests.kg.test_examples import DEMO_AGENTS, demo_copy
 
 STATIC = REPO / "app" / "api" / "static"

@@ -22,8 +22,9 @@ from app.ingest.hycom import LazyField, load_bytes, open_hycom
 from app.ingest.jobs import run_ingest
 from app.ingest.sources import open_source
 from app.kg.store import EmbeddedStore
-from tests.conftest import REAL_SERIES, REAL_SMALL, free_port
+from tests.conftest import REAL_SERIES, REAL_SMALL
 from tests.dap_support import serve_dap
+from tests.harness import free_port
 
 STEPS = 44  # of REAL_SERIES
 LFS_POINTER = (

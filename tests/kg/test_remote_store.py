@@ -19,7 +19,7 @@ from app.kg.pathlets import fetch_pathlet, list_datasets, list_frames
 from app.kg.remote import RemoteStore
 from app.kg.results import is_graph_result, serialize
 from app.kg.store import EmbeddedStore, open_store
-from tests.conftest import OxigraphServer, free_port
+from tests.harness import OxigraphServer, free_port
 
 G1 = "https://w3id.org/waitr/graph/test/one"
 G2 = "https://w3id.org/waitr/graph/test/two"

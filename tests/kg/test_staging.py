@@ -13,6 +13,7 @@ from app.kg.namespace import WAITR
 from app.kg.staging import BulkStaging, Staging
 from app.kg.store import EmbeddedStore
 from tests.conftest import REPO
+from tests.sources import noisy_continuation
 
 G1 = "https://w3id.org/waitr/graph/test/one"
 G2 = "https://w3id.org/waitr/graph/test/two"
@@ -259,13 +260,11 @@ def test_graphs_a_commit_retired_are_dropped_when_the_store_opens(tmp_path):
 def test_a_continuation_loads_rewritten_frames_ahead_and_switches_them_at_commit(
     tmp_path, small_synth
 ):
-    from tests.api.test_ingest_while_planning import changed_continuation
-
     store = EmbeddedStore(str(tmp_path / "kg"))
     run_ingest(store, small_synth, dataset="small")
     dataset = f"{store.base_iri}id/dataset/small"
     before = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
-    source = changed_continuation(small_synth, tmp_path / "continued.nc")
+    source = noisy_continuation(small_synth, tmp_path / "continued.nc")
     report = run_ingest(store, str(source), dataset="small")
     after = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
     assert report.replaced and len(after) == len(before) + 1
@@ -277,7 +276,7 @@ def test_a_continuation_loads_rewritten_frames_ahead_and_switches_them_at_commit
         else:
             assert after[frame] == graph
     # A second rewrite of the same frames moves them back to their first names.
-    again = changed_continuation(source, tmp_path / "again.nc", first_changed=3)
+    again = noisy_continuation(source, tmp_path / "again.nc", first_changed=3)
     report = run_ingest(store, str(again), dataset="small")
     latest = {r["frame"]: r["graph"] for r in store.select(queries.frames(dataset))}
     for frame in latest:
