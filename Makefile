@@ -26,10 +26,10 @@ test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/python -m pytest
 
 # The fast tier: lint, then every test but the slow and Docker ones, on the embedded store and
-# SQLite only (see the README's Tests).
+# SQLite only, in parallel workers (see the README's Tests).
 check: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check app tests bench migrations
-	$(BIN)/python -m pytest --fast -q
+	$(BIN)/python -m pytest --fast -q -n auto
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_pipeline.py

@@ -28,6 +28,7 @@ def snapshot(store_dir) -> set[str]:
     return quads
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", REAL_FILES, ids=lambda p: p.name)
 def test_ingest_each_real_extract(tmp_path, hycom_dir, path):
     result = waitr("ingest", path, "--json", store=tmp_path / "kg")
@@ -55,6 +56,7 @@ def test_ingest_prints_counts_and_the_topk_table(tmp_path, small_synth):
         assert f"top-{k:>2}:" in result.stdout
 
 
+@pytest.mark.slow
 def test_reingest_replaces_the_data_set_without_duplicates(tmp_path, hycom_dir):
     store = tmp_path / "kg"
     assert waitr("ingest", REAL_SERIES, "--dataset", "s", store=store).returncode == 0
@@ -88,6 +90,7 @@ def _bad_files(tmp_path):
     }
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_on_stderr_exit_2_and_the_store_unchanged(tmp_path, hycom_dir):
     store = tmp_path / "kg"
     assert waitr("ingest", REAL_SMALL, "--dataset", "before", store=store).returncode == 0
@@ -109,6 +112,7 @@ def test_a_failed_ingest_into_a_fresh_store_leaves_it_empty(tmp_path):
     assert snapshot(store) == set()
 
 
+@pytest.mark.slow
 def test_bad_arguments(tmp_path, small_synth):
     store = tmp_path / "kg"
     wrong_variable = waitr("ingest", small_synth, "--event-variable", "chlorophyll", store=store)
@@ -122,6 +126,7 @@ def test_bad_arguments(tmp_path, small_synth):
     assert waitr("serve", "--host", "0.0.0.0", store=store).returncode == 2
 
 
+@pytest.mark.slow
 def test_serve_with_a_bad_database_or_store_says_so_in_one_line_and_exits_3(tmp_path):
     port = str(free_port())
     sqlite = f"sqlite:///{tmp_path / 'w.db'}"
@@ -141,6 +146,7 @@ def test_serve_with_a_bad_database_or_store_says_so_in_one_line_and_exits_3(tmp_
         assert "secret" not in lines[0]
 
 
+@pytest.mark.slow
 def test_bad_plan_input(tmp_path, small_synth):
     store, db = tmp_path / "kg", tmp_path / "w.db"
     assert waitr("ingest", small_synth, store=store).returncode == 0
@@ -159,6 +165,7 @@ def test_bad_plan_input(tmp_path, small_synth):
     assert missing.returncode == 2 and "none.json" in missing.stderr
 
 
+@pytest.mark.slow
 def test_synth_plan_and_sparql_commands(tmp_path):
     store, db = tmp_path / "kg", tmp_path / "w.db"
     out = tmp_path / "s.nc"
@@ -195,6 +202,7 @@ def test_sparql_reads_a_store_another_process_has_open(tmp_path):
     writer.close()
 
 
+@pytest.mark.slow
 def test_ingest_continues_a_data_set_or_replaces_it(tmp_path):
     store, head, tail = tmp_path / "kg", tmp_path / "head.nc", tmp_path / "tail.nc"
     box = ["--lat", "24", "26", "--lon", "-88", "-86"]
@@ -228,6 +236,7 @@ def test_ingest_continues_a_data_set_or_replaces_it(tmp_path):
     assert float(rows["results"]["bindings"][0]["top"]["value"]) <= 26.0
 
 
+@pytest.mark.slow
 def test_synth_writes_each_flavour_and_ingest_reads_it(tmp_path):
     for flavour in ("GOMl0.04", "GLBy0.08"):
         path = tmp_path / f"{flavour}.nc"
@@ -282,6 +291,7 @@ def _declared_grid(path, n: int):
     return path
 
 
+@pytest.mark.slow
 def test_a_grid_too_large_for_the_load_limit_is_refused_before_its_fields_are_read(tmp_path):
     env = {"WAITR_STORE_URL": f"oxigraph:{tmp_path / 'kg'}", "WAITR_MAX_LOAD_BYTES": str(1024**3)}
     done = run_waitr("ingest", _declared_grid(tmp_path / "8000.nc", 8000), env=env)
@@ -294,6 +304,7 @@ def test_a_grid_too_large_for_the_load_limit_is_refused_before_its_fields_are_re
     assert snapshot(tmp_path / "kg") == set()
 
 
+@pytest.mark.slow
 def test_synth_writes_the_box_asked_for(tmp_path):
     out = tmp_path / "box.nc"
     box = ["--lat", "24.5", "25.5", "--lon", "-87.5", "-86.5"]
@@ -328,6 +339,7 @@ def test_synth_refuses_a_bad_box(tmp_path, box, words):
     assert result.stdout == "" and not out.exists()
 
 
+@pytest.mark.slow
 def test_evaluate_uses_daily_frames_unless_told_native(hycom_dir):
     # The 5-hourly extract: 44 steps, or 9 frames a day apart (each the step nearest to it).
     args = ("evaluate", REAL_SERIES, "--planners", "greedy")

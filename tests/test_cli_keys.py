@@ -5,6 +5,7 @@ import uuid
 from pathlib import Path
 
 import httpx
+import pytest
 
 from tests.conftest import cli_env, run_waitr
 from tests.harness import WaitrServe, free_port
@@ -35,6 +36,7 @@ def test_create_prints_the_key_once_and_list_never_shows_it(tmp_path):
     assert made["name"].startswith("admin-")
 
 
+@pytest.mark.slow
 def test_revoke_by_name_or_id_and_clear_errors(tmp_path):
     env = env_for(tmp_path)
     run_waitr("keys", "create", "--role", "analyst", "--name", "reader", env=env)
@@ -60,6 +62,7 @@ def test_revoke_by_name_or_id_and_clear_errors(tmp_path):
     assert twice.returncode == 2 and "by its id" in twice.stderr
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_public_address_without_keys(tmp_path):
     env = env_for(tmp_path)
     refused = run_waitr("serve", "--host", "0.0.0.0", "--port", str(free_port()), env=env)
@@ -76,6 +79,7 @@ def serve_public(folder: Path, env: dict[str, str], *extra: str) -> tuple[int, s
     return status, log.read_text()
 
 
+@pytest.mark.slow
 def test_serve_listens_publicly_with_a_key_and_warns_when_open(tmp_path):
     env = env_for(tmp_path)
     run_waitr("keys", "create", "--role", "analyst", "--name", "only", env=env)

@@ -92,12 +92,14 @@ def test_real_extract(hycom_dir):
     assert report["planners"]["waitr@persistence"]["predictor"] == "persistence"
 
 
+@pytest.mark.slow
 def test_real_extract_resampled_to_10_hour_frames(hycom_dir):
     report = evaluate_json(REAL_SERIES, "--planners", "waitr,oracle", "--frame-hours", "10")
     check_invariants(report, 22)
     assert report["frame_hours"] == pytest.approx(10.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_synthetic_tables_and_plots(tmp_path, tiny_synth):
     plots = tmp_path / "plots"
     result = run_waitr(

@@ -121,6 +121,7 @@ def test_the_numbers_agree_with_waitr_evaluate(server, small_synth):
     print(f"comparison: first {first_s:.2f} s, cached {second_s:.3f} s")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", ["waypoints", "all"])
 def test_the_optimum_arrives_later_and_bounds_the_planners(server, target):
     params = {**SMALL, "target": target}

@@ -1,11 +1,13 @@
 """`waitr serve --demo`: an empty store gets the demo scenario once, then plans at once."""
 
 import httpx
+import pytest
 
 from app.demo import ensure_demo_data
 from tests.conftest import run_waitr
 
 
+@pytest.mark.slow
 def test_the_demo_is_ingested_once_and_plannable(live, tmp_path):
     server = live(demo=True)
     datasets = httpx.get(
@@ -24,6 +26,7 @@ def test_the_demo_is_ingested_once_and_plannable(live, tmp_path):
     assert httpx.get(server.url + "/readyz").json()["kg_version"] == plan.json()["kg_version"]
 
 
+@pytest.mark.slow
 def test_serve_refuses_a_public_address_without_insecure(tmp_path):
     done = run_waitr("serve", "--host", "0.0.0.0", env={"WAITR_STORE_URL": "memory:"})
     assert done.returncode == 2 and "--insecure" in done.stderr

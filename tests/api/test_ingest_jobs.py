@@ -331,6 +331,7 @@ def test_a_restart_fails_the_jobs_of_dead_processes_only(service, empty_db_url, 
     assert uploads_of(tmp_path) == [alive]
 
 
+@pytest.mark.slow
 def test_a_job_whose_heartbeat_stops_is_failed_while_the_service_runs(service, small_synth):
     server = service(ingest_stale_after_s=1.0)
     url = server.url + "/v1/ingest"

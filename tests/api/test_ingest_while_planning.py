@@ -4,6 +4,7 @@ commit waits for that lock, keeps its heartbeat, and switches planning to its fr
 import time
 
 import httpx
+import pytest
 
 from app.kg.store import EmbeddedStore
 from tests.api.test_ingest_jobs import wait_for
@@ -25,6 +26,7 @@ def frame_graphs(url: str) -> dict[str, str]:
     return linked
 
 
+@pytest.mark.slow
 def test_plans_go_on_while_a_replacing_ingest_waits_to_commit(
     live, ingested_copy, empty_db_url, small_synth, tmp_path
 ):

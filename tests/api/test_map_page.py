@@ -208,6 +208,7 @@ def test_the_page_is_public_and_its_data_needs_a_key_once_keys_exist(tmp_path):
         assert answer.status_code == 409  # past the key: nothing ingested yet
 
 
+@pytest.mark.slow
 def test_chromium_sends_the_pages_key(tmp_path_factory, tmp_path):
     _browser_ready()
     folder = tmp_path_factory.mktemp("map-page-keyed")
@@ -223,6 +224,7 @@ def test_chromium_sends_the_pages_key(tmp_path_factory, tmp_path):
         assert seen["waypointMarkers"] == 20
 
 
+@pytest.mark.slow
 def test_chromium_shows_the_demo_and_draws_a_plan(server, tmp_path):
     _browser_ready()
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
@@ -289,6 +291,7 @@ def test_chromium_shows_the_demo_and_draws_a_plan(server, tmp_path):
     assert any(v.startswith("script-src") for v in seen["probeViolations"]), seen["probeViolations"]
 
 
+@pytest.mark.slow
 def test_chromium_shows_markup_in_the_apis_text_as_text(server, tmp_path):
     _browser_ready()
     seen = run_map_check(server.url + "/", tmp_path / "x.png", tmp_path / "profile", "xss")

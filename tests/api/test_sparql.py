@@ -384,6 +384,7 @@ def _local_only(request) -> None:
         pytest.skip("on a remote store the SPARQL server's own timeout stops its queries")
 
 
+@pytest.mark.slow
 def test_a_query_past_its_deadline_is_stopped(request, live, ingested_kg, tmp_path):
     _local_only(request)
     copy = tmp_path / "kg-copy"
@@ -402,6 +403,7 @@ def test_a_query_past_its_deadline_is_stopped(request, live, ingested_kg, tmp_pa
     assert _count(httpx.get(url, params={"query": COUNT_FRAMES})) == 6
 
 
+@pytest.mark.slow
 def test_queries_beyond_the_cap_wait_then_give_up(request, live, ingested_kg, tmp_path):
     _local_only(request)
     copy = tmp_path / "kg-copy"

@@ -90,6 +90,7 @@ def test_rdflib_sparqlupdatestore_writes(endpoint):
 @pytest.mark.skipif(
     not COMUNICA.exists(), reason="Comunica is not installed (make test runs npm ci)"
 )
+@pytest.mark.slow
 def test_comunica_command_line(endpoint):
     done = subprocess.run(
         [

@@ -115,6 +115,7 @@ def run_in_chromium(url: str, profile) -> str:
     return done.stdout
 
 
+@pytest.mark.slow
 def test_headless_chromium_runs_the_first_tab(request, tmp_path):
     if not (shutil.which("chromium") or shutil.which("chromium-browser")):
         pytest.skip("no chromium binary on PATH (apt-get install -y chromium)")
@@ -133,6 +134,7 @@ def test_headless_chromium_runs_the_first_tab(request, tmp_path):
     assert any(f">{poi}</a>" in dom for poi in pois), dom[-3000:]
 
 
+@pytest.mark.slow
 def test_headless_chromium_sends_the_pages_api_key(tmp_path_factory, tmp_path):
     if not (shutil.which("chromium") or shutil.which("chromium-browser")):
         pytest.skip("no chromium binary on PATH (apt-get install -y chromium)")

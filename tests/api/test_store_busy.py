@@ -5,6 +5,7 @@ import threading
 import time
 
 import httpx
+import pytest
 
 from app import reservations as rsv
 from tests.api.test_plans import agents, top_waypoints
@@ -102,6 +103,7 @@ def test_copies_of_one_plan_racing_end_at_its_latest_revision(served):
         assert plan["id"] not in rsv.plans_behind_their_graphs(session=session)
 
 
+@pytest.mark.slow
 def test_writes_asked_for_while_the_store_is_held_are_503_after_their_wait(
     live, ingested_copy, empty_db_url
 ):

@@ -5,6 +5,7 @@ import threading
 import time
 
 import httpx
+import pytest
 
 from app.kg.store import EmbeddedStore
 from tests.api.test_plans import agents, top_waypoints
@@ -32,6 +33,7 @@ def _rehearsals() -> list[int]:
     return found
 
 
+@pytest.mark.slow
 def test_an_update_past_its_deadline_is_stopped_while_plans_are_answered(served):
     url = served.url
     tops = top_waypoints(url)

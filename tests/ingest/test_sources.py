@@ -584,6 +584,7 @@ def _source_of(kind: str, series_folder: Path, http_url: str, dap_url: str) -> t
     }[kind]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["file", "subset", "folder", "glob", "http", "opendap"])
 def test_a_lazy_source_reads_the_same_steps_and_is_released_on_close(
     kind, series_folder, http_url, dap_url, temp_dir

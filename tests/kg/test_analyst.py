@@ -126,6 +126,7 @@ async def test_closing_stops_running_queries_and_wakes_every_waiting_one(analyst
         await engine.run(QueryJob(COUNT, "tsv"))
 
 
+@pytest.mark.slow
 async def test_a_query_cancelled_while_its_snapshot_is_made_leaves_no_stray_copy(tmp_path):
     # Big enough that its N-Quads snapshot takes a while to write.
     store = EmbeddedStore(None)

@@ -37,12 +37,14 @@ def store(small_synth, hycom_dir):
     return store
 
 
+@pytest.mark.slow
 def test_static_temporal_and_prov_graphs_conform(store):
     names = [g for g in store.graphs() if "/graph/static/" in g or "/graph/temporal/" in g]
     assert len(names) == 5  # a single time step has no temporal edges, so no temporal graph
     check_graphs(store, names + ["https://w3id.org/waitr/graph/prov"])
 
 
+@pytest.mark.slow
 def test_frame_graphs_conform(store):
     frames = sorted(g for g in store.graphs() if "/graph/frame/" in g)
     synth = [g for g in frames if "/frame/synth/" in g]

@@ -308,6 +308,7 @@ def slow_server():
 HEAVY = "SELECT (COUNT(*) AS ?n) WHERE { ?a ?p ?b . ?c ?q ?d . ?e ?r ?f }"
 
 
+@pytest.mark.slow
 def test_a_query_past_the_servers_time_limit_is_a_timeout(slow_server):
     store = RemoteStore(slow_server.url)
     with pytest.raises(QueryTimeoutError):
@@ -484,6 +485,7 @@ def test_open_store_opens_a_remote_store_with_its_endpoints(remote_url):
         open_store("ftp://example.org/")
 
 
+@pytest.mark.slow
 def test_an_ingest_through_the_server_gives_the_same_graph_and_pathlets(remote, small_synth):
     embedded = EmbeddedStore(None)
     for s in (embedded, remote):

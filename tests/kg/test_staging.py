@@ -257,6 +257,7 @@ def test_graphs_a_commit_retired_are_dropped_when_the_store_opens(tmp_path):
     assert _journals(reopened) == []
 
 
+@pytest.mark.slow
 def test_a_continuation_loads_rewritten_frames_ahead_and_switches_them_at_commit(
     tmp_path, small_synth
 ):
