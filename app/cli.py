@@ -16,7 +16,7 @@ def _store(settings: Settings, *, tbox: bool = True):
     """The configured store, with the ontology in its tbox graph unless told otherwise."""
     from app.kg.dataset_state import link_committed_frames
     from app.kg.ontology import ensure_tbox
-    from app.kg.store import open_configured_store
+    from app.kg.open_store import open_configured_store
 
     store = open_configured_store(settings)
     link_committed_frames(store)
@@ -373,7 +373,7 @@ def cmd_serve(args, settings: Settings) -> int:
 
 def _probe_store(settings: Settings) -> None:
     """Open the configured store and ask it one question."""
-    from app.kg.store import open_configured_store
+    from app.kg.open_store import open_configured_store
 
     store = open_configured_store(settings)
     try:

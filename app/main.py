@@ -24,8 +24,8 @@ from app.demo import ensure_demo_data
 from app.kg.analyst import LocalAnalyst, RemoteAnalyst
 from app.kg.dataset_state import link_committed_frames
 from app.kg.ontology import ensure_tbox
+from app.kg.open_store import open_configured_store
 from app.kg.remote import RemoteStore
-from app.kg.store import open_configured_store
 from app.metrics import Metrics
 from app.planning import ExpirySweeper, PlanningService
 

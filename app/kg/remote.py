@@ -20,12 +20,12 @@ import pyoxigraph as ox
 
 from app.errors import NotFoundError, QueryError, QueryTimeoutError, StoreError, WaitrError
 from app.kg.namespace import BASE_IRI, graph_iri
-from app.kg.store import (
+from app.kg.shared_store import (
     SharedStore,
-    _lexical,
     clear_graph_update,
     graph_node,
     graph_write_update,
+    lexical,
 )
 
 # SELECT and ASK answer in the first type, CONSTRUCT and DESCRIBE in the second.
@@ -151,7 +151,7 @@ class RemoteStore(SharedStore):
                 cells = line.split("\t")
                 if len(cells) != width:
                     raise StoreError(f"a broken TSV row from {_safe(self.query_url)}: {line!r}")
-                yield [_lexical(cell) for cell in cells]
+                yield [lexical(cell) for cell in cells]
 
     @contextmanager
     def stream_query(

@@ -11,9 +11,9 @@ from rdflib.plugins.sparql.parser import parseQuery
 from app.api.schemas import PlanRequest
 from app.db import make_engine, session_factory, upgrade
 from app.kg.examples import EXAMPLE_QUERIES
+from app.kg.open_store import open_store
 from app.kg.pathlets import resolve_dataset, top_waypoints
 from app.kg.sparql_text import query_shape
-from app.kg.store import open_store
 from app.planning import PlanningService
 from tests.conftest import REPO, make_settings
 
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from app.demo import ensure_demo_data
 from app.kg.ontology import ensure_tbox
-from app.kg.store import open_store
+from app.kg.open_store import open_store
 from tests.conftest import make_settings
 
 settings = make_settings(Path(sys.argv[1]))

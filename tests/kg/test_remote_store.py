@@ -15,10 +15,11 @@ from app.errors import (
 )
 from app.ingest.jobs import run_ingest
 from app.kg.ontology import ensure_tbox
+from app.kg.open_store import open_store
 from app.kg.pathlets import fetch_pathlet, list_datasets, list_frames
 from app.kg.remote import RemoteStore
 from app.kg.results import is_graph_result, serialize
-from app.kg.store import EmbeddedStore, open_store
+from app.kg.store import EmbeddedStore
 from tests.harness import OxigraphServer, free_port
 
 G1 = "https://w3id.org/waitr/graph/test/one"
