@@ -14,7 +14,7 @@ from app.errors import InvalidRequestError, WaitrError
 
 def _store(settings: Settings, *, tbox: bool = True):
     """The configured store, with the ontology in its tbox graph unless told otherwise."""
-    from app.kg.dataset_state import link_committed_frames
+    from app.ingest.state import link_committed_frames
     from app.kg.ontology import ensure_tbox
     from app.kg.open_store import open_configured_store
 

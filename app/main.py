@@ -21,8 +21,8 @@ from app.auth import any_active_key
 from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
+from app.ingest.state import link_committed_frames
 from app.kg.analyst import LocalAnalyst, RemoteAnalyst
-from app.kg.dataset_state import link_committed_frames
 from app.kg.ontology import ensure_tbox
 from app.kg.open_store import open_configured_store
 from app.kg.remote import RemoteStore

@@ -36,7 +36,7 @@ from app.errors import (
     WaitrError,
 )
 from app.ingest.geo import haversine_km
-from app.kg.dataset_state import DatasetState, read_state
+from app.ingest.state import DatasetState, read_state
 from app.kg.pathlets import (
     KM_PER_DEG_LAT,
     FrameInfo,

@@ -39,3 +39,13 @@ def test_no_module_imports_itself_through_others():
     graph.remove_edges_from(nx.selfloop_edges(graph))
     loops = [sorted(c) for c in nx.strongly_connected_components(graph) if len(c) > 1]
     assert loops == []
+
+
+def test_the_graph_layer_imports_nothing_of_the_ingest():
+    # The ingest writes the graph (app.ingest.rdf, app.ingest.state) through app.kg, never
+    # the other way round.
+    graph = module_graph()
+    upward = [
+        (a, b) for a, b in graph.edges if a.startswith("app.kg") and b.startswith("app.ingest")
+    ]
+    assert upward == []

@@ -16,16 +16,10 @@ import numpy as np
 from app.errors import InvalidSourceError, WaitrError
 from app.ingest.hycom import HycomData, default_event_variable, resample
 from app.ingest.products import IngestOptions, build_products, step_durations
+from app.ingest.rdf import DatasetWrite, DatasetWriter, IngestRunInfo, SourceFile, ingest_run_lines
 from app.ingest.sources import netcdf_files, open_source
-from app.kg.dataset_state import DatasetState, plan_continuation, read_state
-from app.kg.graph import (
-    DatasetWrite,
-    DatasetWriter,
-    IngestRunInfo,
-    SourceFile,
-    frame_iri,
-    ingest_run_lines,
-)
+from app.ingest.state import DatasetState, plan_continuation, read_state
+from app.kg.graph import frame_iri
 from app.kg.namespace import WAITR, graph_iri
 from app.kg.store import AnyStore
 from app.kg.terms import check_name, date_time, double, u

@@ -1,11 +1,12 @@
 """Ready SPARQL queries for analysts, shown as tabs of the /sparql page.
 
-Each query reads the graph the service writes (app/kg/graph.py) with the union of all graphs as
-the default graph, the way the /sparql endpoint runs it; none names an instance IRI, so they
-work whatever base IRI the service was configured with. They reach frames through the data
-set's waitr:hasFrame and each frame's waitr:frameGraph, and read a frame inside that graph, as
-the service does, so an ingest still loading its graphs (before its commit, app/kg/staging.py),
-new frames or the next version of a frame, stays out of their answers.
+Each query reads the graph the service writes (app/ingest/rdf.py, app/kg/graph.py) with the
+union of all graphs as the default graph, the way the /sparql endpoint runs it; none names an
+instance IRI, so they work whatever base IRI the service was configured with. They reach frames
+through the data set's waitr:hasFrame and each frame's waitr:frameGraph, and read a frame
+inside that graph, as the service does, so an ingest still loading its graphs (before its
+commit, app/kg/staging.py), new frames or the next version of a frame, stays out of their
+answers.
 """
 
 from app.kg.namespace import GEO, PROV, WAITR

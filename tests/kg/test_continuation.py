@@ -8,7 +8,7 @@ import xarray as xr
 from app.errors import InvalidSourceError
 from app.ingest.jobs import run_ingest
 from app.ingest.products import IngestOptions
-from app.kg.dataset_state import read_state
+from app.ingest.state import read_state
 from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_LARGE, REAL_SERIES
 from tests.kg.test_ingest_conforms import check_graphs

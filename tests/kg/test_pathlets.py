@@ -6,7 +6,7 @@ import pytest
 from app.errors import NoDataError, NotFoundError
 from app.ingest.hycom import open_hycom
 from app.ingest.products import IngestOptions, build_products
-from app.kg.graph import products_to_graphs
+from app.ingest.rdf import products_to_graphs
 from app.kg.pathlets import (
     fetch_pathlet,
     list_frames,

@@ -7,8 +7,8 @@ import pytest
 
 from app.errors import QueryError, StoreError
 from app.ingest.jobs import run_ingest
+from app.ingest.state import link_committed_frames
 from app.kg import queries
-from app.kg.dataset_state import link_committed_frames
 from app.kg.namespace import WAITR
 from app.kg.staging import BulkStaging, Staging
 from app.kg.store import EmbeddedStore
