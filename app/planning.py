@@ -57,6 +57,7 @@ from app.kg.pathlets import (
 )
 from app.kg.store import AnyStore
 from app.kg.terms import stamp as frame_stamp
+from app.lru import LRUCache
 from app.metrics import NO_METRICS, Recorder
 from app.plan_graphs import PlanGraphs
 from app.planner import run_planner
@@ -116,7 +117,7 @@ class PlanningService:
         self.metrics = metrics
         self.cache = PathletCache()
         # Data set, frames and state by graph version: each request would read them again.
-        self.contexts = PathletCache(size=16)
+        self.contexts = LRUCache(size=16)
         self._filling = threading.Lock()
         self._lane = threading.Semaphore(settings.plan_concurrency)
         self.graphs = PlanGraphs(

@@ -15,8 +15,9 @@ from app.api.features import ERRORS, DatasetQuery
 from app.config import Settings
 from app.errors import BusyError, InvalidRequestError, NoDataError, WaitrError
 from app.evaluation import report_dict, run_protocol, store_scenario
-from app.kg.pathlets import PathletCache, list_frames, resolve_dataset
+from app.kg.pathlets import list_frames, resolve_dataset
 from app.kg.store import AnyStore
+from app.lru import LRUCache
 from app.planner.evaluate import TARGETS, PlannerSpec, Scenario, check_specs, check_target
 
 log = logging.getLogger("waitr")
@@ -125,8 +126,8 @@ class Comparisons:
     """
 
     def __init__(self) -> None:
-        self.reports = PathletCache(size=CACHE_SIZE)
-        self.regions = PathletCache(size=2)
+        self.reports = LRUCache(size=CACHE_SIZE)
+        self.regions = LRUCache(size=2)
         self.lock = threading.Lock()
         self.guard = threading.Lock()  # the count of waiters, and its cache check
         self.waiting = 0

@@ -31,7 +31,6 @@ from app.api.schemas import PlanOut
 from app.errors import InvalidRequestError, NoDataError, NotFoundError, ProtocolError
 from app.kg.pathlets import (
     FrameInfo,
-    PathletCache,
     current_index,
     list_frames,
     node_extent,
@@ -40,6 +39,7 @@ from app.kg.pathlets import (
 )
 from app.kg.store import AnyStore
 from app.kg.terms import iso
+from app.lru import LRUCache
 from app.planning import PlanningService
 
 CONFORMANCE = [
@@ -101,8 +101,7 @@ class FeatureCache:
     """
 
     def __init__(self, size: int = CACHE_SIZE) -> None:
-        # PathletCache is the service's bounded, thread-safe LRU map.
-        self.entries = PathletCache(size=size)
+        self.entries = LRUCache(size=size)
 
     def get(self, key: tuple, build: Callable[[], object]):
         """The value cached for key, built and kept first if missing."""

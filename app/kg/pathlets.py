@@ -1,8 +1,6 @@
 """Pathlets: one SPARQL query per agent's region, into networkx graphs and planner data."""
 
 import math
-import threading
-from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -15,6 +13,7 @@ from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.kg.store import AnyStore
 from app.kg.terms import check_name, iso
+from app.lru import LRUCache
 from app.planner.models import Frame, Node
 
 KM_PER_DEG_LAT = 111.2
@@ -43,25 +42,9 @@ class Pathlet:
     significant: dict[str, set[str]] = field(default_factory=dict)  # frame graph -> TED flags
 
 
-@dataclass
-class PathletCache:
-    """Planner inputs and shortest-travel-time tables, valid while the graph version holds."""
-
-    size: int = 8  # an entry can hold a whole Gulf over a horizon: tens of MB
-    hits: int = 0
-    misses: int = 0
-    _items: OrderedDict = field(default_factory=OrderedDict)
-    _lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def get(self, key):
-        """The cached value for key, or None."""
-        with self._lock:
-            if key in self._items:
-                self.hits += 1
-                self._items.move_to_end(key)
-                return self._items[key]
-            self.misses += 1
-            return None
+class PathletCache(LRUCache):
+    """Planner inputs and shortest-travel-time tables, valid while the graph version holds;
+    keyed by (prefix, boxes), so that a pathlet over a larger region serves one inside it."""
 
     def covering(self, prefix: tuple, boxes: list[tuple], *, count: bool = True):
         """A value cached under (prefix, cached boxes) whose boxes hold each of boxes, or None.
@@ -81,14 +64,6 @@ class PathletCache:
                     return self._items[key]
             self.misses += count
             return None
-
-    def put(self, key, value) -> None:
-        """Remember value for key, forgetting the least recently used beyond size."""
-        with self._lock:
-            self._items[key] = value
-            self._items.move_to_end(key)
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
 
 
 def parse_time(text: str) -> datetime:
