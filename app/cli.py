@@ -162,9 +162,9 @@ def cmd_ingest(args, settings: Settings) -> int:
 
 def cmd_plan(args, settings: Settings) -> int:
     """Plan for agents from the command line and print the plan."""
-    from app.api.schemas import PlanRequest
     from app.db import make_engine, session_factory, upgrade
-    from app.planning import PlanningService
+    from app.planning.models import PlanRequest
+    from app.planning.service import PlanningService
 
     if args.agents_file:
         agents = json.loads(Path(args.agents_file).read_text())

@@ -12,6 +12,7 @@ import numpy as np
 
 from app.config import Settings, get_settings
 from app.errors import InvalidRequestError, NoDataError
+from app.geo import KM_PER_DEG_LAT
 from app.kg.pathlets import FrameInfo, fetch_pathlet, to_planner_input, top_waypoints
 from app.kg.store import AnyStore
 from app.planner.evaluate import (
@@ -28,7 +29,6 @@ from app.planner.models import Node
 DATASET = "evaluation"
 # Every node of the data set lies inside this box, so one pathlet holds the whole region.
 WORLD_BOX = (-90.0, -180.0, 90.0, 180.0)
-KM_PER_DEG_LAT = 111.2
 # Plots: at most this many event-field bins per axis (the 0.04 degree grid is averaged down).
 MAX_BINS = 120
 
@@ -414,7 +414,7 @@ def plot_evaluation(evaluation: Evaluation, scenario: Scenario, out_dir: Path) -
     from matplotlib.lines import Line2D
     from matplotlib.patches import Ellipse
 
-    from app.planner.geo import coverage_matrix, unit_vectors
+    from app.geo import coverage_matrix, unit_vectors
 
     out_dir.mkdir(parents=True, exist_ok=True)
     nodes = scenario.nodes

@@ -27,7 +27,8 @@ from app.kg.ontology import ensure_tbox
 from app.kg.open_store import open_configured_store
 from app.kg.remote import RemoteStore
 from app.metrics import Metrics
-from app.planning import ExpirySweeper, PlanningService
+from app.planning.graph_sync import ExpirySweeper
+from app.planning.service import PlanningService
 
 log = logging.getLogger("waitr")
 STATIC = Path(__file__).resolve().parent / "api" / "static"

@@ -16,7 +16,6 @@ from pathlib import Path
 import pyoxigraph as ox
 from rdflib import Graph
 
-from app.api.schemas import PlanRequest
 from app.config import Settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ingest_options
@@ -34,7 +33,9 @@ from app.kg.store import EmbeddedStore
 from app.planner import run_planner
 from app.planner.metrics import evaluate
 from app.planner.models import Agent, Problem
-from app.planning import PATHLET_SLACK, PlanningService
+from app.planning.inputs import PATHLET_SLACK
+from app.planning.models import PlanRequest
+from app.planning.service import PlanningService
 
 
 def emit(**fields) -> None:

@@ -22,7 +22,8 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import make_engine, session_factory, upgrade
-from app.reservations import AgentSpec, HoldRequest, PlanSpec, StepSpec, hold_plan
+from app.holds.model import AgentSpec, HoldRequest, PlanSpec, StepSpec
+from app.holds.repository import hold_plan
 
 PG_ENV = "WAITR_TEST_DATABASE_URL"
 PG_SKIP_REASON = (

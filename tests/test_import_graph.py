@@ -9,6 +9,16 @@ import networkx as nx
 APP = Path(__file__).resolve().parent.parent / "app"
 
 
+def within(module: str, *packages: str) -> bool:
+    """Whether module is one of packages or inside one."""
+    return any(module == p or module.startswith(p + ".") for p in packages)
+
+
+def edges_into(sources: tuple[str, ...], targets: tuple[str, ...]) -> list[tuple[str, str]]:
+    """Imports from a module within sources of a module within targets."""
+    return [(a, b) for a, b in module_graph().edges if within(a, *sources) and within(b, *targets)]
+
+
 def module_graph() -> nx.DiGraph:
     """Every app module, and an edge to each app module it imports, wherever the import is."""
     modules = {}
@@ -30,7 +40,9 @@ def module_graph() -> nx.DiGraph:
 
 def test_the_graph_covers_the_tree():
     graph = module_graph()
-    assert {"app.kg.store", "app.kg.remote", "app.kg.open_store", "app.planning"} <= set(graph)
+    assert {"app.kg.store", "app.kg.remote", "app.kg.open_store", "app.planning.service"} <= set(
+        graph
+    )
     assert graph.has_edge("app.kg.open_store", "app.kg.remote")
 
 
@@ -49,3 +61,24 @@ def test_the_graph_layer_imports_nothing_of_the_ingest():
         (a, b) for a, b in graph.edges if a.startswith("app.kg") and b.startswith("app.ingest")
     ]
     assert upward == []
+
+
+def test_nothing_below_the_http_layer_imports_it():
+    # The service, the graph, the ingest and the planner serve the API and the CLI; only
+    # app.main, which puts the application together, and the API itself import app.api.
+    graph = module_graph()
+    upward = [
+        (a, b)
+        for a, b in graph.edges
+        if within(b, "app.api") and not within(a, "app.api", "app.main")
+    ]
+    assert upward == []
+
+
+def test_the_planning_layer_imports_no_entry_point():
+    assert edges_into(("app.planning",), ("app.api", "app.main", "app.cli")) == []
+
+
+def test_the_holds_know_nothing_of_graph_planner_or_service():
+    banned = ("app.kg", "app.ingest", "app.planner", "app.planning", "app.api", "app.main")
+    assert edges_into(("app.holds",), banned) == []

@@ -9,13 +9,11 @@ from datetime import datetime, timedelta
 import pytest
 from sqlalchemy import func, select
 
-import app.reservations as reservations
+import app.holds.repository as reservations
 from app.db import Agent, IngestJob, Plan, PlanStep, Reservation
 from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
-from app.reservations import (
-    AgentSpec,
-    HoldRequest,
-    PlanSpec,
+from app.holds.model import AgentSpec, HoldRequest, PlanSpec
+from app.holds.repository import (
     active_holds,
     create_job,
     delete_reservation,
@@ -385,7 +383,6 @@ def test_nobody_takes_a_hold_while_a_locked_plan_reads_plans_and_holds(sessions)
                 holds=[hold("auv-1", "w1", 0, 2)],
                 ttl_s=3600,
                 now=T0,
-                locked=True,
             )
 
     def rival() -> None:

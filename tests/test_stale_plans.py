@@ -3,12 +3,12 @@
 import pytest
 import xarray as xr
 
-from app.api.schemas import PlanRequest
 from app.db import make_engine, session_factory, upgrade
 from app.errors import InvalidRequestError
 from app.ingest.jobs import run_ingest
 from app.kg.store import EmbeddedStore
-from app.planning import PlanningService
+from app.planning.models import PlanRequest
+from app.planning.service import PlanningService
 from tests.conftest import REAL_SERIES, make_settings
 from tests.kg.test_continuation import write_steps
 
@@ -89,7 +89,7 @@ def test_replan_replaces_a_stale_plan_and_passes_its_holds_on(service, files):
 def test_a_plan_whose_pathlet_was_read_while_an_ingest_committed_reads_it_again(
     service, files, monkeypatch
 ):
-    from app import planning
+    from app.planning import inputs as planning
 
     reads = []
     real = planning.fetch_pathlet

@@ -9,7 +9,7 @@ from app.auth import Caller
 from app.config import Settings
 from app.kg.remote import RemoteStore
 from app.kg.store import EmbeddedStore
-from app.planning import PlanningService
+from app.planning.service import PlanningService
 
 
 def get_planning(request: Request) -> PlanningService:

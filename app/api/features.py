@@ -15,8 +15,9 @@ from pydantic import BaseModel, Field
 from pydantic.json_schema import models_json_schema
 
 from app.api.deps import SettingsDep, StoreDep
-from app.api.schemas import MAX_SPEED_MPS, MIN_SPEED_MPS, ErrorOut, PlanOut
+from app.api.schemas import ErrorOut
 from app.errors import InvalidRequestError
+from app.geo import coverage_matrix, unit_vectors
 from app.kg import queries
 from app.kg.namespace import WAITR, graph_iri, iri
 from app.kg.pathlets import (
@@ -30,7 +31,7 @@ from app.kg.pathlets import (
 )
 from app.kg.store import AnyStore
 from app.kg.terms import NAME_PATTERN, iso
-from app.planner.geo import coverage_matrix, unit_vectors
+from app.planning.models import MAX_SPEED_MPS, MIN_SPEED_MPS, PlanOut
 
 GEOJSON = "application/geo+json"
 

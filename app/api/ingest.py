@@ -38,6 +38,13 @@ from app.config import Settings
 from app.db import IngestJob, claim_job, list_jobs, touch_jobs
 from app.demo import ingest_options
 from app.errors import InvalidRequestError, NotFoundError, ProtocolError, WaitrError
+from app.holds.repository import (
+    create_job,
+    fail_jobs_of_dead_workers,
+    get_job,
+    mark_interrupted_jobs_failed,
+    update_job,
+)
 from app.ingest.jobs import (
     default_dataset_name,
     failure_reason,
@@ -49,13 +56,6 @@ from app.ingest.sources import make_subset
 from app.kg.store import AnyStore
 from app.kg.terms import NAME_PATTERN, check_name
 from app.metrics import NO_METRICS, Recorder
-from app.reservations import (
-    create_job,
-    fail_jobs_of_dead_workers,
-    get_job,
-    mark_interrupted_jobs_failed,
-    update_job,
-)
 
 log = logging.getLogger("waitr.ingest")
 

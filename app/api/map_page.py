@@ -7,7 +7,7 @@ from string import Template
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
 
-from app.api.schemas import PlannerName
+from app.planning.models import PlannerName
 
 router = APIRouter(tags=["map"])
 

@@ -27,7 +27,6 @@ from app.api.features import (
     plan_collection,
     waypoint_collection,
 )
-from app.api.schemas import PlanOut
 from app.errors import InvalidRequestError, NoDataError, NotFoundError, ProtocolError
 from app.kg.pathlets import (
     FrameInfo,
@@ -40,7 +39,8 @@ from app.kg.pathlets import (
 from app.kg.store import AnyStore
 from app.kg.terms import iso
 from app.lru import LRUCache
-from app.planning import PlanningService
+from app.planning.models import PlanOut
+from app.planning.service import PlanningService
 
 CONFORMANCE = [
     "http://www.opengis.net/spec/ogcapi-features-1/1.0/conf/core",

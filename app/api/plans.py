@@ -14,16 +14,13 @@ from app.api.features import (
 )
 from app.api.schemas import (
     AgentIdQuery,
-    AwareIsoTime,
     ErrorOut,
     IriQuery,
     PlanIdPath,
     PlanIdQuery,
-    PlanOut,
-    PlanRequest,
     ReservationIdPath,
-    ReservationOut,
 )
+from app.planning.models import AwareIsoTime, PlanOut, PlanRequest, ReservationOut
 
 ERRORS = {
     404: {"model": ErrorOut, "description": "no such plan or reservation"},

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.errors import InvalidRequestError
+from app.geo import KM_PER_DEG_LAT, disc_mask, disc_sum, haversine_km
 from app.ingest.events import EventSet
-from app.ingest.geo import disc_mask, disc_sum, haversine_km
 
 TOPK_LEVELS = (1, 5, 10, 20)
 MAX_CLUSTER_MEMBERS = 50  # the heaviest cells of a cluster that its tour keeps
@@ -106,7 +106,7 @@ def select_waypoints(
     uncovered = disc_sum(counts, lat, lon, radius_km)
     # The narrowest row spacing: Mercator-spaced latitudes (GOMl0.04) narrow to the north.
     dlat = float(np.min(np.abs(np.diff(lat)))) if lat.size > 1 else 1.0
-    band = int(np.ceil(2 * radius_km / (111.0 * dlat))) + 2
+    band = int(np.ceil(2 * radius_km / (KM_PER_DEG_LAT * dlat))) + 2
     picks: list[WaypointPick] = []
     covered_so_far = 0
     while len(picks) < k:
@@ -317,7 +317,7 @@ def _column_band(lat, lon, row, col, reach_km) -> tuple[int, int]:
         return 0, lon.size
     dlon = abs(float(lon[1] - lon[0]))
     coslat = max(np.cos(np.radians(min(abs(lat).max(), 89.0))), 1e-6)
-    width = int(np.ceil(reach_km / (111.0 * coslat * dlon))) + 2
+    width = int(np.ceil(reach_km / (KM_PER_DEG_LAT * coslat * dlon))) + 2
     return max(0, col - width), min(lon.size, col + width + 1)
 
 

@@ -5,9 +5,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from app.geo import chord, haversine_km, unit_vectors
 from app.ingest.clustering import WaypointPick
 from app.ingest.events import EventSet
-from app.ingest.geo import chord, haversine_km, unit_vectors
 
 SAMPLE_KM = 2.0  # spacing of the points that test a segment for land and sample currents
 
@@ -87,7 +87,7 @@ def segment_lines(
                         np.zeros(0), np.zeros(0))  # fmt: skip
     if len(nodes) < 2:
         return none
-    pairs = cKDTree(unit_vectors(nodes.lat, nodes.lon)).query_pairs(
+    pairs = cKDTree(unit_vectors(np.column_stack((nodes.lat, nodes.lon)))).query_pairs(
         chord(max_km), output_type="ndarray"
     )
     if pairs.size == 0:
@@ -142,11 +142,11 @@ def node_densities(
     density = np.zeros((len(events.steps), len(nodes)), dtype=int)
     if len(nodes) == 0:
         return density
-    node_vectors = unit_vectors(nodes.lat, nodes.lon)
+    node_vectors = unit_vectors(np.column_stack((nodes.lat, nodes.lon)))
     for s, step in enumerate(events.steps):
         if step.rows.size == 0:
             continue
-        tree = cKDTree(unit_vectors(lat[step.rows], lon[step.cols]))
+        tree = cKDTree(unit_vectors(np.column_stack((lat[step.rows], lon[step.cols]))))
         density[s] = tree.query_ball_point(node_vectors, chord(radius_km), return_length=True)
     return density
 

@@ -4,9 +4,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.geo import EARTH_RADIUS_KM
 from app.ingest.clustering import Clustering, WaypointPick, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
-from app.ingest.geo import EARTH_RADIUS_KM
 from app.ingest.hycom import HycomData, default_event_variable, event_steps
 from app.ingest.network import (
     NetworkNodes,

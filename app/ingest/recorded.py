@@ -5,13 +5,13 @@ import threading
 
 from app.config import Settings
 from app.db import claim_job, make_engine, session_factory, upgrade
-from app.ingest.jobs import this_worker, worker_is_dead
-from app.reservations import (
+from app.holds.repository import (
     create_job,
     fail_jobs_of_dead_workers,
     mark_interrupted_jobs_failed,
     update_job,
 )
+from app.ingest.jobs import this_worker, worker_is_dead
 
 log = logging.getLogger(__name__)
 

@@ -23,6 +23,7 @@ import numpy as np
 from scipy import ndimage
 
 from app.errors import InvalidRequestError
+from app.geo import KM_PER_DEG_LAT
 from app.ingest.hycom import FLAVOURS
 
 # The full GOMu0.04 grid. HYCOM keeps lat/lon in float32 and serves them widened to float64; the
@@ -66,7 +67,6 @@ GOML_NAMES = {
 
 G = 9.81
 OMEGA = 7.2921e-5
-KM_PER_DEG = 111.195
 
 # Sea surface height (m): Gulf water sits at ETA_LOW, warm Loop/eddy water ETA_WARM higher.
 ETA_LOW = -0.15
@@ -287,7 +287,10 @@ def _full_grid_land() -> tuple[np.ndarray, np.ndarray]:
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
     ocean = labels == np.argmax(sizes)
-    spacing = (GRID_STEP * KM_PER_DEG, GRID_STEP * KM_PER_DEG * math.cos(math.radians(25.0)))
+    spacing = (
+        GRID_STEP * KM_PER_DEG_LAT,
+        GRID_STEP * KM_PER_DEG_LAT * math.cos(math.radians(25.0)),
+    )
     coast_km = ndimage.distance_transform_edt(ocean, sampling=spacing)
     ocean, coast_km = np.pad(ocean, 1, mode="edge"), np.pad(coast_km, 1, mode="edge")
     ocean.flags.writeable = False
@@ -379,12 +382,12 @@ class _Eddy:
             * (1.0 - _smoothstep((age - EDDY_LIFETIME_DAYS + 60.0) / 60.0))
         )
         travelled = self.speed_km_day * max(age, 0.0)
-        lat_c = self.lat + travelled * math.sin(self.heading) / KM_PER_DEG
+        lat_c = self.lat + travelled * math.sin(self.heading) / KM_PER_DEG_LAT
         lon_c = self.lon + travelled * math.cos(self.heading) / (
-            KM_PER_DEG * math.cos(math.radians(lat_c))
+            KM_PER_DEG_LAT * math.cos(math.radians(lat_c))
         )
-        dx = (lon - lon_c) * KM_PER_DEG * np.cos(np.radians(lat))
-        dy = (lat - lat_c) * KM_PER_DEG
+        dx = (lon - lon_c) * KM_PER_DEG_LAT * np.cos(np.radians(lat))
+        dy = (lat - lat_c) * KM_PER_DEG_LAT
         return strength * np.exp(-(dx**2 + dy**2) / (2 * self.radius_km**2))
 
 
@@ -425,8 +428,8 @@ class _Scene:
         self.cold_fronts = self._draw_cold_fronts(np.random.default_rng([seed, 3]), end_day)
         self._eddies: dict[int, _Eddy] = {}
 
-        self.x_km = (lon_p + 86.0) * KM_PER_DEG * math.cos(math.radians(25.0))
-        self.y_km = (lat_p - 25.0) * KM_PER_DEG
+        self.x_km = (lon_p + 86.0) * KM_PER_DEG_LAT * math.cos(math.radians(25.0))
+        self.y_km = (lat_p - 25.0) * KM_PER_DEG_LAT
         self.cos_lat = np.cos(np.radians(self.lat2))
         self.coriolis = 2 * OMEGA * np.sin(np.radians(self.lat2))
         self.shelf = np.exp(-self.coast_km / 60.0)
@@ -439,13 +442,13 @@ class _Scene:
     def _static_warm(self) -> np.ndarray:
         """Warm-water fraction of the Caribbean, the Florida Straits and the Gulf Stream side."""
         lon, lat, w = self.lon2, self.lat2, FRONT_WIDTH_KM
-        km_lon = KM_PER_DEG * self.cos_lat
+        km_lon = KM_PER_DEG_LAT * self.cos_lat
         # The Yucatan Current narrows and speeds up toward the channel, not off Belize.
         w_yucatan = w * (1.0 + 0.5 * np.maximum(21.0 - lat, 0.0))
-        caribbean = _sigmoid((22.0 - lat) * KM_PER_DEG / w) * _sigmoid(
+        caribbean = _sigmoid((22.0 - lat) * KM_PER_DEG_LAT / w) * _sigmoid(
             (lon + 87.2) * km_lon / w_yucatan
         )
-        straits = _sigmoid((23.95 - lat) * KM_PER_DEG / w) * _sigmoid((lon + 84.0) * km_lon / w)
+        straits = _sigmoid((23.95 - lat) * KM_PER_DEG_LAT / w) * _sigmoid((lon + 84.0) * km_lon / w)
         # The Gulf Stream leaves the coast north of Cape Canaveral.
         edge = -79.75 + 0.25 * np.maximum(lat - 27.5, 0.0)
         atlantic = _sigmoid((lon - edge) * km_lon / w)
@@ -492,8 +495,8 @@ class _Scene:
             extension = _smoothstep((age - SHED_RAMP_DAYS) / (self.shed_period - SHED_RAMP_DAYS))
         lon_c, lat_c = -86.0 - 0.35 * extension, 23.9 + 0.5 * extension
         rx, ry = 200.0 + 30.0 * extension, 235.0 + 80.0 * extension
-        dx = (self.lon2 - lon_c) * KM_PER_DEG * self.cos_lat
-        dy = (self.lat2 - lat_c) * KM_PER_DEG
+        dx = (self.lon2 - lon_c) * KM_PER_DEG_LAT * self.cos_lat
+        dy = (self.lat2 - lat_c) * KM_PER_DEG_LAT
         # The loop leans north-north-west, toward where it sheds its eddies.
         tilt = math.radians(LOOP_TILT_DEG)
         sx = (dx * math.cos(tilt) + dy * math.sin(tilt)) / rx
@@ -521,7 +524,7 @@ class _Scene:
         """Cooling (degC) and wind strength (0..1) of recent cold fronts on the northern Gulf."""
         cooling = np.zeros_like(self.lat2)
         wind = np.zeros_like(self.lat2)
-        north = _sigmoid((self.lat2 - 27.0) * KM_PER_DEG / 80.0) * (0.4 + 0.6 * self.shelf)
+        north = _sigmoid((self.lat2 - 27.0) * KM_PER_DEG_LAT / 80.0) * (0.4 + 0.6 * self.shelf)
         for front_day, strength, lon_c in self.cold_fronts:
             since = day - front_day
             if since <= 0:
@@ -541,7 +544,7 @@ class _Scene:
         eta = ETA_LOW + ETA_WARM * warm + ssh_noise + 0.04 * season
 
         # Geostrophy: the flow follows the elevation contours, high elevation on its right.
-        radius_m = KM_PER_DEG * 1000.0 * 180.0 / np.pi
+        radius_m = KM_PER_DEG_LAT * 1000.0 * 180.0 / np.pi
         dy_m = np.gradient(np.radians(lat), axis=0) * radius_m
         dx_m = np.gradient(np.radians(self.lon2), axis=1) * radius_m * self.cos_lat
         u = -G / self.coriolis * np.gradient(eta, axis=0) / dy_m
@@ -575,8 +578,8 @@ class _Scene:
 
     def _blob(self, lon_c: float, lat_c: float, x_km: float, y_km: float) -> np.ndarray:
         """Gaussian bump of height 1 around a point, with standard deviations (km) in x and y."""
-        dx = (self.lon2 - lon_c) * KM_PER_DEG * self.cos_lat / x_km
-        dy = (self.lat2 - lat_c) * KM_PER_DEG / y_km
+        dx = (self.lon2 - lon_c) * KM_PER_DEG_LAT * self.cos_lat / x_km
+        dy = (self.lat2 - lat_c) * KM_PER_DEG_LAT / y_km
         return np.exp(-(dx**2 + dy**2) / 2)
 
 

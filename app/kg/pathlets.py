@@ -9,14 +9,13 @@ import networkx as nx
 import numpy as np
 
 from app.errors import NoDataError, NotFoundError
+from app.geo import KM_PER_DEG_LAT
 from app.kg import queries
 from app.kg.namespace import graph_iri, iri
 from app.kg.store import AnyStore
 from app.kg.terms import check_name, iso
 from app.lru import LRUCache
 from app.planner.models import Frame, Node
-
-KM_PER_DEG_LAT = 111.2
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from app.planner.geo import chord, coverage_matrix, unit_vectors
+from app.geo import chord, coverage_matrix, unit_vectors
 from app.planner.models import Problem
 from app.planner.predictors import predict
 

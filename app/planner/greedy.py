@@ -9,9 +9,9 @@ from typing import NamedTuple
 import numpy as np
 
 from app.errors import NoFeasiblePlanError
+from app.geo import great_circle_km
 from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
 from app.planner.coverage import Coverage, belief_coverage, truth_coverage
-from app.planner.geo import great_circle_km
 from app.planner.models import PlanResult, Problem
 from app.planner.movement import (
     ReachTable,

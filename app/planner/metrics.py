@@ -6,8 +6,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.errors import InvalidRequestError
+from app.geo import coverage_matrix
 from app.planner.coverage import Coverage, truth_coverage
-from app.planner.geo import coverage_matrix
 from app.planner.models import PlanResult, Problem
 
 

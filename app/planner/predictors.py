@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from app.errors import InvalidRequestError
-from app.planner.geo import chord, unit_vectors
+from app.geo import KM_PER_DEG_LAT, chord, unit_vectors
 from app.planner.models import Problem
 
 
@@ -41,7 +41,6 @@ BLEND_PRESENT = 0.6
 # Of the forecast error at lead k, the share that is one drift common to every event; the
 # rest is each event's own scatter.
 DRIFT_SHARE = 0.8
-KM_PER_DEG = 111.2
 
 
 def forecast(problem: Problem) -> list[Belief]:
@@ -67,8 +66,8 @@ def forecast(problem: Problem) -> list[Belief]:
             cos_lat = np.maximum(np.cos(np.radians(events[:, 0])), 0.05)
             events = np.column_stack(
                 (
-                    events[:, 0] + (north + scatter[:, 0]) / KM_PER_DEG,
-                    events[:, 1] + (east + scatter[:, 1]) / (KM_PER_DEG * cos_lat),
+                    events[:, 0] + (north + scatter[:, 0]) / KM_PER_DEG_LAT,
+                    events[:, 1] + (east + scatter[:, 1]) / (KM_PER_DEG_LAT * cos_lat),
                 )
             )
             beliefs.append(Belief(events, np.full(len(events), c0**k), is_truth=False))
@@ -127,8 +126,8 @@ def _rings(centres: np.ndarray, radius_km: float) -> np.ndarray:
     angle = 2.0 * np.pi * np.arange(RING) / RING
     lat, lon = centres[:, :1], centres[:, 1:]
     cos_lat = np.maximum(np.cos(np.radians(lat)), 0.05)
-    ring_lat = lat + radius_km * np.cos(angle) / KM_PER_DEG
-    ring_lon = lon + radius_km * np.sin(angle) / (KM_PER_DEG * cos_lat)
+    ring_lat = lat + radius_km * np.cos(angle) / KM_PER_DEG_LAT
+    ring_lon = lon + radius_km * np.sin(angle) / (KM_PER_DEG_LAT * cos_lat)
     return np.column_stack((ring_lat.ravel(), ring_lon.ravel()))
 
 

@@ -4,7 +4,7 @@ import httpx
 import numpy as np
 import pytest
 
-from app.ingest.geo import haversine_km
+from app.geo import haversine_km
 
 SPARQL_WAYPOINTS = (
     "PREFIX waitr: <https://w3id.org/waitr/ont#> SELECT ?w ?lat ?lon ?covered WHERE { "

@@ -9,7 +9,7 @@ import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from app.api.schemas import PlanRequest
+from app.planning.models import PlanRequest
 from tests.api.test_auth import bearer, make_key
 from tests.api.test_ingest_jobs import upload, wait_for
 from tests.api.test_plan_conflicts import RivalBetween
@@ -145,7 +145,7 @@ def test_plans_count_by_planner_and_time_their_planning(server):
     assert delta(before, after, "waitr_reservation_conflicts_total") == 0
     # The gauge reads the database: every hold of the module's plans is active.
     with server.app.state.planning.sessions() as session:
-        from app import reservations as rsv
+        from app.holds import repository as rsv
 
         active = len(rsv.list_reservations(session=session, active=True))
     assert after[key("waitr_reservations_active")] == active >= held

@@ -4,12 +4,13 @@ from datetime import UTC, datetime
 
 import pytest
 
-from app import reservations as rsv
-from app.api.schemas import PlanRequest
-from app.db import Reservation
 from app.errors import BusyError, ReservationConflictError
+from app.holds import repository as rsv
+from app.holds.model import AgentSpec, Hold, HoldRequest, PlanSpec
 from app.planner.models import Node
-from app.planning import PlanningService, _place_agents
+from app.planning.models import PlanRequest
+from app.planning.problem import place_agents
+from app.planning.service import PlanningService
 from tests.api.test_plans import agents, top_waypoints
 
 
@@ -27,18 +28,18 @@ class RivalBetween(PlanningService):
         self.attempts = 0
         self.taken: list[tuple[str, datetime]] = []
 
-    def _make_plan(self, request, now, replaces, session=None):
-        plan, window = super()._make_plan(request, now, replaces, session)
+    def _make_plan(self, ask, unit):
+        plan, window = super()._make_plan(ask, unit)
         self.attempts += 1
-        if self.attempts <= self.rivals and session is None:
+        if self.attempts <= self.rivals and not unit.exclusive:
             step = plan.agents[0].steps[1]
             with self.sessions() as session:
                 rsv.hold_plan(
                     session=session,
-                    plan=rsv.PlanSpec(planner="rival"),
-                    agents=[rsv.AgentSpec(id=f"rival-{self.attempts}", speed_mps=1.0)],
+                    plan=PlanSpec(planner="rival"),
+                    agents=[AgentSpec(id=f"rival-{self.attempts}", speed_mps=1.0)],
                     holds=[
-                        rsv.HoldRequest(
+                        HoldRequest(
                             agent_id=f"rival-{self.attempts}",
                             waypoint=step.waypoint,
                             start=window[1].start,
@@ -46,7 +47,7 @@ class RivalBetween(PlanningService):
                         )
                     ],
                     ttl_s=3600,
-                    now=now,
+                    now=ask.now,
                 )
             self.taken.append((step.waypoint, window[1].start))
         return plan, window
@@ -93,7 +94,7 @@ def test_a_start_where_every_node_near_is_held_is_a_conflict():
     t0, t1 = datetime(2025, 1, 1, tzinfo=UTC), datetime(2025, 1, 2, tzinfo=UTC)
     nodes = [Node("n0", 25.0, -90.0), Node("n1", 25.1, -90.0), Node("far", 28.0, -90.0)]
     holds = [
-        Reservation(
+        Hold(
             id=f"r{i}",
             plan_id="p",
             agent_id="other",
@@ -107,10 +108,10 @@ def test_a_start_where_every_node_near_is_held_is_a_conflict():
     ]
     request = PlanRequest.model_validate({"agents": agents([{"lat": 25.0, "lon": -90.0}])})
     with pytest.raises(ReservationConflictError) as caught:
-        _place_agents(request, nodes, {(0, 0), (0, 1)}, {"auv-0": 10.0}, 0.25, holds, t1)
+        place_agents(request, nodes, {(0, 0), (0, 1)}, {"auv-0": 10.0}, 0.25, holds, t1)
     assert {d["reservation_id"] for d in caught.value.details} == {"r0", "r1"}
     # One free node near: the agent starts on it.
-    placed = _place_agents(request, nodes, {(0, 0)}, {"auv-0": 10.0}, 0.25, [], t1)
+    placed = place_agents(request, nodes, {(0, 0)}, {"auv-0": 10.0}, 0.25, [], t1)
     assert placed[0].start == 1
 
 

@@ -232,7 +232,7 @@ def test_the_pathlet_cache_serves_repeated_requests(served):
     first = httpx.post(served.url + "/v1/plans", json=body).json()
     second = httpx.post(served.url + "/v1/plans", json=body).json()
     assert first["agents"] == second["agents"]
-    cache = served.app.state.planning.cache
+    cache = served.app.state.planning.inputs.cache
     assert (cache.misses, cache.hits) == (1, 1)
 
 

@@ -27,8 +27,7 @@ import sqlalchemy as sa
 
 from app.config import Settings
 from app.db import UTCDateTime, utcnow
-from app.ingest.geo import haversine_km
-from app.kg.pathlets import KM_PER_DEG_LAT
+from app.geo import KM_PER_DEG_LAT, haversine_km
 from tests.conftest import REPO
 from tests.harness import OxigraphServer, WaitrServe
 

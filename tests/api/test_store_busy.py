@@ -7,7 +7,7 @@ import time
 import httpx
 import pytest
 
-from app import reservations as rsv
+from app.holds import repository as rsv
 from tests.api.test_plans import agents, top_waypoints
 
 PLAN_GRAPH_STATUS = """

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from app.errors import InvalidRequestError
+from app.geo import haversine_km
 from app.ingest.clustering import (
     cluster_tour,
     path_length,
@@ -13,7 +14,6 @@ from app.ingest.clustering import (
     tour_order,
     two_opt,
 )
-from app.ingest.geo import haversine_km
 from tests.ingest.helpers import event_set
 
 LAT = 20.0 + 0.04 * np.arange(60)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from app.errors import InvalidRequestError
+from app.geo import disc_mask, disc_sum, haversine_km
 from app.ingest.clustering import select_waypoints
 from app.ingest.events import (
     cell_edges,
@@ -13,7 +14,6 @@ from app.ingest.events import (
     footprint_wkt,
     hazard_severity,
 )
-from app.ingest.geo import disc_mask, disc_sum, haversine_km
 from app.ingest.hycom import Steps
 from tests.ingest.helpers import event_set
 

@@ -8,13 +8,13 @@ from pathlib import Path
 import pytest
 from rdflib.plugins.sparql.parser import parseQuery
 
-from app.api.schemas import PlanRequest
 from app.db import make_engine, session_factory, upgrade
 from app.kg.examples import EXAMPLE_QUERIES
 from app.kg.open_store import open_store
 from app.kg.pathlets import resolve_dataset, top_waypoints
 from app.kg.sparql_text import query_shape
-from app.planning import PlanningService
+from app.planning.models import PlanRequest
+from app.planning.service import PlanningService
 from tests.conftest import REPO, make_settings
 
 # Builds the demo store in a process of its own: Oxigraph holds the store's lock until its last

@@ -7,12 +7,12 @@ import pyoxigraph as ox
 import pytest
 from rdflib import Graph
 
-from app.api.schemas import PlanRequest
 from app.db import make_engine, session_factory, upgrade
 from app.ingest.jobs import run_ingest
 from app.kg.shacl import validate
 from app.kg.store import EmbeddedStore
-from app.planning import PlanningService
+from app.planning.models import PlanRequest
+from app.planning.service import PlanningService
 from tests.conftest import REAL_SERIES, REAL_SMALL, make_settings
 
 

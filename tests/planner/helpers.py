@@ -8,7 +8,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from app.planner.geo import EARTH_RADIUS_KM
+from app.geo import EARTH_RADIUS_KM
 from app.planner.models import Agent, Frame, Node, PlanResult, Problem
 from app.planner.movement import entry, reach_table
 
@@ -195,7 +195,7 @@ def assert_legal(
 
 
 def haversine(a: tuple[float, float], b: tuple[float, float]) -> float:
-    """Great-circle distance in km, written out independently of app.planner.geo."""
+    """Great-circle distance in km, written out independently of app.geo."""
     la1, lo1, la2, lo2 = map(math.radians, (*a, *b))
     h = (
         math.sin((la2 - la1) / 2) ** 2

@@ -15,13 +15,13 @@ import pytest
 from app.config import Settings
 from app.demo import ingest_options
 from app.evaluation import store_scenario
+from app.geo import EARTH_RADIUS_KM
 from app.ingest.jobs import run_ingest
 from app.ingest.synth import write_synthetic
 from app.kg.pathlets import list_frames
 from app.kg.store import EmbeddedStore
 from app.planner.coverage import truth_coverage
 from app.planner.evaluate import realised_result
-from app.planner.geo import EARTH_RADIUS_KM
 from app.planner.metrics import evaluate
 from app.planner.models import Agent, Frame, Problem
 from tests.planner.helpers import add_edge, nodes_at

@@ -1,5 +1,5 @@
 """House rule: app/planner imports only the standard library, numpy, scipy, networkx,
-app.errors and app.planner.*, always absolutely."""
+app.errors, app.geo (pure geometry) and app.planner.*, always absolutely."""
 
 import ast
 import sys
@@ -8,7 +8,7 @@ from pathlib import Path
 import app.planner
 
 ALLOWED_TOP = {"numpy", "scipy", "networkx"}
-ALLOWED_APP = ("app.errors", "app.planner")
+ALLOWED_APP = ("app.errors", "app.geo", "app.planner")
 
 
 def _allowed(module: str) -> bool:

@@ -1,4 +1,5 @@
-"""The analysts' copy of each plan in the store (graph/plan/{id}), written off the request.
+"""The analysts' copy of each plan in the store (graph/plan/{id}), written off the request, and
+the sweeper that expires holds and heals copies that fell behind.
 
 The database is the source of truth. A copy reads the plan in a short transaction of its
 own, writes its graph with no database transaction open (the store may be busy with a large
@@ -13,10 +14,11 @@ import queue
 import threading
 from collections.abc import Callable
 from datetime import datetime
+from typing import Protocol
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from app import reservations as rsv
+from app.holds import repository as rsv
 from app.kg.graph import plan_lines
 from app.kg.namespace import graph_iri
 from app.kg.store import AnyStore
@@ -73,3 +75,49 @@ class PlanGraphs:
                 self.copy_now(plan_id)
             finally:
                 done.set()
+
+
+class Sweepable(Protocol):
+    """What the sweeper calls (the planning service)."""
+
+    def expire_reservations(self) -> int: ...
+
+    def sync_plan_graphs(self) -> int: ...
+
+
+class ExpirySweeper:
+    """A thread that marks expired holds as expired every interval_s, and heals plan graphs.
+
+    Reads never wait for it (expiry is checked at read); it makes the database and the plan
+    graphs say so. Every replica runs one: the sweep is idempotent, and rows another replica
+    is sweeping are skipped (FOR UPDATE SKIP LOCKED on PostgreSQL).
+    """
+
+    def __init__(self, planning: "Sweepable", interval_s: float) -> None:
+        self.planning = planning
+        self.interval_s = interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="expiry-sweeper", daemon=True)
+
+    def start(self) -> None:
+        """Start sweeping in the background."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop, waiting for a sweep in progress."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                expired = self.planning.expire_reservations()
+                if expired:
+                    log.info("marked %d held reservation(s) expired", expired)
+                healed = self.planning.sync_plan_graphs()
+                if healed:
+                    log.info("wrote %d plan graph(s) that were behind", healed)
+            except Exception:
+                # A database or store hiccup must not end the sweeping; the next round retries.
+                log.exception("reservation expiry sweep failed")

@@ -1,4 +1,4 @@
-"""Reservations service: hold a plan's waypoints, release, expire, detect conflicts; ingest jobs.
+"""The holds repository: store a plan and hold its waypoints, release, expire, detect conflicts.
 
 The rule: no two *held, unexpired* reservations of one waypoint have overlapping intervals
 (half-open, [start, end), so [a, b) and [b, c) do not overlap). Every write here runs in one
@@ -10,14 +10,15 @@ take one advisory lock (lock_holds), so they run one after the other there too.
 
 Write functions commit. A write needs a transaction of its own (on SQLite it must start with
 BEGIN IMMEDIATE), so one that finds the session inside a transaction, normally the read of
-active_holds, commits that transaction first.
+active_holds, commits that transaction first, unless that transaction holds lock_holds.
+Reads of reservations give Hold projections (app.holds.model), their status as a reader sees
+it now: a held row past its expiry shows as expired before the sweep marks it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from typing import Any
 
 from sqlalchemy import ColumnElement, and_, case, func, or_, select, text, update
@@ -39,6 +40,7 @@ from app.db import (
     utcnow,
 )
 from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
+from app.holds.model import AgentSpec, Hold, HoldRequest, PlanSpec, StepSpec, is_live, iso
 
 # PostgreSQL SQLSTATEs: exclusion_violation (our constraint) and deadlock_detected (two plans
 # inserting overlapping holds in opposite orders; the loser is retried and then sees a conflict).
@@ -46,81 +48,13 @@ _EXCLUSION_VIOLATION = "23P01"
 _DEADLOCK_DETECTED = "40P01"
 _HOLD_ATTEMPTS = 3
 
+# The session.info key of the transaction that took lock_holds (the lock ends with it).
+_LOCKING_TRANSACTION = "waitr_holds_lock"
+
 # Keeps IN lists well under every driver's bound-parameter limit.
 _IN_CHUNK = 500
 
 _INTERRUPTED = "interrupted: the process running this job stopped before it finished"
-
-
-@dataclass(frozen=True, kw_only=True)
-class PlanSpec:
-    """The plan row to store: who planned it, on what, and the API request and response."""
-
-    planner: str
-    dataset: str | None = None
-    kg_version: str | None = None
-    request: dict[str, Any] | None = None
-    response: dict[str, Any] | None = None
-    id: str = field(default_factory=new_id)
-    # A client's Idempotency-Key: a second plan with it is not stored, the first is returned.
-    idempotency_key: str | None = None
-    request_hash: str | None = None
-    # The API key that asked for the plan ("" in an open service); keys are scoped to it.
-    owner_key_id: str = ""
-
-
-@dataclass(frozen=True, kw_only=True)
-class AgentSpec:
-    """An agent as the plan request describes it (upserted into the agent table)."""
-
-    id: str
-    speed_mps: float
-    observation_radius_km: float | None = None
-
-
-@dataclass(frozen=True, kw_only=True)
-class StepSpec:
-    """One planned step of one agent."""
-
-    agent_id: str
-    step_index: int
-    frame_index: int
-    frame_time: datetime
-    waypoint: str
-    lat: float
-    lon: float
-    expected_events: float = 0.0
-    hazard_exposure: float = 0.0
-
-
-@dataclass(frozen=True)
-class HoldRequest:
-    """A reservation to take: agent_id holds waypoint for [start, end).
-
-    id is chosen here rather than by the database so the caller can put the reservation ids
-    into the response body it stores with the plan.
-    """
-
-    agent_id: str
-    waypoint: str
-    start: datetime
-    end: datetime
-    id: str = field(default_factory=new_id)
-    expires_at: datetime | None = None  # None: now + the plan's ttl_s
-
-
-def reservation_to_dict(reservation: Reservation) -> dict[str, Any]:
-    """A reservation as plain JSON-ready data (the shape of ReservationConflictError details)."""
-    return {
-        "reservation_id": reservation.id,
-        "plan_id": reservation.plan_id,
-        "agent_id": reservation.agent_id,
-        "waypoint": reservation.waypoint,
-        "start": _iso(reservation.start),
-        "end": _iso(reservation.end),
-        "status": reservation.status,
-        "expires_at": _iso(reservation.expires_at),
-    }
 
 
 def active_holds(
@@ -131,12 +65,11 @@ def active_holds(
     now: datetime | None = None,
     waypoints: Iterable[str] | None = None,
     exclude_plan_id: str | None = None,
-) -> list[Reservation]:
+) -> list[Hold]:
     """Held, unexpired reservations overlapping [start, end), optionally of some waypoints."""
     now = _aware(now or utcnow(), "now")
     query = select(Reservation).where(
-        Reservation.status == "held",
-        Reservation.expires_at > now,
+        _live(now),
         Reservation.start < _aware(end, "end"),
         Reservation.end > _aware(start, "start"),
     )
@@ -144,10 +77,11 @@ def active_holds(
         query = query.where(Reservation.plan_id != exclude_plan_id)
     query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
     if waypoints is None:
-        return list(session.scalars(query))
-    found: list[Reservation] = []
+        return [_hold(r, now) for r in session.scalars(query)]
+    found: list[Hold] = []
     for chunk in _chunks(sorted(set(waypoints))):
-        found.extend(session.scalars(query.where(Reservation.waypoint.in_(chunk))))
+        rows = session.scalars(query.where(Reservation.waypoint.in_(chunk)))
+        found.extend(_hold(r, now) for r in rows)
     return sorted(found, key=lambda r: (r.start, r.waypoint, r.id))
 
 
@@ -168,16 +102,16 @@ def hold_plan(
     ttl_s: int,
     replaces_plan_id: str | None = None,
     now: datetime | None = None,
-    locked: bool = False,
 ) -> Plan:
     """Store a plan with its steps and take its holds in one transaction, or refuse them all.
 
     When plan.idempotency_key names a plan stored before, nothing is written and that plan is
     returned (its id differs from plan.id); InvalidRequestError if it was another request.
-    locked: the session's transaction holds lock_holds (the holds were read in it); it goes
-    on in that transaction.
+    A session whose transaction holds lock_holds (the holds were read in it) goes on in that
+    transaction.
     """
     now = _aware(now or utcnow(), "now")
+    locked = holds_locked(session)
     if ttl_s <= 0:
         raise InvalidRequestError(f"reservation ttl must be positive, got {ttl_s} s")
     _check_agents(agents, steps, holds)
@@ -186,15 +120,15 @@ def hold_plan(
         _aware(hold.end, "hold end")
         if not hold.start < hold.end:
             raise InvalidRequestError(
-                f"empty hold interval on {hold.waypoint}: start {_iso(hold.start)} "
-                f"is not before end {_iso(hold.end)}"
+                f"empty hold interval on {hold.waypoint}: start {iso(hold.start)} "
+                f"is not before end {iso(hold.end)}"
             )
     clashes = _clashes_within(holds)
     if clashes:
         a, b = clashes[0]
         raise ReservationConflictError(
             f"two holds of this plan overlap on waypoint {a.waypoint}",
-            details=[_hold_to_dict(h, plan.id) for h in _unique_holds(clashes)],
+            details=[h.as_dict(plan.id) for h in _unique_holds(clashes)],
         )
     # A fixed order of inserts keeps two concurrent plans from locking the same
     # waypoints in opposite orders on PostgreSQL.
@@ -210,7 +144,6 @@ def hold_plan(
                 ttl_s=ttl_s,
                 replaces_plan_id=replaces_plan_id,
                 now=now,
-                locked=locked,
             )
         except IntegrityError as exc:
             session.rollback()
@@ -304,7 +237,7 @@ def list_reservations(
     end: datetime | None = None,
     now: datetime | None = None,
     limit: int | None = None,
-) -> list[Reservation]:
+) -> list[Hold]:
     """Reservations by agent, waypoint, plan, status, and overlap with [start, end).
 
     active=True: held and unexpired, False: the rest. status is as a reader sees it now:
@@ -329,18 +262,18 @@ def list_reservations(
     query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
     if limit is not None:
         query = query.limit(limit)
-    return list(session.scalars(query))
+    return [_hold(r, now) for r in session.scalars(query)]
 
 
-def get_reservation(*, session: Session, reservation_id: str) -> Reservation:
-    """One reservation."""
+def get_reservation(*, session: Session, reservation_id: str, now: datetime | None = None) -> Hold:
+    """One reservation, its status as a reader sees it now."""
     row = session.get(Reservation, reservation_id)
     if row is None:
         raise NotFoundError(f"no reservation {reservation_id}")
-    return row
+    return _hold(row, _aware(now or utcnow(), "now"))
 
 
-def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
+def delete_reservation(*, session: Session, reservation_id: str) -> Hold:
     """Release one reservation (idempotent: released or expired ones are left as they are)."""
     lock_holds(session=session)
     try:
@@ -354,7 +287,7 @@ def delete_reservation(*, session: Session, reservation_id: str) -> Reservation:
     except BaseException:
         session.rollback()
         raise
-    return row
+    return _hold(row, utcnow())
 
 
 def expire_reservations(*, session: Session, now: datetime | None = None) -> int:
@@ -369,7 +302,7 @@ def expire_reservations_by_plan(*, session: Session, now: datetime | None = None
     try:
         rows = session.execute(
             select(Reservation.id, Reservation.plan_id).where(
-                Reservation.status == "held", Reservation.expires_at <= now
+                Reservation.status == "held", ~_live(now)
             )
         ).all()
         for chunk in _chunks([r.id for r in rows]):
@@ -544,11 +477,9 @@ def _hold_once(
     ttl_s: int,
     replaces_plan_id: str | None,
     now: datetime,
-    locked: bool,
 ) -> Plan:
     """One attempt of hold_plan; the caller rolls back on any error."""
-    if not locked:
-        lock_holds(session=session)
+    lock_holds(session=session)
     first = _first_with_key(session, plan)
     if first is not None:
         session.commit()
@@ -571,7 +502,7 @@ def _hold_once(
         session.flush()
     # Held rows past expiry would still trip the PostgreSQL constraint (it cannot see
     # time passing); they count as free, so expire them before inserting.
-    stale = [r for r in _candidates(session, holds) if r.expires_at <= now]
+    stale = [r for r in _candidates(session, holds) if not is_live(r.status, r.expires_at, now)]
     for row in stale:
         row.status = "expired"
     _bump_revisions(session, {r.plan_id for r in stale})
@@ -667,11 +598,21 @@ def lock_holds(*, session: Session) -> None:
     on SQLite: concurrent inserts under the exclusion constraint could deadlock, and so could
     a release (plan row, then its reservations) against an expiry (the other way round).
     They are short; a plan that must not lose a race reads the holds, plans and calls
-    hold_plan(locked=True) in it. PostgreSQL: an advisory lock; SQLite: BEGIN IMMEDIATE.
+    hold_plan in it (app.holds.unit). PostgreSQL: an advisory lock; SQLite: BEGIN IMMEDIATE.
+    Taken again in the same transaction, it is already held: nothing happens.
     """
+    if holds_locked(session):
+        return
     _begin_write(session)
     if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": HOLDS_LOCK_KEY})
+    session.info[_LOCKING_TRANSACTION] = session.get_transaction()
+
+
+def holds_locked(session: Session) -> bool:
+    """Whether the session's open transaction holds lock_holds."""
+    transaction = session.get_transaction()
+    return transaction is not None and session.info.get(_LOCKING_TRANSACTION) is transaction
 
 
 def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None:
@@ -792,7 +733,7 @@ def _candidates(session: Session, holds: Sequence[HoldRequest]) -> list[Reservat
 def _conflicting(
     *, session: Session, holds: Sequence[HoldRequest], now: datetime
 ) -> list[Reservation]:
-    return [r for r in _candidates(session, holds) if r.expires_at > now]
+    return [r for r in _candidates(session, holds) if is_live(r.status, r.expires_at, now)]
 
 
 def _conflict_error(conflicts: Sequence[Reservation]) -> ReservationConflictError:
@@ -804,7 +745,7 @@ def _conflict_error(conflicts: Sequence[Reservation]) -> ReservationConflictErro
     more = f" (and {len(conflicts) - 1} more)" if len(conflicts) > 1 else ""
     return ReservationConflictError(
         f"waypoint {first.waypoint} is held by agent {first.agent_id} of plan {first.plan_id} "
-        f"for [{_iso(first.start)}, {_iso(first.end)}){more}",
+        f"for [{iso(first.start)}, {iso(first.end)}){more}",
         details=[_conflict_to_dict(r) for r in conflicts],
     )
 
@@ -812,19 +753,8 @@ def _conflict_error(conflicts: Sequence[Reservation]) -> ReservationConflictErro
 def _conflict_to_dict(reservation: Reservation) -> dict[str, Any]:
     return {
         key: value
-        for key, value in reservation_to_dict(reservation).items()
+        for key, value in _hold(reservation, None).as_dict().items()
         if key in ("reservation_id", "plan_id", "agent_id", "waypoint", "start", "end")
-    }
-
-
-def _hold_to_dict(hold: HoldRequest, plan_id: str) -> dict[str, Any]:
-    return {
-        "reservation_id": hold.id,
-        "plan_id": plan_id,
-        "agent_id": hold.agent_id,
-        "waypoint": hold.waypoint,
-        "start": _iso(hold.start),
-        "end": _iso(hold.end),
     }
 
 
@@ -865,7 +795,25 @@ def _check_agents(
 
 
 def _live(now: datetime) -> ColumnElement[bool]:
+    """app.holds.model.is_live in SQL: held, and the expiry still ahead."""
     return and_(Reservation.status == "held", Reservation.expires_at > now)
+
+
+def _hold(row: Reservation, now: datetime | None) -> Hold:
+    """The projection of a row: with now, its status as a reader sees it then."""
+    status = row.status
+    if now is not None and status == "held" and not is_live(status, row.expires_at, now):
+        status = "expired"
+    return Hold(
+        id=row.id,
+        plan_id=row.plan_id,
+        agent_id=row.agent_id,
+        waypoint=row.waypoint,
+        start=row.start,
+        end=row.end,
+        status=status,
+        expires_at=row.expires_at,
+    )
 
 
 def _status_now(status: str, now: datetime) -> ColumnElement[bool]:
@@ -875,7 +823,7 @@ def _status_now(status: str, now: datetime) -> ColumnElement[bool]:
     if status == "expired":
         return or_(
             Reservation.status == "expired",
-            and_(Reservation.status == "held", Reservation.expires_at <= now),
+            and_(Reservation.status == "held", ~_live(now)),
         )
     if status == "released":
         return Reservation.status == "released"
@@ -890,10 +838,6 @@ def _aware(value: datetime, name: str) -> datetime:
     return value
 
 
-def _iso(value: datetime) -> str:
-    return value.astimezone(UTC).isoformat().replace("+00:00", "Z")
-
-
 def _sqlstate(exc: DBAPIError) -> str | None:
     return getattr(exc.orig, "sqlstate", None)
 
@@ -904,10 +848,6 @@ def _chunks(items: Sequence[str]) -> Iterable[Sequence[str]]:
 
 
 __all__ = [
-    "AgentSpec",
-    "HoldRequest",
-    "PlanSpec",
-    "StepSpec",
     "active_holds",
     "create_job",
     "delete_reservation",
@@ -925,6 +865,5 @@ __all__ = [
     "plan_with_key",
     "plans_behind_their_graphs",
     "release_plan",
-    "reservation_to_dict",
     "update_job",
 ]

@@ -1,8 +1,18 @@
-"""Great-circle geometry on the HYCOM grid: distances, unit vectors, disc sums."""
+"""Great-circle geometry, the one home of the Earth's radius: distances, unit vectors, chords,
+which points lie within a radius of which, and sums over discs of a regular grid.
+
+Pure numpy and scipy, imported by every layer (the planner included), importing nothing of app.
+"""
+
+import math
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 EARTH_RADIUS_KM = 6371.0088
+# Kilometres per degree of latitude (and of longitude at the equator) on that sphere.
+KM_PER_DEG_LAT = EARTH_RADIUS_KM * math.pi / 180.0
 
 
 def haversine_km(lat1, lon1, lat2, lon2):
@@ -13,15 +23,49 @@ def haversine_km(lat1, lon1, lat2, lon2):
     return 2 * EARTH_RADIUS_KM * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
 
 
-def unit_vectors(lat, lon) -> np.ndarray:
-    """Points in degrees as 3-D unit vectors, shape (n, 3), for k-d tree radius queries."""
-    la, lo = np.radians(np.asarray(lat, float)), np.radians(np.asarray(lon, float))
-    return np.column_stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)])
+def unit_vectors(latlon: np.ndarray) -> np.ndarray:
+    """Unit vectors (m, 3) of (lat, lon) rows given in degrees, for k-d tree radius queries."""
+    latlon = np.asarray(latlon, dtype=float).reshape(-1, 2)
+    lat = np.radians(latlon[:, 0])
+    lon = np.radians(latlon[:, 1])
+    return np.column_stack((np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)))
 
 
 def chord(radius_km: float) -> float:
-    """The straight-line (chord) length on the unit sphere of a great-circle radius."""
-    return 2.0 * np.sin(radius_km / EARTH_RADIUS_KM / 2.0)
+    """Chord length on the unit sphere of a great-circle distance in km."""
+    # Beyond half the circumference every point is within range: cap at the diameter.
+    angle = min(float(radius_km) / EARTH_RADIUS_KM, np.pi)
+    return 2.0 * np.sin(angle / 2.0)
+
+
+def great_circle_km(xyz: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Great-circle km from each unit vector row of xyz to one unit vector point."""
+    d = np.asarray(xyz, dtype=float) - np.asarray(point, dtype=float)
+    # The chord's length summed x, y, z in turn, as np.linalg.norm does, in place and by
+    # component (a reduction over an axis of 3 is slow); chords are >= 0, so only the top
+    # needs a clip.
+    km = d[..., 0] * d[..., 0]
+    km += d[..., 1] * d[..., 1]
+    km += d[..., 2] * d[..., 2]
+    np.sqrt(km, out=km)
+    km /= 2.0
+    np.minimum(km, 1.0, out=km)
+    np.arcsin(km, out=km)
+    km *= 2.0 * EARTH_RADIUS_KM
+    return km
+
+
+def coverage_matrix(node_xyz: np.ndarray, event_xyz: np.ndarray, radius_km: float) -> sp.csr_matrix:
+    """Sparse (n_nodes, n_events) 0/1 matrix: 1 where the event is within radius_km of the node."""
+    n, m = len(node_xyz), len(event_xyz)
+    if n == 0 or m == 0:
+        return sp.csr_matrix((n, m))
+    pairs = cKDTree(node_xyz).sparse_distance_matrix(
+        cKDTree(event_xyz), chord(radius_km), output_type="ndarray"
+    )
+    # Ones, not the distances: an event exactly on a node has distance 0 and must still count.
+    ones = np.ones(len(pairs))
+    return sp.csr_matrix((ones, (pairs["i"], pairs["j"])), shape=(n, m))
 
 
 def disc_sum(grid: np.ndarray, lat: np.ndarray, lon: np.ndarray, radius_km: float) -> np.ndarray:
@@ -35,7 +79,8 @@ def disc_sum(grid: np.ndarray, lat: np.ndarray, lon: np.ndarray, radius_km: floa
     """
     nlat, nlon = grid.shape
     dlat = float(np.min(np.abs(np.diff(lat)))) if nlat > 1 else 1.0
-    max_rows = int(np.ceil(radius_km / (111.0 * dlat))) + 1
+    # One row more than the radius spans: rows beyond it are skipped (no longitude within).
+    max_rows = int(np.ceil(radius_km / (KM_PER_DEG_LAT * dlat))) + 1
     padded = np.concatenate([np.zeros((nlat, 1)), np.cumsum(grid, axis=1, dtype=float)], axis=1)
     out = np.zeros((nlat, nlon))
     phi = np.radians(lat)

@@ -1,0 +1,155 @@
+"""What a plan reads from the graph: the data set's context (frames, state, extent, targets)
+and the agents' pathlets, each cached by graph version."""
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.config import Settings
+from app.errors import InvalidRequestError
+from app.geo import KM_PER_DEG_LAT
+from app.ingest.state import DatasetState, read_state
+from app.kg.pathlets import (
+    FrameInfo,
+    PathletCache,
+    box_area,
+    clip_box,
+    fetch_pathlet,
+    list_frames,
+    merge_boxes,
+    merge_pathlets,
+    node_extent,
+    region_box,
+    resolve_dataset,
+    to_planner_input,
+    top_waypoints,
+)
+from app.kg.store import AnyStore
+from app.lru import LRUCache
+from app.planner.models import Frame, Node
+from app.planning.models import PlanRequest
+
+# A pathlet reaches 20% beyond what the agent can travel in the horizon (ALGORITHMS.md).
+PATHLET_SLACK = 1.2
+# Pathlets covering more than this share of the data set's extent are widened to all of it.
+WIDEN_SHARE = 0.5
+
+
+class GraphMoved(Exception):
+    """An ingest committed while a pathlet was read: what was read may be half gone."""
+
+
+@dataclass(frozen=True)
+class DatasetContext:
+    """What every plan on a data set reads first: its frames, state and extent."""
+
+    dataset: str
+    frames: list[FrameInfo]
+    state: DatasetState | None
+    extent: tuple[float, float, float, float] | None
+    targets: np.ndarray  # (lat, lon) of the top-K waypoints: the "waypoints" target set
+
+
+@dataclass(frozen=True)
+class PlannerInput:
+    """The planner's view of the agents' pathlets over a window, shared by the plans on it."""
+
+    nodes: list[Node]
+    frames: list[Frame]
+    reach_cache: dict  # filled by the planner: reachable sets of this pathlet
+    significant: dict[str, set[str]]  # frame graph -> waypoints TED flagged there
+    previous: np.ndarray | None  # (lat, lon) of the events of the frame before the window
+
+
+class PlanningInputs:
+    """Data-set contexts and pathlets from one store, cached by graph version."""
+
+    def __init__(self, store: AnyStore, settings: Settings) -> None:
+        self.store = store
+        self.settings = settings
+        self.cache = PathletCache()
+        # Data set, frames and state by graph version: each request would read them again.
+        self.contexts = LRUCache(size=16)
+        self._filling = threading.Lock()
+
+    def context(self, version: int, name: str | None) -> DatasetContext:
+        """The data set a request names (or the default one), as the graph version has it."""
+        key = (version, name)
+        context = self.contexts.get(key)
+        s = self.settings
+        if context is None:
+            dataset = resolve_dataset(self.store, name)
+            context = DatasetContext(
+                dataset=dataset,
+                frames=list_frames(self.store, dataset),
+                state=read_state(self.store, dataset, with_values=False),
+                extent=node_extent(self.store, dataset),
+                targets=np.array(
+                    [(w["lat"], w["lon"]) for w in top_waypoints(self.store, dataset, s.waypoints)],
+                    dtype=float,
+                ).reshape(-1, 2),
+            )
+            self.contexts.put(key, context)
+        return context
+
+    def planner_input(
+        self,
+        context: DatasetContext,
+        window: list[FrameInfo],
+        before: FrameInfo | None,
+        request: PlanRequest,
+        version: int,
+    ) -> PlannerInput:
+        """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
+        dataset, extent = context.dataset, context.extent
+        travel_s = sum(f.duration_s for f in window[:-1])
+        # Room to snap a start position onto a node, and to see events around the edge.
+        margin_km = 2 * self.settings.bridge_spacing_deg * KM_PER_DEG_LAT
+        reach = [
+            region_box(
+                a.position.lat,
+                a.position.lon,
+                a.speed_mps * travel_s / 1000.0 * PATHLET_SLACK + margin_km,
+            )
+            for a in request.agents
+        ]
+        # Only the part within the data set's nodes matters: boxes that differ beyond it
+        # are the same pathlet, and share one cache entry.
+        clipped = [b for b in (clip_box(r, extent) for r in reach) if b] if extent else []
+        if not clipped:
+            raise InvalidRequestError("no ocean node of the data set lies near the agents")
+        boxes = merge_boxes(clipped)
+        # Events up to the largest observation radius beyond the boxes count too.
+        radius = max(
+            a.observation_radius_km or self.settings.observation_radius_km for a in request.agents
+        )
+        prefix = (version, dataset, tuple(f.index for f in window), radius)
+        cached = self.cache.covering(prefix, boxes)
+        if cached is not None:
+            return cached
+        with self._filling:
+            # Concurrent requests that missed together fetch once: the others wait here.
+            cached = self.cache.covering(prefix, boxes, count=False)
+            if cached is not None:
+                return cached
+            if sum(box_area(b) for b in boxes) > WIDEN_SHARE * box_area(extent):
+                # Most of the data set anyway: take all of it, so that every request over
+                # the region shares this one pathlet and its lookup tables.
+                boxes = [extent]
+            fetched = ([before] if before else []) + window
+            pathlets = [fetch_pathlet(self.store, dataset, fetched, box, radius) for box in boxes]
+            merged = merge_pathlets(pathlets)
+            nodes, frames = to_planner_input(merged, window)
+            previous = (
+                np.array(merged.events.get(before.graph, []), dtype=float).reshape(-1, 2)
+                if before
+                else None
+            )
+            cached = PlannerInput(nodes, frames, {}, merged.significant, previous)
+            if self.store.version() != version:
+                # An ingest committed while the pathlet was read: the frame graphs it read
+                # may be retired ones, partly dropped (app.kg.staging). Read it all again.
+                raise GraphMoved()
+            self.cache.put((prefix, tuple(boxes)), cached)
+            return cached
