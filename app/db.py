@@ -1,9 +1,12 @@
-"""The relational database: engine, ORM models, sessions and migrations."""
+"""The relational database: engine, ORM models, sessions and migrations.
+
+Also the two things every repository's writes share (app.reservations for plans and holds,
+app.ingest.job_store for ingest jobs): begin_write and require_aware.
+"""
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Collection
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -28,9 +31,7 @@ from sqlalchemy import (
     create_engine,
     event,
     literal_column,
-    select,
     text,
-    update,
 )
 from sqlalchemy.dialects.postgresql import JSONB, ExcludeConstraint
 from sqlalchemy.engine import make_url
@@ -44,6 +45,8 @@ from sqlalchemy.orm import (
 )
 from sqlalchemy.schema import DDL
 from sqlalchemy.types import TypeDecorator
+
+from app.errors import InvalidRequestError
 
 # The root of the source tree: alembic.ini and migrations/ live there.
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -394,48 +397,19 @@ def current_revision(engine: Engine) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
-# --- ingest jobs (create, get, update and fail-interrupted live in app.reservations) ---------
+# --- what every repository's writes share (app.reservations, app.ingest.job_store) ----------
 
 
-def list_jobs(*, session: Session, limit: int = 20) -> list[IngestJob]:
-    """The most recent ingest jobs, newest first."""
-    query = select(IngestJob).order_by(IngestJob.created_at.desc(), IngestJob.id).limit(limit)
-    return list(session.scalars(query))
-
-
-def claim_job(*, session: Session, job_id: str, now: datetime | None = None) -> bool:
-    """Move a queued job to running; False if it is no longer queued (failed as interrupted)."""
-    claimed = _update_jobs(
-        session,
-        update(IngestJob)
-        .where(IngestJob.id == job_id, IngestJob.status == "queued")
-        .values(status="running", progress=0.0, updated_at=now or utcnow()),
-    )
-    return claimed == 1
-
-
-def touch_jobs(*, session: Session, job_ids: Collection[str], now: datetime | None = None) -> int:
-    """Refresh the heartbeat (updated_at) of those jobs still queued or running; return how many."""
-    if not job_ids:
-        return 0
-    return _update_jobs(
-        session,
-        update(IngestJob)
-        .where(IngestJob.id.in_(list(job_ids)), IngestJob.status.in_(("queued", "running")))
-        .values(updated_at=now or utcnow()),
-    )
-
-
-def _update_jobs(session: Session, statement: Any) -> int:
-    """Run one UPDATE of ingest_job in a write transaction of its own; return the row count."""
+def begin_write(session: Session) -> None:
+    """Start a write transaction on session (BEGIN IMMEDIATE on SQLite)."""
     if session.in_transaction():
+        # A transaction already open (normally a read) cannot become an immediate one.
         session.commit()
-    # Taking SQLite's write lock at BEGIN, as every write of the service does.
     session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
-    try:
-        result = session.execute(statement, execution_options={"synchronize_session": False})
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return result.rowcount
+
+
+def require_aware(value: datetime, name: str) -> datetime:
+    """value, if it is timezone-aware; InvalidRequestError naming it if it is naive."""
+    if value.tzinfo is None or value.utcoffset() is None:
+        raise InvalidRequestError(f"{name} must be a timezone-aware (UTC) datetime: {value!r}")
+    return value

@@ -22,6 +22,7 @@ from app.config import Settings, get_settings
 from app.db import make_engine, session_factory, upgrade
 from app.demo import ensure_demo_data
 from app.ingest.state import link_committed_frames
+from app.ingest.worker import IngestWorker
 from app.kg.analyst import LocalAnalyst, RemoteAnalyst
 from app.kg.ontology import ensure_tbox
 from app.kg.open_store import open_configured_store
@@ -82,7 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store=store, sessions=session_factory(engine), settings=settings, metrics=metrics
         )
         metrics.watch_active_reservations(app.state.planning.count_active_reservations)
-        app.state.ingest = ingest.IngestWorker(
+        app.state.ingest = IngestWorker(
             store=store, sessions=session_factory(engine), settings=settings, metrics=metrics
         )
         app.state.ingest.start()

@@ -1,4 +1,4 @@
-"""Reservations service: hold a plan's waypoints, release, expire, detect conflicts; ingest jobs.
+"""Reservations service: hold a plan's waypoints, release, expire, detect conflicts.
 
 The rule: no two *held, unexpired* reservations of one waypoint have overlapping intervals
 (half-open, [start, end), so [a, b) and [b, c) do not overlap). Every write here runs in one
@@ -15,7 +15,7 @@ active_holds, commits that transaction first.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -27,17 +27,16 @@ from sqlalchemy.orm.attributes import set_committed_value
 
 from app.db import (
     HOLDS_LOCK_KEY,
-    JOB_STATUSES,
     RESERVATION_STATUSES,
-    SQLITE_BEGIN_IMMEDIATE,
     Agent,
-    IngestJob,
     Plan,
     PlanStep,
     Reservation,
     new_id,
     utcnow,
 )
+from app.db import begin_write as _begin_write
+from app.db import require_aware as _aware
 from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
 
 # PostgreSQL SQLSTATEs: exclusion_violation (our constraint) and deadlock_detected (two plans
@@ -48,8 +47,6 @@ _HOLD_ATTEMPTS = 3
 
 # Keeps IN lists well under every driver's bound-parameter limit.
 _IN_CHUNK = 500
-
-_INTERRUPTED = "interrupted: the process running this job stopped before it finished"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -390,150 +387,6 @@ def expire_reservations_by_plan(*, session: Session, now: datetime | None = None
     return counts
 
 
-def create_job(
-    *,
-    session: Session,
-    source: str,
-    dataset: str | None = None,
-    worker: str | None = None,
-    now: datetime | None = None,
-) -> IngestJob:
-    """Record a new queued ingest job, with the process that will run it if known."""
-    now = _aware(now or utcnow(), "now")
-    _begin_write(session)
-    try:
-        job = IngestJob(
-            id=new_id(),
-            status="queued",
-            progress=0.0,
-            source=source,
-            dataset=dataset,
-            created_at=now,
-            updated_at=now,
-            worker=worker,
-        )
-        session.add(job)
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return job
-
-
-def update_job(
-    *,
-    session: Session,
-    job_id: str,
-    status: str | None = None,
-    progress: float | None = None,
-    dataset: str | None = None,
-    counts: dict[str, Any] | None = None,
-    error: str | None = None,
-    now: datetime | None = None,
-) -> IngestJob:
-    """Update a job's status, progress, counts or error; finished_at is set when it ends."""
-    now = _aware(now or utcnow(), "now")
-    if status is not None and status not in JOB_STATUSES:
-        raise ValueError(f"unknown job status {status!r}; expected one of {JOB_STATUSES}")
-    if progress is not None and not 0.0 <= progress <= 1.0:
-        raise ValueError(f"progress must be within [0, 1], got {progress}")
-    _begin_write(session)
-    try:
-        job = session.get(IngestJob, job_id)
-        if job is None:
-            raise NotFoundError(f"no ingest job {job_id}")
-        if status is not None:
-            job.status = status
-            if status in ("succeeded", "failed"):
-                job.finished_at = now
-            if status == "succeeded":
-                # A job swept as interrupted that then finished: its data is in the graph.
-                job.error = None
-                if progress is None:
-                    job.progress = 1.0
-        if progress is not None:
-            job.progress = progress
-        if dataset is not None:
-            job.dataset = dataset
-        if counts is not None:
-            job.counts = dict(counts)
-        if error is not None:
-            job.error = error
-        job.updated_at = now
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return job
-
-
-def get_job(*, session: Session, job_id: str) -> IngestJob:
-    """One ingest job."""
-    job = session.get(IngestJob, job_id)
-    if job is None:
-        raise NotFoundError(f"no ingest job {job_id}")
-    return job
-
-
-def mark_interrupted_jobs_failed(
-    *, session: Session, stale_after_s: float | None = None, now: datetime | None = None
-) -> int:
-    """Fail queued or running jobs whose process died; return how many.
-
-    With stale_after_s, only jobs not updated for that long: with several replicas sharing a
-    database, one replica starting must not fail the jobs another is still running.
-    """
-    now = _aware(now or utcnow(), "now")
-    query = update(IngestJob).where(IngestJob.status.in_(("queued", "running")))
-    if stale_after_s is not None:
-        query = query.where(IngestJob.updated_at <= now - timedelta(seconds=stale_after_s))
-    _begin_write(session)
-    try:
-        result = session.execute(
-            query.values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
-            execution_options={"synchronize_session": "fetch"},
-        )
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return result.rowcount
-
-
-def fail_jobs_of_dead_workers(
-    *, session: Session, is_dead: Callable[[str], bool], now: datetime | None = None
-) -> int:
-    """Fail queued or running jobs whose worker is_dead says has ended; return how many.
-
-    Sooner than mark_interrupted_jobs_failed: a service restarted where its predecessor ran
-    fails that one's jobs at start-up, without waiting for their heartbeat to go stale.
-    """
-    now = _aware(now or utcnow(), "now")
-    live = IngestJob.status.in_(("queued", "running"))
-    try:
-        rows = session.execute(
-            select(IngestJob.id, IngestJob.worker).where(live, IngestJob.worker.is_not(None))
-        ).all()
-    finally:
-        session.rollback()
-    dead = [row.id for row in rows if is_dead(row.worker)]
-    if not dead:
-        return 0
-    _begin_write(session)
-    try:
-        result = session.execute(
-            update(IngestJob)
-            .where(IngestJob.id.in_(dead), live)
-            .values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
-            execution_options={"synchronize_session": False},
-        )
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return result.rowcount
-
-
 def _hold_once(
     *,
     session: Session,
@@ -650,14 +503,6 @@ def _first_with_key(session: Session, plan: PlanSpec) -> Plan | None:
             "request: send a new key for a new request"
         )
     return first
-
-
-def _begin_write(session: Session) -> None:
-    """Start a write transaction on session (BEGIN IMMEDIATE on SQLite)."""
-    if session.in_transaction():
-        # A transaction already open (normally a read) cannot become an immediate one.
-        session.commit()
-    session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
 
 
 def lock_holds(*, session: Session) -> None:
@@ -884,12 +729,6 @@ def _status_now(status: str, now: datetime) -> ColumnElement[bool]:
     )
 
 
-def _aware(value: datetime, name: str) -> datetime:
-    if value.tzinfo is None or value.utcoffset() is None:
-        raise InvalidRequestError(f"{name} must be a timezone-aware (UTC) datetime: {value!r}")
-    return value
-
-
 def _iso(value: datetime) -> str:
     return value.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
@@ -909,22 +748,18 @@ __all__ = [
     "PlanSpec",
     "StepSpec",
     "active_holds",
-    "create_job",
     "delete_reservation",
     "expire_reservations",
     "expire_reservations_by_plan",
     "get_agents",
-    "get_job",
     "get_plan",
     "get_reservation",
     "hold_plan",
     "list_reservations",
     "lock_holds",
     "mark_graph_written",
-    "mark_interrupted_jobs_failed",
     "plan_with_key",
     "plans_behind_their_graphs",
     "release_plan",
     "reservation_to_dict",
-    "update_job",
 ]

@@ -55,7 +55,8 @@ def cli_env(env: dict[str, str] | None) -> dict[str, str]:
 
 def recorded_jobs(database: str) -> list:
     """The ingest jobs recorded in a database, newest first."""
-    from app.db import list_jobs, make_engine, session_factory
+    from app.db import make_engine, session_factory
+    from app.ingest.job_store import list_jobs
 
     engine = make_engine(database)
     try:

@@ -49,3 +49,21 @@ def test_the_graph_layer_imports_nothing_of_the_ingest():
         (a, b) for a, b in graph.edges if a.startswith("app.kg") and b.startswith("app.ingest")
     ]
     assert upward == []
+
+
+def test_the_ingest_imports_nothing_of_the_api():
+    # The routes of app.api.ingest call down into the ingest's worker and job store.
+    graph = module_graph()
+    upward = [
+        (a, b) for a, b in graph.edges if a.startswith("app.ingest") and b.startswith("app.api")
+    ]
+    assert upward == []
+
+
+def test_the_ingest_imports_nothing_of_the_reservations():
+    # Ingest jobs are kept by app.ingest.job_store; app.reservations keeps plans and holds.
+    graph = module_graph()
+    holds = [
+        (a, b) for a, b in graph.edges if a.startswith("app.ingest") and b == "app.reservations"
+    ]
+    assert holds == []

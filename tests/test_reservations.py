@@ -12,23 +12,20 @@ from sqlalchemy import func, select
 import app.reservations as reservations
 from app.db import Agent, IngestJob, Plan, PlanStep, Reservation
 from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
+from app.ingest.job_store import create_job, get_job, mark_interrupted_jobs_failed, update_job
 from app.reservations import (
     AgentSpec,
     HoldRequest,
     PlanSpec,
     active_holds,
-    create_job,
     delete_reservation,
     expire_reservations,
     get_agents,
-    get_job,
     get_plan,
     hold_plan,
     list_reservations,
     lock_holds,
-    mark_interrupted_jobs_failed,
     release_plan,
-    update_job,
 )
 
 pytest.register_assert_rewrite("tests.db_helpers")

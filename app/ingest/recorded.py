@@ -4,14 +4,15 @@ import logging
 import threading
 
 from app.config import Settings
-from app.db import claim_job, make_engine, session_factory, upgrade
-from app.ingest.jobs import this_worker, worker_is_dead
-from app.reservations import (
+from app.db import make_engine, session_factory, upgrade
+from app.ingest.job_store import (
+    claim_job,
     create_job,
     fail_jobs_of_dead_workers,
     mark_interrupted_jobs_failed,
     update_job,
 )
+from app.ingest.jobs import this_worker, worker_is_dead
 
 log = logging.getLogger(__name__)
 

@@ -23,10 +23,16 @@ import httpx
 import pytest
 import sqlalchemy as sa
 
-from app.db import claim_job, session_factory, utcnow
+from app.db import session_factory, utcnow
+from app.ingest.job_store import (
+    claim_job,
+    create_job,
+    fail_jobs_of_dead_workers,
+    get_job,
+    update_job,
+)
 from app.ingest.jobs import this_worker, worker_is_dead
 from app.kg.namespace import WAITR, graph_iri, iri
-from app.reservations import create_job, fail_jobs_of_dead_workers, get_job, update_job
 from tests.api.test_replicas import BARE_PLANS, ORPHAN_HOLDS, OVERLAPS, replica_env, scalar
 from tests.conftest import REPO, run_waitr
 from tests.db_helpers import sqlite_url

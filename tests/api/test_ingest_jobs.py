@@ -11,8 +11,8 @@ import pytest
 from sqlalchemy import select
 
 from app.db import IngestJob, make_engine, session_factory, upgrade, utcnow
+from app.ingest.job_store import create_job, update_job
 from app.kg.queries import DATASETS
-from app.reservations import create_job, update_job
 from tests.conftest import REAL_SMALL, make_settings
 from tests.harness import running
 
