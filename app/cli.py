@@ -72,8 +72,8 @@ class _ProgressBar:
 
 def cmd_ingest(args, settings: Settings) -> int:
     """Ingest a HYCOM source into the store (with a progress bar when stderr is a terminal)."""
-    from app.demo import ingest_options
     from app.ingest.jobs import default_dataset_name, failure_reason, run_ingest
+    from app.ingest.products import ingest_options
     from app.ingest.recorded import RecordedRun
     from app.kg.ontology import ensure_tbox
 

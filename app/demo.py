@@ -6,7 +6,7 @@ from pathlib import Path
 
 from app.config import Settings
 from app.ingest.jobs import IngestReport, run_ingest
-from app.ingest.products import IngestOptions
+from app.ingest.products import ingest_options
 from app.kg.pathlets import list_datasets
 from app.kg.store import AnyStore
 
@@ -32,20 +32,3 @@ def ensure_demo_data(store: AnyStore, settings: Settings) -> IngestReport | None
     report = run_ingest(store, str(path), dataset=DEMO_DATASET, options=ingest_options(settings))
     log.info("demo data set ingested: %s", report.counts)
     return report
-
-
-def ingest_options(settings: Settings, **overrides) -> IngestOptions:
-    """IngestOptions from the settings, with explicit overrides."""
-    values = {
-        "event_percentile": settings.event_percentile,
-        "hazard_speed_mps": settings.hazard_speed_mps,
-        "radius_km": settings.observation_radius_km,
-        "waypoints": settings.waypoints,
-        "bridge_spacing_deg": settings.bridge_spacing_deg,
-        "nominal_speed_mps": settings.nominal_speed_mps,
-        "alpha": settings.alpha,
-        "beta": settings.beta,
-        "mu": settings.mu,
-    }
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    return IngestOptions(**values)

@@ -67,8 +67,8 @@ def load_scenario(
 
     Returns (scenario, ingest report, frames as the graph lists them).
     """
-    from app.demo import ingest_options
     from app.ingest.jobs import run_ingest
+    from app.ingest.products import ingest_options
     from app.kg.pathlets import list_frames
     from app.kg.store import EmbeddedStore
 

@@ -33,7 +33,7 @@ import pyoxigraph as ox
 kind, source, store_dir = sys.argv[1:4]
 if kind == "ingest":
     from app.config import Settings
-    from app.demo import ingest_options
+    from app.ingest.products import ingest_options
     from app.ingest.jobs import run_ingest
     from app.kg.store import EmbeddedStore
     start = time.perf_counter()
@@ -50,7 +50,7 @@ if kind == "ingest":
     store.close()
 elif kind in ("read_lazily", "read_loaded"):
     from app.config import Settings
-    from app.demo import ingest_options
+    from app.ingest.products import ingest_options
     from app.ingest.products import build_products
     from app.ingest.sources import open_source
     import dask.array  # imported by the first chunking otherwise: not the data's memory

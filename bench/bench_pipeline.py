@@ -18,8 +18,8 @@ from rdflib import Graph
 
 from app.config import Settings
 from app.db import make_engine, session_factory, upgrade
-from app.demo import ingest_options
 from app.ingest.jobs import run_ingest
+from app.ingest.products import ingest_options
 from app.ingest.synth import write_synthetic
 from app.kg.pathlets import (
     fetch_pathlet,

@@ -75,10 +75,49 @@ def test_nothing_below_the_http_layer_imports_it():
     assert upward == []
 
 
-def test_the_planning_layer_imports_no_entry_point():
-    assert edges_into(("app.planning",), ("app.api", "app.main", "app.cli")) == []
+# What each part of app/ may import of the others (its __init__ docstring says why). The
+# leaves (errors, config, geo, lru, logs, metrics) import nothing of app.
+LEAVES = {"app.errors", "app.config", "app.geo", "app.lru", "app.logs", "app.metrics"}
+MAY_IMPORT = {
+    "app.planner": {"app.errors", "app.geo"},
+    "app.db": {"app.errors"},
+    "app.auth": {"app.db", "app.errors"},
+    "app.holds": {"app.db", "app.errors"},
+    "app.kg": {"app.errors", "app.geo", "app.lru", "app.planner"},
+    "app.ingest": {"app.config", "app.db", "app.errors", "app.geo", "app.kg", "app.metrics"},
+    "app.evaluation": {
+        "app.config",
+        "app.errors",
+        "app.geo",
+        "app.ingest",
+        "app.kg",
+        "app.planner",
+    },
+    "app.demo": {"app.config", "app.ingest", "app.kg"},
+    "app.planning": LEAVES
+    | {"app.auth", "app.db", "app.holds", "app.ingest", "app.kg", "app.planner"},
+}
+ENTRY_POINTS = {"app.api", "app.main", "app.cli"}
 
 
-def test_the_holds_know_nothing_of_graph_planner_or_service():
-    banned = ("app.kg", "app.ingest", "app.planner", "app.planning", "app.api", "app.main")
-    assert edges_into(("app.holds",), banned) == []
+def part(module: str) -> str:
+    """The part of app/ a module belongs to: its package, or the top-level module itself."""
+    return ".".join(module.split(".")[:2])
+
+
+def test_each_part_imports_only_what_it_may():
+    graph = module_graph()
+    parts = {part(m) for m in graph}
+    assert parts <= LEAVES | set(MAY_IMPORT) | ENTRY_POINTS | {"app"}, "a new part: rule it"
+    bad = sorted(
+        (a, b)
+        for a, b in graph.edges
+        if part(a) != part(b)
+        and (
+            (part(a) in LEAVES)
+            or (part(a) in MAY_IMPORT and part(b) not in MAY_IMPORT[part(a)])
+            or (part(a) in {"app.api", "app.main"} and part(b) == "app.cli")
+            or (part(a) == "app.api" and part(b) == "app.main")
+        )
+    )
+    assert bad == []

@@ -15,19 +15,16 @@ from app.errors import InvalidRequestError, NotFoundError, ReservationConflictEr
 from app.holds.model import AgentSpec, HoldRequest, PlanSpec
 from app.holds.repository import (
     active_holds,
-    create_job,
     delete_reservation,
     expire_reservations,
     get_agents,
-    get_job,
     get_plan,
     hold_plan,
     list_reservations,
     lock_holds,
-    mark_interrupted_jobs_failed,
     release_plan,
-    update_job,
 )
+from app.ingest.job_store import create_job, get_job, mark_interrupted_jobs_failed, update_job
 
 pytest.register_assert_rewrite("tests.db_helpers")
 from tests.db_helpers import T0, WP, agent, hold, hours, make_plan  # noqa: E402

@@ -17,7 +17,7 @@ it now: a held row past its expiry shows as expired before the sweep marks it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -28,15 +28,13 @@ from sqlalchemy.orm.attributes import set_committed_value
 
 from app.db import (
     HOLDS_LOCK_KEY,
-    JOB_STATUSES,
     RESERVATION_STATUSES,
-    SQLITE_BEGIN_IMMEDIATE,
     Agent,
-    IngestJob,
     Plan,
     PlanStep,
     Reservation,
-    new_id,
+    begin_write,
+    require_aware,
     utcnow,
 )
 from app.errors import InvalidRequestError, NotFoundError, ReservationConflictError
@@ -54,8 +52,6 @@ _LOCKING_TRANSACTION = "waitr_holds_lock"
 # Keeps IN lists well under every driver's bound-parameter limit.
 _IN_CHUNK = 500
 
-_INTERRUPTED = "interrupted: the process running this job stopped before it finished"
-
 
 def active_holds(
     *,
@@ -67,11 +63,11 @@ def active_holds(
     exclude_plan_id: str | None = None,
 ) -> list[Hold]:
     """Held, unexpired reservations overlapping [start, end), optionally of some waypoints."""
-    now = _aware(now or utcnow(), "now")
+    now = require_aware(now or utcnow(), "now")
     query = select(Reservation).where(
         _live(now),
-        Reservation.start < _aware(end, "end"),
-        Reservation.end > _aware(start, "start"),
+        Reservation.start < require_aware(end, "end"),
+        Reservation.end > require_aware(start, "start"),
     )
     if exclude_plan_id is not None:
         query = query.where(Reservation.plan_id != exclude_plan_id)
@@ -87,7 +83,7 @@ def active_holds(
 
 def count_active_holds(*, session: Session, now: datetime | None = None) -> int:
     """How many reservations are held and unexpired now (one indexed COUNT)."""
-    now = _aware(now or utcnow(), "now")
+    now = require_aware(now or utcnow(), "now")
     query = select(func.count()).select_from(Reservation).where(_live(now))
     return session.scalar(query) or 0
 
@@ -110,14 +106,14 @@ def hold_plan(
     A session whose transaction holds lock_holds (the holds were read in it) goes on in that
     transaction.
     """
-    now = _aware(now or utcnow(), "now")
+    now = require_aware(now or utcnow(), "now")
     locked = holds_locked(session)
     if ttl_s <= 0:
         raise InvalidRequestError(f"reservation ttl must be positive, got {ttl_s} s")
     _check_agents(agents, steps, holds)
     for hold in holds:
-        _aware(hold.start, "hold start")
-        _aware(hold.end, "hold end")
+        require_aware(hold.start, "hold start")
+        require_aware(hold.end, "hold end")
         if not hold.start < hold.end:
             raise InvalidRequestError(
                 f"empty hold interval on {hold.waypoint}: start {iso(hold.start)} "
@@ -243,7 +239,7 @@ def list_reservations(
     active=True: held and unexpired, False: the rest. status is as a reader sees it now:
     "held" means unexpired, and "expired" includes held rows past expiry not yet swept.
     """
-    now = _aware(now or utcnow(), "now")
+    now = require_aware(now or utcnow(), "now")
     query = select(Reservation)
     if agent_id is not None:
         query = query.where(Reservation.agent_id == agent_id)
@@ -256,9 +252,9 @@ def list_reservations(
     if status is not None:
         query = query.where(_status_now(status, now))
     if start is not None:
-        query = query.where(Reservation.end > _aware(start, "start"))
+        query = query.where(Reservation.end > require_aware(start, "start"))
     if end is not None:
-        query = query.where(Reservation.start < _aware(end, "end"))
+        query = query.where(Reservation.start < require_aware(end, "end"))
     query = query.order_by(Reservation.start, Reservation.waypoint, Reservation.id)
     if limit is not None:
         query = query.limit(limit)
@@ -270,7 +266,7 @@ def get_reservation(*, session: Session, reservation_id: str, now: datetime | No
     row = session.get(Reservation, reservation_id)
     if row is None:
         raise NotFoundError(f"no reservation {reservation_id}")
-    return _hold(row, _aware(now or utcnow(), "now"))
+    return _hold(row, require_aware(now or utcnow(), "now"))
 
 
 def delete_reservation(*, session: Session, reservation_id: str) -> Hold:
@@ -297,7 +293,7 @@ def expire_reservations(*, session: Session, now: datetime | None = None) -> int
 
 def expire_reservations_by_plan(*, session: Session, now: datetime | None = None) -> dict[str, int]:
     """Mark held reservations past their expiry as expired; how many, by plan id."""
-    now = _aware(now or utcnow(), "now")
+    now = require_aware(now or utcnow(), "now")
     lock_holds(session=session)
     try:
         rows = session.execute(
@@ -321,150 +317,6 @@ def expire_reservations_by_plan(*, session: Session, now: datetime | None = None
     for row in rows:
         counts[row.plan_id] = counts.get(row.plan_id, 0) + 1
     return counts
-
-
-def create_job(
-    *,
-    session: Session,
-    source: str,
-    dataset: str | None = None,
-    worker: str | None = None,
-    now: datetime | None = None,
-) -> IngestJob:
-    """Record a new queued ingest job, with the process that will run it if known."""
-    now = _aware(now or utcnow(), "now")
-    _begin_write(session)
-    try:
-        job = IngestJob(
-            id=new_id(),
-            status="queued",
-            progress=0.0,
-            source=source,
-            dataset=dataset,
-            created_at=now,
-            updated_at=now,
-            worker=worker,
-        )
-        session.add(job)
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return job
-
-
-def update_job(
-    *,
-    session: Session,
-    job_id: str,
-    status: str | None = None,
-    progress: float | None = None,
-    dataset: str | None = None,
-    counts: dict[str, Any] | None = None,
-    error: str | None = None,
-    now: datetime | None = None,
-) -> IngestJob:
-    """Update a job's status, progress, counts or error; finished_at is set when it ends."""
-    now = _aware(now or utcnow(), "now")
-    if status is not None and status not in JOB_STATUSES:
-        raise ValueError(f"unknown job status {status!r}; expected one of {JOB_STATUSES}")
-    if progress is not None and not 0.0 <= progress <= 1.0:
-        raise ValueError(f"progress must be within [0, 1], got {progress}")
-    _begin_write(session)
-    try:
-        job = session.get(IngestJob, job_id)
-        if job is None:
-            raise NotFoundError(f"no ingest job {job_id}")
-        if status is not None:
-            job.status = status
-            if status in ("succeeded", "failed"):
-                job.finished_at = now
-            if status == "succeeded":
-                # A job swept as interrupted that then finished: its data is in the graph.
-                job.error = None
-                if progress is None:
-                    job.progress = 1.0
-        if progress is not None:
-            job.progress = progress
-        if dataset is not None:
-            job.dataset = dataset
-        if counts is not None:
-            job.counts = dict(counts)
-        if error is not None:
-            job.error = error
-        job.updated_at = now
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return job
-
-
-def get_job(*, session: Session, job_id: str) -> IngestJob:
-    """One ingest job."""
-    job = session.get(IngestJob, job_id)
-    if job is None:
-        raise NotFoundError(f"no ingest job {job_id}")
-    return job
-
-
-def mark_interrupted_jobs_failed(
-    *, session: Session, stale_after_s: float | None = None, now: datetime | None = None
-) -> int:
-    """Fail queued or running jobs whose process died; return how many.
-
-    With stale_after_s, only jobs not updated for that long: with several replicas sharing a
-    database, one replica starting must not fail the jobs another is still running.
-    """
-    now = _aware(now or utcnow(), "now")
-    query = update(IngestJob).where(IngestJob.status.in_(("queued", "running")))
-    if stale_after_s is not None:
-        query = query.where(IngestJob.updated_at <= now - timedelta(seconds=stale_after_s))
-    _begin_write(session)
-    try:
-        result = session.execute(
-            query.values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
-            execution_options={"synchronize_session": "fetch"},
-        )
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return result.rowcount
-
-
-def fail_jobs_of_dead_workers(
-    *, session: Session, is_dead: Callable[[str], bool], now: datetime | None = None
-) -> int:
-    """Fail queued or running jobs whose worker is_dead says has ended; return how many.
-
-    Sooner than mark_interrupted_jobs_failed: a service restarted where its predecessor ran
-    fails that one's jobs at start-up, without waiting for their heartbeat to go stale.
-    """
-    now = _aware(now or utcnow(), "now")
-    live = IngestJob.status.in_(("queued", "running"))
-    try:
-        rows = session.execute(
-            select(IngestJob.id, IngestJob.worker).where(live, IngestJob.worker.is_not(None))
-        ).all()
-    finally:
-        session.rollback()
-    dead = [row.id for row in rows if is_dead(row.worker)]
-    if not dead:
-        return 0
-    _begin_write(session)
-    try:
-        result = session.execute(
-            update(IngestJob)
-            .where(IngestJob.id.in_(dead), live)
-            .values(status="failed", error=_INTERRUPTED, finished_at=now, updated_at=now),
-            execution_options={"synchronize_session": False},
-        )
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    return result.rowcount
 
 
 def _hold_once(
@@ -532,7 +384,7 @@ def _hold_once(
             agent_id=s.agent_id,
             step_index=s.step_index,
             frame_index=s.frame_index,
-            frame_time=_aware(s.frame_time, "frame_time"),
+            frame_time=require_aware(s.frame_time, "frame_time"),
             waypoint=s.waypoint,
             lat=s.lat,
             lon=s.lon,
@@ -549,7 +401,9 @@ def _hold_once(
             start=h.start,
             end=h.end,
             status="held",
-            expires_at=_aware(h.expires_at, "hold expires_at") if h.expires_at else expires_at,
+            expires_at=require_aware(h.expires_at, "hold expires_at")
+            if h.expires_at
+            else expires_at,
             created_at=now,
         )
         for h in holds
@@ -583,14 +437,6 @@ def _first_with_key(session: Session, plan: PlanSpec) -> Plan | None:
     return first
 
 
-def _begin_write(session: Session) -> None:
-    """Start a write transaction on session (BEGIN IMMEDIATE on SQLite)."""
-    if session.in_transaction():
-        # A transaction already open (normally a read) cannot become an immediate one.
-        session.commit()
-    session.connection(execution_options={SQLITE_BEGIN_IMMEDIATE: True})
-
-
 def lock_holds(*, session: Session) -> None:
     """Begin a transaction in which nobody else changes reservations until it ends.
 
@@ -603,7 +449,7 @@ def lock_holds(*, session: Session) -> None:
     """
     if holds_locked(session):
         return
-    _begin_write(session)
+    begin_write(session)
     if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": HOLDS_LOCK_KEY})
     session.info[_LOCKING_TRANSACTION] = session.get_transaction()
@@ -621,7 +467,7 @@ def mark_graph_written(*, session: Session, plan_id: str, revision: int) -> None
     If the plan has moved on meanwhile, the mark says the graph is behind instead: a writer
     of an older revision may have written after a newer one, and the sweep writes it again.
     """
-    _begin_write(session)
+    begin_write(session)
     try:
         session.execute(
             update(Plan)
@@ -832,12 +678,6 @@ def _status_now(status: str, now: datetime) -> ColumnElement[bool]:
     )
 
 
-def _aware(value: datetime, name: str) -> datetime:
-    if value.tzinfo is None or value.utcoffset() is None:
-        raise InvalidRequestError(f"{name} must be a timezone-aware (UTC) datetime: {value!r}")
-    return value
-
-
 def _sqlstate(exc: DBAPIError) -> str | None:
     return getattr(exc.orig, "sqlstate", None)
 
@@ -849,21 +689,17 @@ def _chunks(items: Sequence[str]) -> Iterable[Sequence[str]]:
 
 __all__ = [
     "active_holds",
-    "create_job",
     "delete_reservation",
     "expire_reservations",
     "expire_reservations_by_plan",
     "get_agents",
-    "get_job",
     "get_plan",
     "get_reservation",
     "hold_plan",
     "list_reservations",
     "lock_holds",
     "mark_graph_written",
-    "mark_interrupted_jobs_failed",
     "plan_with_key",
     "plans_behind_their_graphs",
     "release_plan",
-    "update_job",
 ]

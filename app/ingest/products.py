@@ -4,6 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.config import Settings
 from app.geo import EARTH_RADIUS_KM
 from app.ingest.clustering import Clustering, WaypointPick, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
@@ -192,3 +193,20 @@ def step_durations(times: np.ndarray) -> np.ndarray:
         return np.zeros(times.size)
     gaps = np.diff(times).astype("timedelta64[s]").astype(float)
     return np.append(gaps, gaps[-1])
+
+
+def ingest_options(settings: Settings, **overrides) -> IngestOptions:
+    """IngestOptions from the settings, with explicit overrides."""
+    values = {
+        "event_percentile": settings.event_percentile,
+        "hazard_speed_mps": settings.hazard_speed_mps,
+        "radius_km": settings.observation_radius_km,
+        "waypoints": settings.waypoints,
+        "bridge_spacing_deg": settings.bridge_spacing_deg,
+        "nominal_speed_mps": settings.nominal_speed_mps,
+        "alpha": settings.alpha,
+        "beta": settings.beta,
+        "mu": settings.mu,
+    }
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return IngestOptions(**values)

@@ -4,8 +4,9 @@ import logging
 import threading
 
 from app.config import Settings
-from app.db import claim_job, make_engine, session_factory, upgrade
-from app.holds.repository import (
+from app.db import make_engine, session_factory, upgrade
+from app.ingest.job_store import (
+    claim_job,
     create_job,
     fail_jobs_of_dead_workers,
     mark_interrupted_jobs_failed,

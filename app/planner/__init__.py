@@ -1,4 +1,9 @@
-"""Planners over plain data (app.planner.models): WAITR and the greedy baselines, by name."""
+"""Planners over plain data (app.planner.models): WAITR, the greedy baselines and the MILP
+oracle, by name, with the predictors, the metrics and the evaluation protocol.
+
+Pure: no store, no database, no I/O; it may import the standard library, numpy, scipy,
+networkx, app.errors and app.geo (tests/planner/test_imports.py).
+"""
 
 import inspect
 from collections.abc import Callable

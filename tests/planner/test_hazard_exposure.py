@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from app.config import Settings
-from app.demo import ingest_options
 from app.evaluation import store_scenario
 from app.geo import EARTH_RADIUS_KM
 from app.ingest.jobs import run_ingest
+from app.ingest.products import ingest_options
 from app.ingest.synth import write_synthetic
 from app.kg.pathlets import list_frames
 from app.kg.store import EmbeddedStore
