@@ -12,8 +12,9 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError
 
-from app.api import comparison, features, graph_store, health, ingest, map_page, ogc, plans, sparql
+from app.api import comparison, graph_store, health, ingest, map_page, ogc, plans, sparql
 from app.api import errors as api_errors
+from app.api.features import routes as features
 from app.api.middleware import BodyLimit, CrossSiteGuard, RequestLog
 from app.api.openapi import complete_schema
 from app.api.security import KeyRing, authorize

@@ -11,7 +11,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Request
 
 from app.api.deps import SettingsDep, StoreDep
-from app.api.features import ERRORS, DatasetQuery
+from app.api.features.routes import ERRORS, DatasetQuery
 from app.config import Settings
 from app.errors import BusyError, InvalidRequestError, NoDataError, WaitrError
 from app.evaluation import report_dict, run_protocol, store_scenario

@@ -5,8 +5,9 @@ from fastapi import APIRouter, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from app.api.errors import error_response
+from app.api.negotiation import negotiate
 from app.api.schemas import ErrorOut
-from app.api.sparql import GRAPH_MEDIA, GRAPH_WRITERS, GRAPHS, VARY, negotiate
+from app.api.sparql import GRAPH_MEDIA, GRAPH_WRITERS, GRAPHS, VARY
 from app.errors import InvalidRequestError, ProtocolError
 from app.kg.terms import check_iri
 

@@ -100,7 +100,7 @@ PAGE = Template("""<!doctype html>
 <main id="map" data-state="loading"></main>
 <script id="waitr-config" type="application/json">$config</script>
 <script src="$static/leaflet/leaflet.js"></script>
-<script src="$static/map/map.js"></script>
+<script type="module" src="$static/map/map.js"></script>
 </body>
 </html>
 """)

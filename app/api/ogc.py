@@ -16,17 +16,14 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from app.api.deps import PlanningDep, StoreDep
-from app.api.features import (
-    ERRORS,
-    GEOJSON,
-    DatasetQuery,
-    GeoJSONResponse,
+from app.api.features.builders import (
     hazard_collection,
-    json_error,
     parse_bbox,
     plan_collection,
     waypoint_collection,
 )
+from app.api.features.routes import ERRORS, DatasetQuery, json_error
+from app.api.features.schemas import GEOJSON, GeoJSONResponse
 from app.api.schemas import PlanOut
 from app.errors import InvalidRequestError, NoDataError, NotFoundError, ProtocolError
 from app.kg.pathlets import (

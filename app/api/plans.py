@@ -5,13 +5,10 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Header, Query, Request, Response, status
 
 from app.api.deps import CallerDep, PlanningDep
-from app.api.features import (
-    GeoJSONResponse,
-    PlanCollection,
-    geojson_content,
-    plan_collection,
-    wants_geojson,
-)
+from app.api.features.builders import plan_collection
+from app.api.features.routes import geojson_content
+from app.api.features.schemas import GeoJSONResponse, PlanCollection
+from app.api.negotiation import wants_geojson
 from app.api.schemas import (
     AgentIdQuery,
     AwareIsoTime,

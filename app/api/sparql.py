@@ -20,6 +20,7 @@ from starlette.exceptions import HTTPException
 
 from app.api.errors import domain_error, error_response, http_error
 from app.api.middleware import ROUTE_SCOPE_KEY
+from app.api.negotiation import negotiate
 from app.api.schemas import ErrorOut
 from app.api.security import authorize_async, caller_of, check_role
 from app.api.sparql_page import yasgui_page
@@ -86,54 +87,6 @@ UPDATE_MEDIA = "application/sparql-update"
 FORM_MEDIA = "application/x-www-form-urlencoded"
 LIST_PARAMS = ("default-graph-uri", "named-graph-uri", "using-graph-uri", "using-named-graph-uri")
 VARY = {"Vary": "Accept"}
-
-
-def _ranges(accept: str) -> list[tuple[str, str, float]]:
-    """The media ranges of an Accept header: (type, subtype, q)."""
-    ranges = []
-    for part in (accept or "*/*").split(","):
-        fields = [f.strip() for f in part.split(";")]
-        media = fields[0].lower()
-        if "/" not in media:
-            continue
-        q = 1.0
-        for f in fields[1:]:
-            name, _, value = f.partition("=")
-            if name.strip().lower() == "q":
-                try:
-                    q = float(value)
-                except ValueError:
-                    q = 0.0
-        kind, _, sub = media.partition("/")
-        ranges.append((kind, sub, q if math.isfinite(q) else 0.0))
-    return ranges
-
-
-def negotiate(accept: str, offers: list[tuple[str, str]]) -> str | None:
-    """The offered name whose media type the client accepts most (q-values; ties: offer order).
-
-    Each offer takes the q of the most specific range that matches it (type/subtype, then
-    type/*, then */*), as RFC 9110 says; q = 0 means not acceptable.
-    """
-    ranges = _ranges(accept)
-    best, best_q = None, 0.0
-    for media, name in offers:
-        kind, _, sub = media.partition("/")
-        q, specificity = 0.0, -1
-        for r_kind, r_sub, r_q in ranges:
-            if (r_kind, r_sub) == (kind, sub):
-                s = 2
-            elif r_kind == kind and r_sub == "*":
-                s = 1
-            elif (r_kind, r_sub) == ("*", "*"):
-                s = 0
-            else:
-                continue
-            if s > specificity:
-                q, specificity = r_q, s
-        if q > best_q:
-            best, best_q = name, q
-    return best
 
 
 @dataclass

@@ -49,7 +49,9 @@ PAGE = Template("""<!doctype html>
 <div id="yasgui"></div>
 <script id="waitr-examples" type="application/json">$examples</script>
 <script src="$static/yasgui/yasgui.min.js"></script>
-<script>
+<script type="module">
+import { apiKey } from $apikey_js;
+
 (function () {
   "use strict";
   var examples = JSON.parse(document.getElementById("waitr-examples").textContent);
@@ -59,25 +61,12 @@ PAGE = Template("""<!doctype html>
   // bundled prefix list and the query's own variables. Yasqe merges its defaults into every
   // editor's configuration, so they are changed here rather than passed in.
   Yasgui.Yasqe.defaults.autocompleters = ["variables", "prefixes"];
-  // The API key: typed in, or handed over in the link's fragment (#key=...), which browsers
-  // never send to a server; it is then taken out of the address bar and history.
-  var keyInput = document.getElementById("waitr-key");
-  var linked = new URLSearchParams(window.location.hash.slice(1)).get("key");
-  if (linked) {
-    sessionStorage.setItem("waitr-key", linked);
-    history.replaceState(null, "", window.location.pathname + window.location.search);
-  }
-  keyInput.value = sessionStorage.getItem("waitr-key") || "";
-  keyInput.addEventListener("change", function () {
-    sessionStorage.setItem("waitr-key", keyInput.value.trim());
-  });
+  // The API key (static/apikey.js): typed in, or handed over in the link's #key= fragment.
+  var authorizationFor = apiKey(document.getElementById("waitr-key"));
+  // The key goes to the selected tab's endpoint only if that is this page's own origin.
   function authorization() {
-    var key = keyInput.value.trim();
-    if (!key) return {};
-    // Only to this page's own origin: never to an endpoint a tab (or a link) points elsewhere.
     var tab = yasgui && yasgui.getTab();
-    var target = new URL((tab && tab.getEndpoint()) || endpoint, window.location.href);
-    return target.origin === window.location.origin ? { Authorization: "Bearer " + key } : {};
+    return authorizationFor((tab && tab.getEndpoint()) || endpoint);
   }
   // A share link carries a tab's request headers: keep the key out of it.
   function withoutHeaders(link) {
@@ -166,4 +155,5 @@ def yasgui_page(
         endpoint_text=escape(endpoint),
         limits=escape(_limits(timeout_s, max_rows)),
         examples=_json_for_script(examples),
+        apikey_js=_json_for_script(f"{static.rstrip('/')}/apikey.js"),
     )

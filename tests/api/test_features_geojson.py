@@ -10,19 +10,21 @@ from datetime import UTC, datetime, timedelta
 import httpx
 import pytest
 
-from app.api.features import (
+from app.api.features.builders import (
+    frame_collection,
+    hazard_collection,
+    parse_bbox,
+    pathlet_collection,
+)
+from app.api.features.schemas import (
     DatasetCollection,
     EventCollection,
     FrameCollection,
     HazardCollection,
     PathletCollection,
     PlanCollection,
-    frame_collection,
-    hazard_collection,
-    parse_bbox,
-    pathlet_collection,
-    wants_geojson,
 )
+from app.api.negotiation import wants_geojson
 from app.errors import InvalidRequestError
 from app.kg.namespace import graph_iri
 from app.kg.pathlets import fetch_pathlet, list_frames

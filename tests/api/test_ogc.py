@@ -7,7 +7,7 @@ import httpx
 import pytest
 from sqlalchemy import update
 
-from app.api import features
+from app.api.features import builders as features
 from app.api.ogc import CONFORMANCE
 from app.db import Plan
 from tests.api.test_features import assert_error

@@ -1,6 +1,9 @@
 // The live map at /: data sets, frames, waypoints, hazards and event cells from /v1, plans asked
 // for with the form and drawn per agent, and the WAITR vs greedy comparison with its optimum.
-// Plain Leaflet, no build step; every request goes to this page's own origin.
+// Plain Leaflet, no build step; every request goes to this page's own origin. An ES module, for
+// the API key's handling that it shares with the SPARQL page.
+import { apiKey } from "../apikey.js";
+
 (function () {
   "use strict";
 
@@ -24,18 +27,8 @@
     colours: {}          // agent id -> colour
   };
 
-  // ---- the API key, as the SPARQL page keeps it: this tab only ----
-  var keyInput = $("key");
-  var linked = new URLSearchParams(window.location.hash.slice(1)).get("key");
-  if (linked) {
-    sessionStorage.setItem("waitr-key", linked);
-    history.replaceState(null, "", window.location.pathname + window.location.search);
-  }
-  keyInput.value = sessionStorage.getItem("waitr-key") || "";
-  keyInput.addEventListener("change", function () {
-    sessionStorage.setItem("waitr-key", keyInput.value.trim());
-    loadAll();
-  });
+  // ---- the API key, as the SPARQL page keeps it (static/apikey.js); a new key reloads ----
+  var authorization = apiKey($("key"), loadAll);
 
   function ApiError(status, code, message, details) {
     this.status = status;
@@ -48,8 +41,7 @@
   function api(path, options) {
     options = options || {};
     var headers = { Accept: options.accept || "application/json" };
-    var key = keyInput.value.trim();
-    if (key) headers.Authorization = "Bearer " + key;
+    Object.assign(headers, authorization(path));
     var init = { method: options.method || "GET", headers: headers };
     if (options.body !== undefined) {
       headers["Content-Type"] = "application/json";
