@@ -1,12 +1,12 @@
 """The live map at /: Leaflet (vendored under /static/leaflet) over the feature endpoints."""
 
-import json
 from html import escape
 from string import Template
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
 
+from app.api.html import json_for_script
 from app.planning.models import PlannerName
 
 router = APIRouter(tags=["map"])
@@ -106,12 +106,6 @@ PAGE = Template("""<!doctype html>
 """)
 
 
-def _json_for_script(value) -> str:
-    """JSON that cannot end its <script> element or open markup inside it."""
-    text = json.dumps(value, ensure_ascii=False)
-    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
-
-
 # What the page may load: its own scripts, styles, data and images only. No inline script runs
 # (its settings are a JSON block, which no browser executes); Leaflet positions its panes and
 # markers with inline styles, and swaps in a data: GIF for images it drops.
@@ -156,7 +150,7 @@ def map_page(
         planner_options=options,
         horizon=int(horizon),
         max_horizon=int(max_horizon),
-        config=_json_for_script(config),
+        config=json_for_script(config),
     )
 
 

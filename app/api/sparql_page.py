@@ -1,9 +1,9 @@
 """The analysts' HTML page for /sparql: YASGUI (vendored under /static/yasgui) and example tabs."""
 
-import json
 from html import escape
 from string import Template
 
+from app.api.html import json_for_script
 from app.kg.examples import EXAMPLE_QUERIES
 
 PAGE = Template("""<!doctype html>
@@ -125,12 +125,6 @@ import { apiKey } from $apikey_js;
 """)
 
 
-def _json_for_script(value) -> str:
-    """JSON that cannot end its <script> element or open markup inside it."""
-    text = json.dumps(value, ensure_ascii=False)
-    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
-
-
 def _limits(timeout_s: float | None, max_rows: int | None) -> str:
     """The sentence on query limits, with the numbers where the caller knows them."""
     if timeout_s is None or max_rows is None:
@@ -154,6 +148,6 @@ def yasgui_page(
         static=escape(static.rstrip("/"), quote=True),
         endpoint_text=escape(endpoint),
         limits=escape(_limits(timeout_s, max_rows)),
-        examples=_json_for_script(examples),
-        apikey_js=_json_for_script(f"{static.rstrip('/')}/apikey.js"),
+        examples=json_for_script(examples),
+        apikey_js=json_for_script(f"{static.rstrip('/')}/apikey.js"),
     )
