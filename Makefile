@@ -21,9 +21,12 @@ $(NODE_STAMP): package.json package-lock.json
 serve: $(STAMP)
 	$(BIN)/waitr serve --demo
 
+# Every test, in TEST_WORKERS processes: a test file stays in one (its module fixtures are built
+# once), and most of the time goes to servers starting and stores loading, not to the CPU.
+TEST_WORKERS ?= 3
 test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check app tests bench migrations
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # The fast tier: lint, then every test but the slow and Docker ones, on the embedded store and
 # SQLite only, in parallel workers (see the README's Tests).
