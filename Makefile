@@ -26,7 +26,7 @@ serve: $(STAMP)
 TEST_WORKERS ?= 3
 test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check app tests bench migrations
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # The fast tier: lint, then every test but the slow and Docker ones, on the embedded store and
 # SQLite only, in parallel workers (see the README's Tests).

@@ -170,8 +170,27 @@ def pytest_addoption(parser):
 SECOND_BACKENDS = {"remote", "postgresql"}
 
 
+def _longest_files_first(items) -> None:
+    """Files with Docker tests, then files with slow ones, then the rest, each file's tests in
+    their own order: the workers of `make test` take a file at a time in this order, so the
+    longest start first instead of ending the run alone."""
+
+    def file_of(item) -> str:
+        return item.nodeid.split("::")[0]
+
+    rank: dict[str, int] = {}
+    for item in items:
+        kind = (
+            0 if item.get_closest_marker("docker") else 1 if item.get_closest_marker("slow") else 2
+        )
+        rank[file_of(item)] = min(kind, rank.get(file_of(item), 2))
+    items.sort(key=lambda item: rank[file_of(item)])
+
+
 def pytest_collection_modifyitems(config, items):
-    """With --fast, leave out what the fast tier does not run (reported as deselected)."""
+    """The longest files first; with --fast, leave out what the fast tier does not run
+    (reported as deselected)."""
+    _longest_files_first(items)
     if not config.getoption("--fast"):
         return
     kept, dropped = [], []
