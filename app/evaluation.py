@@ -15,6 +15,7 @@ from app.errors import InvalidRequestError, NoDataError
 from app.geo import KM_PER_DEG_LAT
 from app.kg.pathlets import FrameInfo, fetch_pathlet, to_planner_input, top_waypoints
 from app.kg.store import AnyStore
+from app.land import is_land
 from app.planner.evaluate import (
     Evaluation,
     PlannerSpec,
@@ -410,7 +411,6 @@ def plot_evaluation(evaluation: Evaluation, scenario: Scenario, out_dir: Path) -
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from global_land_mask import globe
     from matplotlib.lines import Line2D
     from matplotlib.patches import Ellipse
 
@@ -432,7 +432,7 @@ def plot_evaluation(evaluation: Evaluation, scenario: Scenario, out_dir: Path) -
     lat_bins = np.arange(south, north + step, step)
     lon_bins = np.arange(west, east + step, step)
     centres = np.meshgrid((lat_bins[:-1] + lat_bins[1:]) / 2, (lon_bins[:-1] + lon_bins[1:]) / 2)
-    land = globe.is_land(centres[0].T, centres[1].T)
+    land = is_land(centres[0].T, centres[1].T)
     wp_xyz = unit_vectors(np.column_stack((lat[wps], lon[wps]))) if wps.size else None
     runs = list(evaluation.runs.values())
     dlat, dlon = radius / KM_PER_DEG_LAT, radius / (KM_PER_DEG_LAT * cos_mid)

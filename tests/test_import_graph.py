@@ -76,21 +76,30 @@ def test_nothing_below_the_http_layer_imports_it():
 
 
 # What each part of app/ may import of the others (its __init__ docstring says why). The
-# leaves (errors, config, geo, lru, logs, metrics) import nothing of app.
-LEAVES = {"app.errors", "app.config", "app.geo", "app.lru", "app.logs", "app.metrics"}
+# leaves (errors, config, geo, land, lru, logs, metrics) import nothing of app.
+LEAVES = {"app.errors", "app.config", "app.geo", "app.land", "app.lru", "app.logs", "app.metrics"}
 MAY_IMPORT = {
     "app.planner": {"app.errors", "app.geo"},
     "app.db": {"app.errors"},
     "app.auth": {"app.db", "app.errors"},
     "app.holds": {"app.db", "app.errors"},
     "app.kg": {"app.errors", "app.geo", "app.lru", "app.planner"},
-    "app.ingest": {"app.config", "app.db", "app.errors", "app.geo", "app.kg", "app.metrics"},
+    "app.ingest": {
+        "app.config",
+        "app.db",
+        "app.errors",
+        "app.geo",
+        "app.kg",
+        "app.land",
+        "app.metrics",
+    },
     "app.evaluation": {
         "app.config",
         "app.errors",
         "app.geo",
         "app.ingest",
         "app.kg",
+        "app.land",
         "app.planner",
     },
     "app.demo": {"app.config", "app.ingest", "app.kg"},

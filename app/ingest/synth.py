@@ -13,7 +13,6 @@ global grid: every other longitude, as 0..360, and a `tau` variable).
 import math
 import numbers
 import os
-import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -25,6 +24,7 @@ from scipy import ndimage
 from app.errors import InvalidRequestError
 from app.geo import KM_PER_DEG_LAT
 from app.ingest.hycom import FLAVOURS
+from app.land import is_ocean
 
 # The full GOMu0.04 grid. HYCOM keeps lat/lon in float32 and serves them widened to float64; the
 # synthetic grid reproduces those exact values so that sub-boxes line up with real extracts.
@@ -262,26 +262,11 @@ def _axis_slice(name: str, axis: np.ndarray, bounds: tuple[float, float]) -> sli
     return slice(int(inside[0]), int(inside[-1]) + 1)
 
 
-def _is_ocean(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-    """global_land_mask's ocean test, its world mask loaded for this call only.
-
-    The package holds the whole world at 1 km (21600 x 43200, 930 MB) for as long as it is
-    imported, and a process that once synthesised (the service with its demo) would keep it.
-    """
-    from global_land_mask import globe
-
-    try:
-        return globe.is_ocean(lat, lon)
-    finally:
-        for name in ("global_land_mask.globe", "global_land_mask"):
-            sys.modules.pop(name, None)
-
-
 @lru_cache(maxsize=1)
 def _full_grid_land() -> tuple[np.ndarray, np.ndarray]:
     """Ocean mask and distance to land (km) on the full grid, padded by one cell each side."""
     lon2, lat2 = np.meshgrid(grid_lon(), grid_lat())
-    ocean = _is_ocean(lat2, lon2)
+    ocean = is_ocean(lat2, lon2)
     # Lakes and lagoons cut off from the sea are land for an ocean model.
     labels, _ = ndimage.label(ocean)
     sizes = np.bincount(labels.ravel())

@@ -33,7 +33,9 @@ WHERE {
            waitr:observationRadiusKm ?radius ; waitr:sourceFile ?source .
   OPTIONAL { ?dataset waitr:eventThreshold ?threshold }
   # Only the frames an ingest has committed, in the graphs it linked (app.kg.staging).
-  GRAPH ?state { ?dataset waitr:hasFrame ?frame . ?frame waitr:frameGraph ?graph }
+  """
+    + committed("?dataset")
+    + """
   GRAPH ?graph { ?frame a waitr:TimeFrame ; waitr:startTime ?start }
 }
 GROUP BY ?dataset ?label ?variable ?threshold ?radius ?source
@@ -201,7 +203,9 @@ WHERE {
            (MAX(?end) AS ?last) (MIN(?duration) AS ?shortest) (MAX(?duration) AS ?longest)
     WHERE {
       ?dataset a waitr:Dataset ; rdfs:label ?label .
-      GRAPH ?state { ?dataset waitr:hasFrame ?frame . ?frame waitr:frameGraph ?graph }
+      """
+        + committed("?dataset")
+        + """
       GRAPH ?graph {
         ?frame a waitr:TimeFrame ; waitr:startTime ?start ; waitr:endTime ?end ;
                waitr:durationS ?duration .

@@ -9,13 +9,13 @@ import math
 from datetime import datetime
 
 import numpy as np
-from global_land_mask import globe
 
 from app.config import Settings
 from app.errors import InvalidRequestError, ReservationConflictError
 from app.geo import KM_PER_DEG_LAT, haversine_km
 from app.holds.model import Hold
 from app.kg.pathlets import FrameInfo, current_index, first_open
+from app.land import is_land
 from app.planner.models import Agent, Frame, Node, Problem
 from app.planning.models import PlanRequest
 
@@ -127,7 +127,7 @@ def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end)
     agents = []
     for i, a in enumerate(request.agents):
         where = f"agents[{i}].position ({a.position.lat}, {a.position.lon})"
-        if globe.is_land(a.position.lat, a.position.lon):
+        if is_land(a.position.lat, a.position.lon):
             raise InvalidRequestError(f"{where} of agent {a.id} is on land")
         dist = haversine_km(a.position.lat, a.position.lon, lat, lon)
         free = [int(n) for n in np.argsort(dist, kind="stable") if int(n) not in taken]
@@ -163,7 +163,7 @@ def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end)
 def nearest_node(position, where: str, agent_id: str, lat, lon, max_km: float) -> int:
     """The node nearest a position, refusing land and places far from every node."""
     label = f"{where} ({position.lat}, {position.lon}) of agent {agent_id}"
-    if globe.is_land(position.lat, position.lon):
+    if is_land(position.lat, position.lon):
         raise InvalidRequestError(f"{label} is on land")
     dist = haversine_km(position.lat, position.lon, lat, lon)
     node = int(np.argmin(dist))

@@ -6,8 +6,8 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
-from global_land_mask import globe
 
+from app import land as globe
 from app.errors import InvalidRequestError
 from app.ingest.synth import grid_lat, grid_lon, write_synthetic
 

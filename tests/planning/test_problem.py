@@ -8,8 +8,8 @@ from datetime import UTC, datetime, timedelta
 import networkx as nx
 import numpy as np
 import pytest
-from global_land_mask import globe
 
+from app import land as globe
 from app.config import Settings
 from app.errors import InvalidRequestError, ReservationConflictError
 from app.geo import EARTH_RADIUS_KM, KM_PER_DEG_LAT
