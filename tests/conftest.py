@@ -156,12 +156,18 @@ def pytest_report_header(config):
 
 
 def pytest_addoption(parser):
-    """--fast: the tier `make check` runs (see the README's Tests)."""
+    """--fast: the tier `make check` runs; --full-matrix: every store with every database (see
+    the README's Tests)."""
     parser.addoption(
         "--fast",
         action="store_true",
         help="the fast tier: no slow or Docker tests, and the store x database matrix on "
         "the embedded store and SQLite only",
+    )
+    parser.addoption(
+        "--full-matrix",
+        action="store_true",
+        help="run the store x database tests on the remote store with PostgreSQL too",
     )
 
 
@@ -187,18 +193,27 @@ def _longest_files_first(items) -> None:
     items.sort(key=lambda item: rank[file_of(item)])
 
 
+def _backends(item) -> set[str]:
+    """The second stores and databases a test is parametrised on."""
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    return {value for value in params.values() if isinstance(value, str)} & SECOND_BACKENDS
+
+
 def pytest_collection_modifyitems(config, items):
-    """The longest files first; with --fast, leave out what the fast tier does not run
-    (reported as deselected)."""
+    """The longest files first; leave out (reported as deselected) the remote store with
+    PostgreSQL unless --full-matrix, and with --fast what the fast tier does not run."""
     _longest_files_first(items)
-    if not config.getoption("--fast"):
-        return
+    fast, full = config.getoption("--fast"), config.getoption("--full-matrix")
     kept, dropped = [], []
     for item in items:
-        params = getattr(getattr(item, "callspec", None), "params", {})
         slow = item.get_closest_marker("slow") or item.get_closest_marker("docker")
-        other = any(value in SECOND_BACKENDS for value in params.values() if isinstance(value, str))
-        (dropped if slow or other else kept).append(item)
+        if fast:
+            leave_out = bool(slow or _backends(item))
+        else:
+            # Each store is tested with SQLite, and each database with the embedded store:
+            # the two are independent, and the fourth corner repeats the other three.
+            leave_out = not full and _backends(item) == SECOND_BACKENDS
+        (dropped if leave_out else kept).append(item)
     if dropped:
         config.hook.pytest_deselected(items=dropped)
         items[:] = kept
