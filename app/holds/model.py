@@ -1,12 +1,14 @@
 """What the holds repository takes and gives: plan, agent, step and hold specs to store, the
 one projection of a stored reservation (Hold), and the one rule of when a hold counts.
 
-Plain dataclasses, no database: the planning code and its unit tests use them as they are.
+Plain values, no database access: the planning code and its unit tests use them as they are.
 """
 
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
+
+from pydantic import BaseModel, ConfigDict
 
 from app.db import new_id
 
@@ -25,9 +27,11 @@ def iso(value: datetime) -> str:
     return value.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
-@dataclass(frozen=True, kw_only=True)
-class Hold:
-    """A stored reservation as readers see it: its status with expiry applied at read."""
+class Hold(BaseModel):
+    """A stored reservation as readers see it: its status with expiry applied at read (the
+    API serves it as it is, as ReservationOut)."""
+
+    model_config = ConfigDict(frozen=True)
 
     id: str
     plan_id: str

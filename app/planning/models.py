@@ -18,6 +18,7 @@ from pydantic import (
     model_validator,
 )
 
+from app.holds.model import Hold
 from app.kg.terms import ID_PATTERN, NAME_PATTERN
 
 PlannerName = Literal["waitr", "greedy", "greedy-reachable", "oracle"]
@@ -147,17 +148,8 @@ class AgentPlanOut(BaseModel):
     score: float
 
 
-class ReservationOut(BaseModel):
+class ReservationOut(Hold):
     """A hold of one waypoint for one interval by one agent."""
-
-    id: str
-    plan_id: str
-    agent_id: str
-    waypoint: str
-    start: datetime
-    end: datetime
-    status: str
-    expires_at: datetime
 
 
 class StaleStep(BaseModel):

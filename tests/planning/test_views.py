@@ -293,7 +293,7 @@ def test_reservation_out_copies_every_field():
         "status": "expired",
         "expires_at": T0 + 2 * HOUR,
     }
-    assert set(out.model_dump()) == set(Hold.__dataclass_fields__)
+    assert set(out.model_dump()) == set(Hold.model_fields)
 
 
 # first_response
