@@ -64,15 +64,15 @@ HORIZON = 2
 HOLDS_PER_PLAN = AGENTS * (HORIZON + 1)
 CONTENDED = 4  # top waypoints every client starts its agents on
 
-# What a request may legitimately get when others hold the waypoints (app/planning.py): every
-# node near an agent's start is held by other plans at frame 0 (_place_agents: a
-# ReservationConflictError); or the planner finds no path around the nodes held in later
-# frames (NoFeasiblePlanError). Losing races cannot refuse a plan: the last attempt locks
-# other holds out. _place_agents' 422
-# for a crowded start cannot happen here: it is for nodes taken by the request's own agents,
-# and the contended waypoints lie much farther apart than two agents' snapping distance.
+# What a request may legitimately get when others hold the waypoints (app/planning): every
+# node near an agent's start is held by other plans at frame 0 (place_agents, in
+# app/planning/problem.py: a ReservationConflictError); or the planner finds no path around the
+# nodes held in later frames (NoFeasiblePlanError). Losing races cannot refuse a plan: the last
+# attempt locks other holds out. place_agents' 422 for a crowded start cannot happen here: it
+# is for nodes taken by the request's own agents, and the contended waypoints lie much farther
+# apart than two agents' snapping distance.
 REFUSALS = {(409, "reservation_conflict"), (409, "no_feasible_plan")}
-# How far _place_agents looks for a start node: 1.5 lattice spacings of the default settings.
+# How far place_agents looks for a start node: 1.5 lattice spacings of the default settings.
 SNAP_KM = 1.5 * Settings().bridge_spacing_deg * KM_PER_DEG_LAT
 
 # The replica's answer has to stay the same this long before it counts as idle: longer than a
