@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from app import land as globe
 from app.errors import InvalidRequestError
 from app.ingest.synth import grid_lat, grid_lon, write_synthetic
+from app.land import is_ocean
 
 FIELDS = ["water_u", "water_v", "water_temp", "salinity", "surf_el"]
 PACKING = {  # name: (add_offset, units, standard_name, long_name)
@@ -114,7 +114,7 @@ def test_grid_is_the_real_one(tmp_path, hycom_dir):
 def test_land_is_fill_in_every_step_and_variable(synth_loop):
     with netCDF4.Dataset(synth_loop) as nc:
         lon2, lat2 = np.meshgrid(nc["lon"][:], nc["lat"][:])
-    land = ~globe.is_ocean(lat2, lon2)
+    land = ~is_ocean(lat2, lon2)
     fill = _raw(synth_loop, "water_u") == -30000
     assert land.any() and (~fill).any()
     assert (fill == fill[0]).all()  # the same cells in every step

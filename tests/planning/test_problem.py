@@ -9,13 +9,13 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from app import land as globe
 from app.config import Settings
 from app.errors import InvalidRequestError, ReservationConflictError
 from app.geo import EARTH_RADIUS_KM, KM_PER_DEG_LAT
 from app.holds.model import Hold
 from app.kg.namespace import graph_iri, iri
 from app.kg.pathlets import FrameInfo
+from app.land import is_land
 from app.planner.models import Agent, Frame, Node
 from app.planning.models import PlanRequest
 from app.planning.problem import (
@@ -93,9 +93,9 @@ def place(req: PlanRequest, nodes, blocked=(), holds=(), radius=None, first_end=
 
 
 def test_the_test_positions_are_where_the_tests_say():
-    assert globe.is_land(*LAND)
-    assert not globe.is_land(0.0, 0.0)
-    assert not globe.is_land(0.0, lon_at(300.0))
+    assert is_land(*LAND)
+    assert not is_land(0.0, 0.0)
+    assert not is_land(0.0, lon_at(300.0))
     assert MAX_KM == pytest.approx(41.698, abs=1e-3)
 
 
