@@ -27,6 +27,11 @@ COPY . ./
 # Bytecode now: at run time the tree belongs to root and the service may not write it, so every
 # start (and every SPARQL worker) would compile the app again.
 RUN python3 -m compileall -q app migrations
+# The land mask's runs (app/land.py), computed here once instead of at the first plan of every
+# new volume (it unpacks the mask package's 930 MB to do so); the service reads them as they are.
+ENV XDG_CACHE_HOME=/opt/waitr/cache
+RUN /opt/venv/bin/python -c "from app import land; land.is_land(0.0, 0.0)" \
+    && test -s /opt/waitr/cache/waitr/land-runs-*.npz
 
 # Fetches the Oxigraph server, a single binary.
 FROM ${BASE_IMAGE} AS oxigraph-builder
@@ -55,6 +60,7 @@ CMD ["serve", "--location", "/data", "--bind", "0.0.0.0:7878", "--timeout-s", "6
 # The API: `waitr serve` with the store and the database on the volume /data.
 FROM ${BASE_IMAGE} AS api
 ENV PATH=/opt/venv/bin:$PATH \
+    XDG_CACHE_HOME=/opt/waitr/cache \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     WAITR_STORE_URL=oxigraph:/data/kg \

@@ -369,6 +369,9 @@ def test_image_keeps_no_ca_bundle_nor_build_tools(engine, api_image, base_image)
     assert any(n.startswith("opt/waitr/app/") for n in names_seen)
     assert not [n for n in names_seen if n.startswith(("opt/waitr/tests", "opt/waitr/.venv"))]
     assert not [n for n in names_seen if "/.cache/pip" in n or n.startswith("root/.cache")]
+    # The land mask's runs, computed at build time (app/land.py reads them from there).
+    assert any(n.startswith("opt/waitr/cache/waitr/land-runs-") for n in names_seen)
+    assert any(v == "XDG_CACHE_HOME=/opt/waitr/cache" for v in env)
 
 
 @pytest.mark.docker
