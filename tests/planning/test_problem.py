@@ -2,8 +2,7 @@
 cells and claims, agents placed on nodes, and the Problem a request poses (no store, no
 database)."""
 
-import math
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 
 import networkx as nx
 import numpy as np
@@ -11,10 +10,8 @@ import pytest
 
 from app.config import Settings
 from app.errors import InvalidRequestError, ReservationConflictError
-from app.geo import EARTH_RADIUS_KM, KM_PER_DEG_LAT
+from app.geo import KM_PER_DEG_LAT
 from app.holds.model import Hold
-from app.kg.namespace import graph_iri, iri
-from app.kg.pathlets import FrameInfo
 from app.land import is_land
 from app.planner.models import Agent, Frame, Node
 from app.planning.models import PlanRequest
@@ -25,34 +22,11 @@ from app.planning.problem import (
     place_agents,
     plan_window,
 )
+from tests.planning.values import HOUR, T0, infos, lon_at
 
-T0 = datetime(2024, 1, 1, tzinfo=UTC)
-HOUR = timedelta(hours=1)
-# Along the equator a great-circle distance is R * delta-longitude: km east of (0, 0) are exact.
-KM_PER_DEG_LON = EARTH_RADIUS_KM * math.pi / 180.0
 SPACING_DEG = 0.25
 MAX_KM = 1.5 * SPACING_DEG * KM_PER_DEG_LAT  # 41.7 km: what place_agents accepts
 LAND = (30.5, -90.0)  # Louisiana
-
-
-def lon_at(x_km: float) -> float:
-    """The longitude of the equator point x_km east of (0, 0)."""
-    return x_km / KM_PER_DEG_LON
-
-
-def infos(n: int, start: datetime = T0, step: timedelta = HOUR) -> list[FrameInfo]:
-    """n back-to-back frames of a data set 'ds', step long, from start."""
-    return [
-        FrameInfo(
-            index=i,
-            iri=iri("frame", "ds", i),
-            graph=graph_iri("frame", "ds", str(i)),
-            start=start + i * step,
-            end=start + (i + 1) * step,
-            duration_s=step.total_seconds(),
-        )
-        for i in range(n)
-    ]
 
 
 def equator_nodes(xs_km: list[float]) -> list[Node]:

@@ -1,20 +1,17 @@
 """app.planning.views on values made here: a planner result as the API's plan, holds as
 reservations, replayed first responses and stale steps (no store, no database)."""
 
-import math
 import uuid
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime
 
 import networkx as nx
 import numpy as np
 import pytest
 
 from app.config import Settings
-from app.geo import EARTH_RADIUS_KM
 from app.holds.model import Hold
 from app.ingest.state import DatasetState
-from app.kg.namespace import graph_iri, iri
-from app.kg.pathlets import FrameInfo
+from app.kg.namespace import iri
 from app.planner import run_planner
 from app.planner.models import Agent, AgentPlan, Frame, Node, PlanResult, Problem
 from app.planning.models import PlanOut, PlanRequest, ReservationOut
@@ -26,31 +23,9 @@ from app.planning.views import (
     reservation_out,
     stale_steps,
 )
+from tests.planning.values import HOUR, T0, infos, lon_at
 
-T0 = datetime(2024, 1, 1, tzinfo=UTC)
-HOUR = timedelta(hours=1)
 NOW = datetime(2024, 1, 1, 1, 30, tzinfo=UTC)
-KM_PER_DEG_LON = EARTH_RADIUS_KM * math.pi / 180.0  # exact along the equator
-
-
-def lon_at(x_km: float) -> float:
-    """The longitude of the equator point x_km east of (0, 0)."""
-    return x_km / KM_PER_DEG_LON
-
-
-def infos(n: int) -> list[FrameInfo]:
-    """n back-to-back hourly frames of a data set 'ds' from T0."""
-    return [
-        FrameInfo(
-            index=i,
-            iri=iri("frame", "ds", i),
-            graph=graph_iri("frame", "ds", str(i)),
-            start=T0 + i * HOUR,
-            end=T0 + (i + 1) * HOUR,
-            duration_s=3600.0,
-        )
-        for i in range(n)
-    ]
 
 
 # Nodes by IRI, as pathlets name them: .../id/{kind}/{dataset}/{cell}.
