@@ -22,11 +22,12 @@ serve: $(STAMP)
 	$(BIN)/waitr serve --demo
 
 # Every test, in TEST_WORKERS processes: a test file stays in one (its module fixtures are built
-# once), and most of the time goes to servers starting and stores loading, not to the CPU.
+# once). --no-loadscope-reorder keeps the order tests/conftest.py gives (the longest files
+# first); xdist would otherwise hand out the files with the most tests first.
 TEST_WORKERS ?= 3
 test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check app tests bench migrations
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15
 
 # The fast tier: lint, then every test but the slow and Docker ones, on the embedded store and
 # SQLite only, in parallel workers (see the README's Tests).

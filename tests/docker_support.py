@@ -1,10 +1,11 @@
 """A Docker engine and a local base image for tests/test_docker.py, with no image registry.
 
-The engine: the one DOCKER_HOST (or the default socket) names if it answers, else a
-`dockerd --storage-driver=vfs` of our own with its data under a temporary folder, stopped
-and removed afterwards. The base image: a minimal Debian (python3, python3-venv) made by
-debootstrap and imported with `docker import`; its tarball is kept under var/docker-base/ for
-the day, so later runs that day skip debootstrap.
+The engine: the one DOCKER_HOST (or the default socket) names if it answers, else a dockerd of
+our own with its data under a temporary folder, stopped and removed afterwards. Its storage
+driver is overlay2 where this machine can mount an overlay (a container then starts without
+copying the image), else vfs, which works on any file system. The base image: a minimal
+Debian (python3, python3-venv) made by debootstrap and imported with `docker import`; its
+tarball is kept under var/docker-base/ for the day, so later runs that day skip debootstrap.
 """
 
 import datetime
@@ -97,6 +98,22 @@ def mounts_under(folder: Path) -> list[str]:
     return [p for p in points if p == prefix or p.startswith(prefix + "/")]
 
 
+def overlay_mounts(folder: Path) -> bool:
+    """Whether an overlay file system mounts under folder (which is removed after)."""
+    parts = {name: folder / name for name in ("lower", "upper", "work", "merged")}
+    for path in parts.values():
+        path.mkdir(parents=True)
+    options = "lowerdir={lower},upperdir={upper},workdir={work}".format(**parts)
+    mounted = subprocess.run(
+        ["mount", "-t", "overlay", "overlay", "-o", options, str(parts["merged"])],
+        capture_output=True,
+    )
+    if mounted.returncode == 0:
+        subprocess.run(["umount", str(parts["merged"])], check=False, capture_output=True)
+    shutil.rmtree(folder, ignore_errors=True)
+    return mounted.returncode == 0
+
+
 def start_engine() -> Engine:
     """The engine that answers, or a dockerd started here; EngineUnavailable says why not."""
     cli = docker_binary()
@@ -111,16 +128,28 @@ def start_engine() -> Engine:
         raise EngineUnavailable("no engine answers and there is no dockerd to start")
     if os.geteuid() != 0:
         raise EngineUnavailable("no engine answers, and starting dockerd needs root")
+    failures = []
+    probe = Path(tempfile.mkdtemp(prefix="waitr-overlay-probe-"))
+    drivers = ["overlay2", "vfs"] if overlay_mounts(probe) else ["vfs"]
+    for driver in drivers:
+        try:
+            return start_dockerd(dockerd, cli, env, driver)
+        except EngineUnavailable as exc:
+            failures.append(f"{driver}: {exc}")
+    raise EngineUnavailable("; ".join(failures))
+
+
+def start_dockerd(dockerd: str, cli: str, env: dict[str, str], driver: str) -> Engine:
+    """A dockerd on the storage driver given, its data under a new temporary folder."""
     folder = Path(tempfile.mkdtemp(prefix="waitr-dockerd-"))
     socket = folder / "docker.sock"
     log = (folder / "dockerd.log").open("wb")
-    # vfs works on any file system (no overlayfs inside containers); without iptables and a
-    # bridge, the daemon changes nothing in the host's network: builds and containers use
-    # the host's network instead.
+    # Without iptables and a bridge, the daemon changes nothing in the host's network: builds
+    # and containers use the host's network instead.
     process = subprocess.Popen(
         [
             dockerd,
-            "--storage-driver=vfs",
+            f"--storage-driver={driver}",
             f"--data-root={folder / 'root'}",
             f"--exec-root={folder / 'exec'}",
             f"--pidfile={folder / 'docker.pid'}",
@@ -138,6 +167,7 @@ def start_engine() -> Engine:
         env={**env, "DOCKER_HOST": f"unix://{socket}"},
         started=process,
         folder=folder,
+        notes=[f"storage driver {driver}"],
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:

@@ -8,7 +8,7 @@ here has no bridge), and images, containers and volumes get unique names. The RE
 requests are sent with httpx.
 
 Docker tests run where CI=true or WAITR_TEST_DOCKER=1, and skip, saying why, when no engine can
-start (tests/docker_support.py starts `dockerd --storage-driver=vfs` if none answers).
+start (tests/docker_support.py starts a dockerd of its own, on overlay2 or vfs, if none answers).
 """
 
 import hashlib

@@ -92,6 +92,9 @@ def served(workdir, tmp_path_factory):
             "WAITR_INGEST_UPLOAD_DIR": str(state / "uploads"),
             "WAITR_PORT": str(port),
             "WAITR_ACCESS_LOG": "false",
+            # Each comparison of the tour queues an optimum in the background, which no block
+            # waits for: 5 s each instead of the default 20 s of both cores' time.
+            "WAITR_ORACLE_TIME_LIMIT_S": "5",
         },
     )
     log = (state / "serve.log").open("w")

@@ -4,6 +4,7 @@ from functools import lru_cache
 
 import pyoxigraph as ox
 import pyshacl
+from pyshacl.helper.sparql_query_helper import SPARQLQueryHelper
 from rdflib import Dataset, Graph
 from rdflib.graph import ConjunctiveGraph
 
@@ -11,6 +12,25 @@ from app.kg.store import ONTOLOGY_DIR
 
 ONTOLOGY_PATH = ONTOLOGY_DIR / "waitr.ttl"
 SHAPES_PATH = ONTOLOGY_DIR / "shapes.ttl"
+
+
+_check_sparql_text = SPARQLQueryHelper.check_invalid_sparql
+
+
+@lru_cache(maxsize=1024)
+def _sparql_text_allowed(text: str, has_value: bool, extravars: tuple[str, ...]) -> bool:
+    """pyshacl's own check of a constraint's SPARQL text (raising if it is not allowed)."""
+    return _check_sparql_text(SPARQLQueryHelper, text, True if has_value else None, extravars)
+
+
+def _check_each_text_once(self, sparql_text, valuenode=None, extravars=None):
+    return _sparql_text_allowed(sparql_text, valuenode is not None, tuple(extravars or ()))
+
+
+# pyshacl checks a SPARQL constraint's text for forbidden forms again for every focus node,
+# which is half the time of validating a frame graph; the answer depends on the text alone
+# (the checks are the class's regular expressions), so each text is checked once.
+SPARQLQueryHelper.check_invalid_sparql = _check_each_text_once
 
 
 @lru_cache(maxsize=1)
