@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from app.config import Settings
-from tests.harness import REPO, STORE_KINDS, LiveServer, OxigraphServer, running
+from tests.harness import REPO, STORE_KINDS, LiveServer, OxigraphServer, built_once, running
 
 # The database fixtures (SQLite, and PostgreSQL when WAITR_TEST_DATABASE_URL is set).
 pytest_plugins = ["tests.db_helpers"]
@@ -36,11 +36,13 @@ def hycom_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def small_synth(tmp_path_factory) -> Path:
-    """A small synthetic HYCOM file: 6 daily steps over the eastern Gulf."""
+    """A small synthetic HYCOM file: 6 daily steps over the eastern Gulf (written once per run)."""
     from app.ingest.synth import write_synthetic
 
-    path = tmp_path_factory.mktemp("synth") / "small.nc"
-    return write_synthetic(path, seed=3, frames=6, hours_per_frame=24.0, **SMALL_BOX)
+    def build(folder: Path) -> None:
+        write_synthetic(folder / "small.nc", seed=3, frames=6, hours_per_frame=24.0, **SMALL_BOX)
+
+    return built_once(tmp_path_factory, "small-synth", build) / "small.nc"
 
 
 # Where `waitr` run by the tests records its ingest jobs unless a test names a database:

@@ -7,6 +7,8 @@ after STOP_TIMEOUT_S, and the process reaped. Benches import this module as test
 no fixtures, so importing it runs no test set-up.
 """
 
+import fcntl
+import os
 import shutil
 import signal
 import socket
@@ -15,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
@@ -71,6 +74,24 @@ def stop(process: subprocess.Popen | None, timeout_s: float = STOP_TIMEOUT_S) ->
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()
+
+
+def built_once(tmp_path_factory, name: str, build: Callable[[Path], None]) -> Path:
+    """The folder name, filled by build(folder) once per test run: the xdist workers share
+    it (the first to ask builds it under a file lock, the others wait for it). Callers that
+    write copy it first."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the run's folder, above each worker's own
+    folder, done = root / name, root / f"{name}.built"
+    with (root / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            build(folder)
+            done.touch()
+    return folder
 
 
 class WaitrServe:

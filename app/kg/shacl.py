@@ -24,6 +24,7 @@ def _sparql_text_allowed(text: str, has_value: bool, extravars: tuple[str, ...])
 
 
 def _check_each_text_once(self, sparql_text, valuenode=None, extravars=None):
+    """SPARQLQueryHelper.check_invalid_sparql, remembered per text."""
     return _sparql_text_allowed(sparql_text, valuenode is not None, tuple(extravars or ()))
 
 

@@ -2,24 +2,27 @@
 
 import shutil
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
 
 from app.db import make_engine, upgrade
 from tests.conftest import run_waitr
+from tests.harness import built_once
 
 
 @pytest.fixture(scope="session")
 def ingested_kg(tmp_path_factory, small_synth):
-    """An on-disk store holding the small synthetic data set 'small'."""
-    folder = tmp_path_factory.mktemp("ingested")
-    store = folder / "kg"
-    done = run_waitr(
-        "ingest", small_synth, "--dataset", "small", env={"WAITR_STORE_URL": f"oxigraph:{store}"}
-    )
-    assert done.returncode == 0, done.stderr
-    return store
+    """An on-disk store holding the small synthetic data set 'small' (built once per run)."""
+
+    def build(folder: Path) -> None:
+        store = f"oxigraph:{folder / 'kg'}"
+        env = {"WAITR_STORE_URL": store}
+        done = run_waitr("ingest", small_synth, "--dataset", "small", env=env)
+        assert done.returncode == 0, done.stderr
+
+    return built_once(tmp_path_factory, "ingested", build) / "kg"
 
 
 @pytest.fixture

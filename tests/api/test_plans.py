@@ -162,13 +162,15 @@ def test_the_start_position_snaps_to_a_node_nearby(served):
 
 def test_holds_last_until_their_frame_is_over_unless_a_ttl_is_given(served):
     tops = top_waypoints(served.url)
-    plan = httpx.post(served.url + "/v1/plans", json={"agents": agents(tops[:1]), "horizon": 3})
+    body = {"agents": agents(tops[:1]), "horizon": 3}
+    plan = httpx.post(served.url + "/v1/plans", json=body, timeout=60)
     for r in plan.json()["reservations"]:
         # The synthetic frames lie in 2024: the service's one-day lease is the later bound.
         assert r["expires_at"] > r["end"]
     leased = httpx.post(
         served.url + "/v1/plans",
         json={"agents": agents(tops[1:2], prefix="lease"), "reservation_ttl_s": 60},
+        timeout=60,
     ).json()
     created = datetime.fromisoformat(leased["created_at"])
     for r in leased["reservations"]:

@@ -16,6 +16,7 @@ from app.kg.sparql_text import query_shape
 from app.planning.models import PlanRequest
 from app.planning.service import PlanningService
 from tests.conftest import REPO, make_settings
+from tests.harness import built_once
 
 # Builds the demo store in a process of its own: Oxigraph holds the store's lock until its last
 # reference is gone, and the tests copy the folder once the builder has let go of it.
@@ -43,12 +44,9 @@ DEMO_AGENTS = [
 
 
 def demo_store(tmp_path_factory) -> Path:
-    """The folder of a store holding the demo scenario, built once per test session."""
-    folder = tmp_path_factory.getbasetemp() / "demo-scenario"
-    done = folder / "built"
-    if not done.exists():
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir()
+    """The folder of a store holding the demo scenario, built once per test run."""
+
+    def build(folder: Path) -> None:
         run = subprocess.run(
             [sys.executable, "-c", BUILD_DEMO, str(folder)],
             cwd=REPO,
@@ -57,8 +55,8 @@ def demo_store(tmp_path_factory) -> Path:
             timeout=600,
         )
         assert run.returncode == 0, run.stderr
-        done.touch()
-    return folder / "kg"
+
+    return built_once(tmp_path_factory, "demo-scenario", build) / "kg"
 
 
 def demo_copy(tmp_path_factory, into: Path) -> Path:
