@@ -16,7 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -48,7 +48,6 @@ class Engine:
     env: dict[str, str]
     started: subprocess.Popen | None = None
     folder: Path | None = None
-    notes: list[str] = field(default_factory=list)
 
     def run(self, *args, check: bool = True, timeout: float = 600, **kwargs):
         """Run `docker ARGS` against this engine; stdout and stderr captured as text."""
@@ -167,7 +166,6 @@ def start_dockerd(dockerd: str, cli: str, env: dict[str, str], driver: str) -> E
         env={**env, "DOCKER_HOST": f"unix://{socket}"},
         started=process,
         folder=folder,
-        notes=[f"storage driver {driver}"],
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:

@@ -93,7 +93,7 @@ def served(workdir, tmp_path_factory):
             "WAITR_PORT": str(port),
             "WAITR_ACCESS_LOG": "false",
             # Each comparison of the tour queues an optimum in the background, which no block
-            # waits for: 5 s each instead of the default 20 s of both cores' time.
+            # waits for: 5 s of solving each instead of the default 20 s.
             "WAITR_ORACLE_TIME_LIMIT_S": "5",
         },
     )
