@@ -27,8 +27,9 @@ COPY . ./
 # Bytecode now: at run time the tree belongs to root and the service may not write it, so every
 # start (and every SPARQL worker) would compile the app again.
 RUN python3 -m compileall -q app migrations
-# The land mask's runs (app/land.py), computed here once instead of at the first plan of every
-# new volume (it unpacks the mask package's 930 MB to do so); the service reads them as they are.
+# The world land mask's runs (app/land.py), computed here once instead of when the demo is first
+# synthesised on a new volume (it unpacks the mask package's 930 MB to do so). Plans do not use
+# them: agents are placed on the data set's own water (app/water.py).
 ENV XDG_CACHE_HOME=/opt/waitr/cache
 RUN /opt/venv/bin/python -c "from app import land; land.is_land(0.0, 0.0)" \
     && test -s /opt/waitr/cache/waitr/land-runs-*.npz

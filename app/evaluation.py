@@ -15,7 +15,6 @@ from app.errors import InvalidRequestError, NoDataError
 from app.geo import KM_PER_DEG_LAT
 from app.kg.pathlets import FrameInfo, fetch_pathlet, to_planner_input, top_waypoints
 from app.kg.store import AnyStore
-from app.land import is_land
 from app.planner.evaluate import (
     Evaluation,
     PlannerSpec,
@@ -415,6 +414,7 @@ def plot_evaluation(evaluation: Evaluation, scenario: Scenario, out_dir: Path) -
     from matplotlib.patches import Ellipse
 
     from app.geo import coverage_matrix, unit_vectors
+    from app.land import is_land
 
     out_dir.mkdir(parents=True, exist_ok=True)
     nodes = scenario.nodes

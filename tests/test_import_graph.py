@@ -76,8 +76,17 @@ def test_nothing_below_the_http_layer_imports_it():
 
 
 # What each part of app/ may import of the others (its __init__ docstring says why). The
-# leaves (errors, config, geo, land, lru, logs, metrics) import nothing of app.
-LEAVES = {"app.errors", "app.config", "app.geo", "app.land", "app.lru", "app.logs", "app.metrics"}
+# leaves (errors, config, geo, land, water, lru, logs, metrics) import nothing of app.
+LEAVES = {
+    "app.errors",
+    "app.config",
+    "app.geo",
+    "app.land",
+    "app.water",
+    "app.lru",
+    "app.logs",
+    "app.metrics",
+}
 MAY_IMPORT = {
     "app.planner": {"app.errors", "app.geo"},
     "app.db": {"app.errors"},
@@ -92,6 +101,7 @@ MAY_IMPORT = {
         "app.kg",
         "app.land",
         "app.metrics",
+        "app.water",
     },
     "app.evaluation": {
         "app.config",
@@ -103,7 +113,8 @@ MAY_IMPORT = {
         "app.planner",
     },
     "app.demo": {"app.config", "app.ingest", "app.kg"},
-    "app.planning": LEAVES
+    # Not app.land: the service places agents on the data set's own water (app.water).
+    "app.planning": (LEAVES - {"app.land"})
     | {"app.auth", "app.db", "app.holds", "app.ingest", "app.kg", "app.planner"},
 }
 ENTRY_POINTS = {"app.api", "app.main", "app.cli"}

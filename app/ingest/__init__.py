@@ -5,6 +5,7 @@ products.py), the graph writers and continuation state (rdf.py, state.py), inges
 (jobs.py), and ingest jobs: their rows in the database (job_store.py, the one home of the
 ingest_job queries), the service's worker thread (worker.py) and the job of a `waitr ingest`
 run (recorded.py). It may import app.kg, app.db, app.errors, app.config, app.geo, app.land
-and app.metrics; never app.api, app.holds, app.planning, app.demo or app.main: the routes of
-app.api.ingest call down into it, and the holds are not the ingest's.
+(the synthesiser's world map), app.water and app.metrics; never app.api, app.holds,
+app.planning, app.demo or app.main: the routes of app.api.ingest call down into it, and the
+holds are not the ingest's.
 """

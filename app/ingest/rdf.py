@@ -24,6 +24,7 @@ from app.kg.graph import RDFS_LABEL, SOFTWARE_VERSION, A, W, frame_iri, nt_term
 from app.kg.namespace import BASE_IRI, DCAT, GEO, PROV, SOSA, graph_iri, iri
 from app.kg.terms import boolean, date_time, double, integer, string, u, wkt
 from app.kg.terms import stamp as frame_stamp
+from app.water import WaterMask
 
 DCAT_DATASET = "<http://www.w3.org/ns/dcat#Dataset>"
 TIME_INTERVAL = "<http://www.w3.org/2006/time#ProperInterval>"
@@ -182,7 +183,9 @@ class DatasetWriter:
                 appended[temporal] = temporal_lines(state, base, since=previous.stamps[-1])
             else:
                 graphs[temporal] = temporal_lines(state, base)
-            graphs[state_graph(ds, base=base)] = state_lines(state, base)
+            data = products.data
+            water = WaterMask(lat=data.lat, lon=data.lon, ocean=data.ocean)
+            graphs[state_graph(ds, base=base)] = state_lines(state, base, water)
         return DatasetWrite(graphs, state, self.written, self.unchanged, appended)
 
 

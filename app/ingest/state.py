@@ -24,6 +24,7 @@ from app.ingest.products import Continuation, IngestOptions, IngestProducts
 from app.kg.namespace import BASE_IRI, WAITR, graph_iri, iri
 from app.kg.terms import stamp as frame_stamp
 from app.kg.terms import string, u
+from app.water import WaterMask
 
 STATE_FORMAT = 1
 _PICK_FIELDS = ("rank", "row", "col", "lat", "lon", "pr_score", "wpr_score", "covered_events")
@@ -202,8 +203,11 @@ def state_graph(dataset: str, base: str = BASE_IRI) -> str:
     return graph_iri("state", dataset, base=base)
 
 
-def state_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
-    """The state graph: the state, the last step's values, and the data set's frames.
+def state_lines(
+    state: DatasetState, base: str = BASE_IRI, water: WaterMask | None = None
+) -> list[str]:
+    """The state graph: the state, the last step's values, the grid's water (where given) and
+    the data set's frames.
 
     The frames, and the graph that holds each, are listed here, and the service lists and
     plans on a frame only through these links: they are written by the transaction that
@@ -214,6 +218,7 @@ def state_lines(state: DatasetState, base: str = BASE_IRI) -> list[str]:
     return [
         f"{subject} <{WAITR.ingestState}> {string(state.to_json())} .",
         f"{subject} <{WAITR.lastStepValues}> {string(state.last_values)} .",
+        *([f"{subject} <{WAITR.waterMask}> {string(water.to_text())} ."] if water else []),
         *frame_link_lines(state, base),
     ]
 
@@ -271,6 +276,18 @@ def read_state(store, dataset: str, *, with_values: bool = True) -> DatasetState
     if not rows:
         return None
     return DatasetState.from_json(str(rows[0]["state"]), str(rows[0].get("values") or ""))
+
+
+def read_water(store, dataset: str) -> WaterMask | None:
+    """The data set's water mask, or None when its state has none (written before the mask
+    was kept, and not continued since) or it is not ingested."""
+    graph = state_graph(dataset, base=store.base_iri)
+    rows = store.select(
+        f"SELECT ?mask WHERE {{ GRAPH <{graph}> {{ ?d <{WAITR.waterMask}> ?mask }} }}"
+    )
+    if not rows:
+        return None
+    return WaterMask.from_text(str(rows[0]["mask"]))
 
 
 @dataclass

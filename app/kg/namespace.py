@@ -55,6 +55,7 @@ class WAITR(DefinedNamespace):
     eventThreshold: URIRef
     ingestState: URIRef
     lastStepValues: URIRef
+    waterMask: URIRef
     hasFrame: URIRef
     createsGraph: URIRef
     retiresGraph: URIRef

@@ -9,7 +9,7 @@ import numpy as np
 from app.config import Settings
 from app.errors import InvalidRequestError
 from app.geo import KM_PER_DEG_LAT
-from app.ingest.state import DatasetState, read_state
+from app.ingest.state import DatasetState, read_state, read_water
 from app.kg.pathlets import (
     FrameInfo,
     PathletCache,
@@ -29,6 +29,7 @@ from app.kg.store import AnyStore
 from app.lru import LRUCache
 from app.planner.models import Frame, Node
 from app.planning.models import PlanRequest
+from app.water import WaterMask
 
 # A pathlet reaches 20% beyond what the agent can travel in the horizon (ALGORITHMS.md).
 PATHLET_SLACK = 1.2
@@ -49,6 +50,7 @@ class DatasetContext:
     state: DatasetState | None
     extent: tuple[float, float, float, float] | None
     targets: np.ndarray  # (lat, lon) of the top-K waypoints: the "waypoints" target set
+    water: WaterMask | None  # where the data set's grid is ocean; None if ingested without it
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class PlanningInputs:
                     [(w["lat"], w["lon"]) for w in top_waypoints(self.store, dataset, s.waypoints)],
                     dtype=float,
                 ).reshape(-1, 2),
+                water=read_water(self.store, dataset),
             )
             self.contexts.put(key, context)
         return context

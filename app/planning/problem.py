@@ -15,9 +15,9 @@ from app.errors import InvalidRequestError, ReservationConflictError
 from app.geo import KM_PER_DEG_LAT, haversine_km
 from app.holds.model import Hold
 from app.kg.pathlets import FrameInfo, current_index, first_open
-from app.land import is_land
 from app.planner.models import Agent, Frame, Node, Problem
 from app.planning.models import PlanRequest
+from app.water import LAND, OUTSIDE, WaterMask
 
 
 def plan_window(
@@ -66,14 +66,15 @@ def assemble_problem(
     reach_cache: dict,
     previous: np.ndarray | None,
     targets: np.ndarray,
+    water: WaterMask | None,
 ) -> Problem:
     """The Problem a request poses on a pathlet around others' holds (other_radius: their
-    agents' observation radii)."""
+    agents' observation radii; water: the data set's, None for one ingested without it)."""
     s = settings
     radius = {a.id: a.observation_radius_km or s.observation_radius_km for a in request.agents}
     blocked, claims = blocked_by_others(holds, other_radius, nodes, window, s.observation_radius_km)
     agents = place_agents(
-        request, nodes, blocked, radius, s.bridge_spacing_deg, holds, window[0].end
+        request, nodes, blocked, radius, s.bridge_spacing_deg, holds, window[0].end, water
     )
     return Problem(
         nodes=nodes,
@@ -113,11 +114,15 @@ def blocked_by_others(holds, other_radius, nodes, window, default_radius):
     return blocked, claims
 
 
-def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end) -> list[Agent]:
-    """Each agent on the nearest free node; positions on land or far from every node refused.
+def place_agents(
+    request, nodes, blocked, radius, spacing_deg, holds, first_end, water=None
+) -> list[Agent]:
+    """Each agent on the nearest free node; positions on the data set's land, outside its grid
+    or far from every node refused.
 
     When the nodes near a position are all held by others at the start (first_end: the end
-    of the first frame), that is a conflict with those holds.
+    of the first frame), that is a conflict with those holds. Without water (a data set
+    ingested before its mask was kept) only the distance to the nodes is checked.
     """
     lat = np.array([n.lat for n in nodes])
     lon = np.array([n.lon for n in nodes])
@@ -127,8 +132,7 @@ def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end)
     agents = []
     for i, a in enumerate(request.agents):
         where = f"agents[{i}].position ({a.position.lat}, {a.position.lon})"
-        if is_land(a.position.lat, a.position.lon):
-            raise InvalidRequestError(f"{where} of agent {a.id} is on land")
+        check_water(a.position, f"{where} of agent {a.id}", water)
         dist = haversine_km(a.position.lat, a.position.lon, lat, lon)
         free = [int(n) for n in np.argsort(dist, kind="stable") if int(n) not in taken]
         if (not free or dist[free[0]] > max_km) and dist.size and dist.min() <= max_km:
@@ -150,7 +154,9 @@ def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end)
         taken.add(free[0])
         recovery = None
         if a.recovery is not None:
-            recovery = nearest_node(a.recovery, f"agents[{i}].recovery", a.id, lat, lon, max_km)
+            recovery = nearest_node(
+                a.recovery, f"agents[{i}].recovery", a.id, lat, lon, max_km, water
+            )
         endurance_s = a.endurance_h * 3600.0 if a.endurance_h is not None else None
         agents.append(
             Agent(
@@ -160,11 +166,11 @@ def place_agents(request, nodes, blocked, radius, spacing_deg, holds, first_end)
     return agents
 
 
-def nearest_node(position, where: str, agent_id: str, lat, lon, max_km: float) -> int:
-    """The node nearest a position, refusing land and places far from every node."""
+def nearest_node(position, where: str, agent_id: str, lat, lon, max_km: float, water=None) -> int:
+    """The node nearest a position, refusing land, places outside the grid and places far
+    from every node."""
     label = f"{where} ({position.lat}, {position.lon}) of agent {agent_id}"
-    if is_land(position.lat, position.lon):
-        raise InvalidRequestError(f"{label} is on land")
+    check_water(position, label, water)
     dist = haversine_km(position.lat, position.lon, lat, lon)
     node = int(np.argmin(dist))
     if dist[node] > max_km:
@@ -173,3 +179,18 @@ def nearest_node(position, where: str, agent_id: str, lat, lon, max_km: float) -
             f"(at most {max_km:.0f} km) or outside this agent's reach"
         )
     return node
+
+
+def check_water(position, label: str, water: WaterMask | None) -> None:
+    """InvalidRequestError when a position is on the data set's land or outside its grid."""
+    if water is None:
+        return
+    found = water.where(position.lat, position.lon)
+    if found == LAND:
+        raise InvalidRequestError(f"{label} is on land")
+    if found == OUTSIDE:
+        south, north, west, east = water.bounds()
+        raise InvalidRequestError(
+            f"{label} is outside the data set: its grid covers latitudes {south:.2f} to "
+            f"{north:.2f} and longitudes {west:.2f} to {east:.2f}"
+        )

@@ -265,6 +265,7 @@ class PlanningService:
             reach_cache=found.reach_cache,
             previous=found.previous,
             targets=context.targets,
+            water=context.water,
         )
         options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
         result = run_planner(problem, request.planner, **options)

@@ -136,17 +136,17 @@ def test_invalid_requests_get_422_naming_the_field(served, change, field):
     assert field in error["message"]
 
 
-def test_positions_on_land_or_outside_the_data_are_refused(served):
+def test_positions_outside_the_data_sets_grid_are_refused(served):
+    # Land inside a grid is refused as land (tests/api/test_water.py); the small data set
+    # is all sea.
     tops = top_waypoints(served.url)
-    land = {"lat": 27.5, "lon": -82.3}  # inland Florida, near Tampa
-    r = httpx.post(served.url + "/v1/plans", json={"agents": agents([tops[0], land])})
-    assert r.status_code == 422
-    message = r.json()["error"]["message"]
-    assert "agents[1].position" in message and "auv-1" in message and "on land" in message
-    far = {"lat": 21.0, "lon": -93.0}  # open sea, but outside the data set's box
-    r = httpx.post(served.url + "/v1/plans", json={"agents": agents([far])})
-    assert r.status_code == 422
-    assert "from the nearest free node" in r.json()["error"]["message"]
+    bounds = "its grid covers latitudes 22.98 to 28.02 and longitudes -90.02 to -83.98"
+    for position in ({"lat": 27.5, "lon": -82.3}, {"lat": 21.0, "lon": -93.0}):  # Tampa, sea
+        r = httpx.post(served.url + "/v1/plans", json={"agents": agents([tops[0], position])})
+        assert r.status_code == 422
+        where = f"agents[1].position ({position['lat']}, {position['lon']})"
+        message = f"{where} of agent auv-1 is outside the data set: {bounds}"
+        assert r.json()["error"]["message"] == message
 
 
 def test_the_start_position_snaps_to_a_node_nearby(served):

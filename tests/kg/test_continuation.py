@@ -8,7 +8,8 @@ import xarray as xr
 from app.errors import InvalidSourceError
 from app.ingest.jobs import run_ingest
 from app.ingest.products import IngestOptions
-from app.ingest.state import read_state
+from app.ingest.sources import open_source
+from app.ingest.state import read_state, read_water, state_graph
 from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_LARGE, REAL_SERIES
 from tests.kg.test_ingest_conforms import check_graphs
@@ -142,6 +143,25 @@ def test_an_overlapping_source_gives_the_same_graph_as_an_appending_one(parts, c
     report = run_ingest(store, parts["overlap"], dataset="gulf")
     assert len(report.appended) == 44 - SPLIT
     assert quads(store) == quads(appended)
+
+
+def test_the_state_keeps_the_grids_water_as_the_model_has_it(continued):
+    store, _, _ = continued
+    water, data = read_water(store, "gulf"), open_source(str(REAL_SERIES))
+    assert np.array_equal(water.lat, data.lat) and np.array_equal(water.lon, data.lon)
+    assert np.array_equal(water.ocean, data.ocean)
+    assert 0 < water.ocean.sum() < water.ocean.size  # the real coast: both kinds of cell
+
+
+def test_a_data_set_stored_without_its_water_gains_it_when_continued(parts):
+    # As a store written before the mask was kept: the state graph without its line.
+    store = EmbeddedStore(None)
+    run_ingest(store, parts["head"], dataset="gulf")
+    graph = state_graph("gulf", base=store.base_iri)
+    store.update(f"DELETE WHERE {{ GRAPH <{graph}> {{ ?d <{W}waterMask> ?mask }} }}")
+    assert read_water(store, "gulf") is None
+    run_ingest(store, parts["tail"], dataset="gulf")
+    assert np.array_equal(read_water(store, "gulf").ocean, open_source(str(REAL_SERIES)).ocean)
 
 
 def test_older_data_again_changes_nothing(parts, continued):

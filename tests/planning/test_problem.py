@@ -12,7 +12,6 @@ from app.config import Settings
 from app.errors import InvalidRequestError, ReservationConflictError
 from app.geo import KM_PER_DEG_LAT
 from app.holds.model import Hold
-from app.land import is_land
 from app.planner.models import Agent, Frame, Node
 from app.planning.models import PlanRequest
 from app.planning.problem import (
@@ -22,11 +21,22 @@ from app.planning.problem import (
     place_agents,
     plan_window,
 )
+from app.water import LAND as LAND_CELL
+from app.water import OCEAN, OUTSIDE, WaterMask
 from tests.planning.values import HOUR, T0, infos, lon_at
 
 SPACING_DEG = 0.25
 MAX_KM = 1.5 * SPACING_DEG * KM_PER_DEG_LAT  # 41.7 km: what place_agents accepts
-LAND = (30.5, -90.0)  # Louisiana
+# The tests' data set: a 0.25 degree grid over 1 S to 1 N and 1 W to 4 E, all ocean but its
+# northern row.
+GRID_LAT, GRID_LON = np.arange(-1.0, 1.01, 0.25), np.arange(-1.0, 4.01, 0.25)
+WATER = WaterMask(
+    lat=GRID_LAT,
+    lon=GRID_LON,
+    ocean=np.broadcast_to((GRID_LAT < 1.0)[:, None], (GRID_LAT.size, GRID_LON.size)).copy(),
+)
+LAND = (1.0, 0.0)  # the grid's land row
+OUTSIDE_GRID = (0.0, 4.5)  # east of the grid's last cell (4.125 E)
 
 
 def equator_nodes(xs_km: list[float]) -> list[Node]:
@@ -60,16 +70,21 @@ def request(*agents: dict, **fields) -> PlanRequest:
     return PlanRequest.model_validate({"agents": list(agents), **fields})
 
 
-def place(req: PlanRequest, nodes, blocked=(), holds=(), radius=None, first_end=T0 + HOUR):
+def place(
+    req: PlanRequest, nodes, blocked=(), holds=(), radius=None, first_end=T0 + HOUR, water=WATER
+):
     """place_agents with the lattice spacing of the tests and a radius of 55.6 km each."""
     radius = radius or {a.id: 55.6 for a in req.agents}
-    return place_agents(req, nodes, set(blocked), radius, SPACING_DEG, list(holds), first_end)
+    return place_agents(
+        req, nodes, set(blocked), radius, SPACING_DEG, list(holds), first_end, water
+    )
 
 
 def test_the_test_positions_are_where_the_tests_say():
-    assert is_land(*LAND)
-    assert not is_land(0.0, 0.0)
-    assert not is_land(0.0, lon_at(300.0))
+    assert WATER.where(*LAND) == LAND_CELL
+    assert WATER.where(0.0, 0.0) == OCEAN
+    assert WATER.where(0.0, lon_at(300.0)) == OCEAN
+    assert WATER.where(*OUTSIDE_GRID) == OUTSIDE
     assert MAX_KM == pytest.approx(41.698, abs=1e-3)
 
 
@@ -253,7 +268,26 @@ def test_a_position_on_land_is_refused():
     nodes = equator_nodes([0.0, 20.0])
     with pytest.raises(InvalidRequestError, match="on land") as caught:
         place(request(agent_json("ok", 0.0), agent_json("shore", at=LAND)), nodes)
-    assert caught.value.message == "agents[1].position (30.5, -90.0) of agent shore is on land"
+    assert caught.value.message == "agents[1].position (1.0, 0.0) of agent shore is on land"
+
+
+def test_a_position_outside_the_data_sets_grid_is_refused_with_its_bounds():
+    nodes = equator_nodes([0.0, 20.0, 500.0])  # a node near it, but the grid ends first
+    with pytest.raises(InvalidRequestError, match="outside the data set") as caught:
+        place(request(agent_json("east", at=OUTSIDE_GRID)), nodes)
+    assert caught.value.message == (
+        "agents[0].position (0.0, 4.5) of agent east is outside the data set: its grid covers "
+        "latitudes -1.12 to 1.12 and longitudes -1.12 to 4.12"
+    )
+
+
+def test_without_a_water_mask_only_the_distance_to_the_nodes_counts():
+    # A data set ingested before its mask was kept: what a mask would call land is accepted.
+    nodes = equator_nodes([0.0])
+    req = request(agent_json("a", at=(0.3, 0.0)))
+    with pytest.raises(InvalidRequestError, match="on land"):
+        place(req, nodes, water=WaterMask(GRID_LAT, GRID_LON, np.zeros_like(WATER.ocean)))
+    assert place(req, nodes, water=None)[0].start == 0
 
 
 def test_a_position_far_from_every_node_is_refused():
@@ -336,7 +370,13 @@ def test_a_recovery_on_land_is_refused():
     req = request(agent_json("a", 0.0, recovery={"lat": LAND[0], "lon": LAND[1]}))
     with pytest.raises(InvalidRequestError, match="on land") as caught:
         place(req, nodes)
-    assert caught.value.message == "agents[0].recovery (30.5, -90.0) of agent a is on land"
+    assert caught.value.message == "agents[0].recovery (1.0, 0.0) of agent a is on land"
+
+
+def test_a_recovery_outside_the_grid_is_refused():
+    req = request(agent_json("a", 0.0, recovery={"lat": 0.0, "lon": 4.5}))
+    with pytest.raises(InvalidRequestError, match="recovery .* is outside the data set"):
+        place(req, equator_nodes([0.0, 500.0]))
 
 
 def test_a_recovery_far_from_every_node_is_refused():
@@ -425,6 +465,7 @@ def assemble(req, *, holds=(), other_radius=None, previous=None, targets=None, s
         reach_cache={"kept": True},
         previous=previous,
         targets=targets,
+        water=WATER,
     )
 
 

@@ -205,6 +205,7 @@ def test_plan_out_of_a_real_planner_result():
         reach_cache={},
         previous=None,
         targets=np.empty((0, 2)),
+        water=None,
     )
     result = run_planner(problem, "greedy")
     plan = plan_out(req, "ds", WINDOW, 1, problem, result, {}, NOW)
