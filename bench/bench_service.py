@@ -8,7 +8,10 @@ run from there with the same interpreter and libraries), one JSON line each of:
   processes' (its children), apart;
 - first_plan_s and first_comparison_s: the first POST /v1/plans (3 agents, horizon 6) and the
   first GET /v1/comparison after start;
-- rss_after_plans_mb: the main process after N more plans, each released again.
+- rss_after_first_plan_mb, rss_after_comparison_mb, rss_after_optimum_mb and
+  rss_after_plans_mb: the main process after the first plan, after the first comparison, once
+  that comparison's optimum (solved in the background, optimum_s) is there, and after N more
+  plans, each released again.
 The demo is ingested once for each tree by its own service (the formats may differ), then the
 service is started again on it: a replica normally starts on a store that is already there.
 A last line gives our figures' ratios to the peer's.
@@ -101,10 +104,20 @@ def measure(tree: Path, root: Path, plans: int) -> dict:
             figures["first_plan_s"] = round(time.perf_counter() - began, 3)
             assert first.status_code == 201, first.text
             http.delete(f"/v1/plans/{first.json()['id']}")
+            figures["rss_after_first_plan_mb"] = round(rss_mb(pid), 1)
             began = time.perf_counter()
             compared = http.get("/v1/comparison", params={"agents": 3, "horizon": 6})
             figures["first_comparison_s"] = round(time.perf_counter() - began, 3)
             assert compared.status_code == 200, compared.text
+            figures["rss_after_comparison_mb"] = round(rss_mb(pid), 1)
+            # The optimum is solved in the background: ask until it is there.
+            began = time.perf_counter()
+            while compared.json()["optimum"].get("status") == "pending":
+                time.sleep(0.5)
+                compared = http.get("/v1/comparison", params={"agents": 3, "horizon": 6})
+            figures["optimum_s"] = round(time.perf_counter() - began, 2)
+            time.sleep(1)  # the solver thread trims the heap once it has stored the result
+            figures["rss_after_optimum_mb"] = round(rss_mb(pid), 1)
             for _ in range(plans):
                 r = http.post("/v1/plans", json={"agents": agents, "horizon": 6})
                 assert r.status_code == 201, r.text
@@ -122,7 +135,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
         tmp = Path(tmp)
-        peer_tree = tmp / "peer"
+        peer_tree = tmp / "peer-tree"
         subprocess.run(
             ["git", "worktree", "add", "--detach", str(peer_tree), args.peer],
             cwd=REPO,

@@ -1,5 +1,8 @@
 """/v1/comparison: the paper's protocol (WAITR vs greedy) on a stored data set, and its optimum."""
 
+import ctypes
+import ctypes.util
+import gc
 import logging
 import queue
 import threading
@@ -37,6 +40,21 @@ STOP_TIMEOUT_S = 30.0
 PENDING = {"status": "pending"}
 
 router = APIRouter(prefix="/v1", tags=["comparison"], responses=ERRORS)
+
+
+def release_freed_memory() -> None:
+    """Hand the heap's free pages back to the system (glibc), where the C library allows it.
+
+    A solve builds the optimum's model (hundreds of MB on the demo) and frees it, but glibc
+    keeps the freed pages in its arenas: without this, each replica would hold a solve's peak
+    for good.
+    """
+    gc.collect()
+    name = ctypes.util.find_library("c")
+    if name:
+        trim = getattr(ctypes.CDLL(name), "malloc_trim", None)
+        if trim is not None:
+            trim(0)
 
 
 class Optima:
@@ -111,6 +129,8 @@ class Optima:
                 self._results[key] = result
                 while len(self._results) > self.cache_size:
                     self._results.popitem(last=False)
+            del item, solve
+            release_freed_memory()
 
 
 class Comparisons:
