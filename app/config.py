@@ -63,6 +63,15 @@ class Settings(BaseSettings):
     reservation_sweep_s: float = Field(
         30.0, gt=0, description="how often expired holds are marked expired in the background"
     )
+    warm_inputs: bool = Field(
+        True,
+        description="prepare the planner's inputs of each new graph version in the background "
+        "(the default data set's whole pathlet over the default window, and its reach tables); "
+        "/readyz waits for the first",
+    )
+    warm_speeds_mps: list[float] = Field(
+        [1.0], description="agent speeds whose reach tables are prepared ahead (m/s)"
+    )
     plan_concurrency: int = Field(
         1, ge=1, description="plans made at once in one process (more processes plan in parallel)"
     )

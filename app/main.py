@@ -31,6 +31,7 @@ from app.kg.remote import RemoteStore
 from app.metrics import Metrics
 from app.planning.graph_sync import ExpirySweeper
 from app.planning.service import PlanningService
+from app.planning.warmup import InputWarmer
 
 log = logging.getLogger("waitr")
 STATIC = Path(__file__).resolve().parent / "api" / "static"
@@ -91,6 +92,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ingest.start()
         app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
         app.state.sweeper.start()
+        app.state.warmer = InputWarmer(app.state.planning.inputs, settings)
+        if settings.warm_inputs:
+            app.state.warmer.start()
         shown = shown_url(settings.store_url), shown_url(settings.database_url)
         log.info("store %s, database %s", *shown)
         try:
@@ -99,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             # First: the running ingest still writes the store and the database.
             await asyncio.to_thread(app.state.ingest.stop)
             await asyncio.to_thread(app.state.sweeper.stop)
+            await asyncio.to_thread(app.state.warmer.stop)
             # A running optimum solve reads the store: it ends (or is left) before the store shuts.
             await asyncio.to_thread(app.state.comparisons.stop)
             await app.state.analyst.close()

@@ -114,6 +114,10 @@ def make_settings(tmp_path: Path, **overrides) -> Settings:
         "store_url": f"oxigraph:{tmp_path / 'kg'}",
         "database_url": f"sqlite:///{tmp_path / 'waitr.db'}",
         "demo_dir": str(tmp_path / "demo"),
+        # Off in the apps of tests (hundreds of servers, each seconds of CPU on inputs no test
+        # asks for); tests/api/test_warmup.py turns it on, and `waitr serve` children keep
+        # the service's default.
+        "warm_inputs": False,
     }
     values.update(overrides)
     return Settings(**values)

@@ -21,7 +21,8 @@ async def healthz() -> dict:
 
 @router.get("/readyz")
 def readyz(request: Request):
-    """The store and the database answer, the database as a plan would use it.
+    """The store and the database answer, the database as a plan would use it, and (with
+    WAITR_WARM_INPUTS) the first preparation of the planner's inputs has ended.
 
     A caller without a key learns which dependency is down; an admin's key also gets the
     cause, which is always in the log.
@@ -39,8 +40,21 @@ def readyz(request: Request):
         except Exception as exc:  # noqa: BLE001 - any failure means not ready
             causes[name] = " ".join(str(exc).split())[:500]
             log.warning("not ready: the %s failed: %s", name, causes[name])
+    warmer = state.warmer
+    if not causes and state.settings.warm_inputs and not warmer.prepared_once:
+        # The first plan would read the pathlet itself: a replica is ready once it need not.
+        return error_response(
+            503,
+            "not_ready",
+            "not ready: the planner inputs are being prepared",
+            {"planner_inputs": warmer.status()},
+        )
     if not causes:
-        return {"status": "ready", "kg_version": str(state.store.version())}
+        return {
+            "status": "ready",
+            "kg_version": str(state.store.version()),
+            "planner_inputs": warmer.status(),
+        }
     details: dict = {name: "unavailable" if name in causes else "ok" for name in checks}
     if _is_admin(request):
         details["causes"] = causes

@@ -43,20 +43,26 @@ class Pathlet:
 
 class PathletCache(LRUCache):
     """Planner inputs and shortest-travel-time tables, valid while the graph version holds;
-    keyed by (prefix, boxes), so that a pathlet over a larger region serves one inside it."""
+    keyed by (prefix, window, boxes), so that a pathlet over a larger region, or over more
+    frames from the same first frame, serves a request inside it."""
 
-    def covering(self, prefix: tuple, boxes: list[tuple], *, count: bool = True):
-        """A value cached under (prefix, cached boxes) whose boxes hold each of boxes, or None.
+    def covering(self, prefix: tuple, window: tuple, boxes: list[tuple], *, count: bool = True):
+        """A value cached under (prefix, a window starting with window, boxes holding each of
+        boxes), or None.
 
         A pathlet over a larger region serves a request inside it: the planner only sees more
-        nodes, which the agents' reach tables then rule in or out. count: whether the lookup
-        counts as a hit or miss (a second look after waiting for a fill does not).
+        nodes, which the agents' reach tables then rule in or out. One over a longer horizon
+        from the same frame serves a shorter one: its first frames are the shorter window's.
+        count: whether the lookup counts as a hit or miss (a second look after waiting for a
+        fill does not).
         """
         with self._lock:
             for key in reversed(self._items):
-                cached_prefix, cached_boxes = key
-                if cached_prefix == prefix and all(
-                    any(contains(c, b) for c in cached_boxes) for b in boxes
+                cached_prefix, cached_window, cached_boxes = key
+                if (
+                    cached_prefix == prefix
+                    and cached_window[: len(window)] == window
+                    and all(any(contains(c, b) for c in cached_boxes) for b in boxes)
                 ):
                     self.hits += count
                     self._items.move_to_end(key)

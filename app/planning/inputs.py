@@ -1,6 +1,7 @@
 """What a plan reads from the graph: the data set's context (frames, state, extent, targets)
 and the agents' pathlets, each cached by graph version."""
 
+import dataclasses
 import threading
 from dataclasses import dataclass
 
@@ -105,7 +106,7 @@ class PlanningInputs:
         version: int,
     ) -> PlannerInput:
         """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
-        dataset, extent = context.dataset, context.extent
+        extent = context.extent
         travel_s = sum(f.duration_s for f in window[:-1])
         # Room to snap a start position onto a node, and to see events around the edge.
         margin_km = 2 * self.settings.bridge_spacing_deg * KM_PER_DEG_LAT
@@ -127,15 +128,29 @@ class PlanningInputs:
         radius = max(
             a.observation_radius_km or self.settings.observation_radius_km for a in request.agents
         )
-        prefix = (version, dataset, tuple(f.index for f in window), radius)
-        cached = self.cache.covering(prefix, boxes)
+        return self.pathlet(context, window, before, boxes, radius, version)
+
+    def pathlet(
+        self,
+        context: DatasetContext,
+        window: list[FrameInfo],
+        before: FrameInfo | None,
+        boxes: list[tuple],
+        radius: float,
+        version: int,
+    ) -> PlannerInput:
+        """The planner input over boxes and the window: from the cache, or read and cached."""
+        dataset, extent = context.dataset, context.extent
+        prefix = (version, dataset, radius)
+        frames = tuple(f.index for f in window)
+        cached = self.cache.covering(prefix, frames, boxes)
         if cached is not None:
-            return cached
+            return first_frames(cached, len(window))
         with self._filling:
             # Concurrent requests that missed together fetch once: the others wait here.
-            cached = self.cache.covering(prefix, boxes, count=False)
+            cached = self.cache.covering(prefix, frames, boxes, count=False)
             if cached is not None:
-                return cached
+                return first_frames(cached, len(window))
             if sum(box_area(b) for b in boxes) > WIDEN_SHARE * box_area(extent):
                 # Most of the data set anyway: take all of it, so that every request over
                 # the region shares this one pathlet and its lookup tables.
@@ -143,16 +158,23 @@ class PlanningInputs:
             fetched = ([before] if before else []) + window
             pathlets = [fetch_pathlet(self.store, dataset, fetched, box, radius) for box in boxes]
             merged = merge_pathlets(pathlets)
-            nodes, frames = to_planner_input(merged, window)
+            nodes, planner_frames = to_planner_input(merged, window)
             previous = (
                 np.array(merged.events.get(before.graph, []), dtype=float).reshape(-1, 2)
                 if before
                 else None
             )
-            cached = PlannerInput(nodes, frames, {}, merged.significant, previous)
+            cached = PlannerInput(nodes, planner_frames, {}, merged.significant, previous)
             if self.store.version() != version:
                 # An ingest committed while the pathlet was read: the frame graphs it read
                 # may be retired ones, partly dropped (app.kg.staging). Read it all again.
                 raise GraphMoved()
-            self.cache.put((prefix, tuple(boxes)), cached)
+            self.cache.put((prefix, frames, tuple(boxes)), cached)
             return cached
+
+
+def first_frames(found: PlannerInput, count: int) -> PlannerInput:
+    """A cached input cut to the first count frames of its window; its tables stay shared."""
+    if len(found.frames) == count:
+        return found
+    return dataclasses.replace(found, frames=found.frames[:count])

@@ -1,0 +1,137 @@
+"""Planner inputs prepared before anyone asks: a thread that, for each graph version (and each
+new current frame), reads the default data set's whole pathlet over the default window and
+builds its reach tables, so that the first plan finds them cached."""
+
+import logging
+import threading
+import time
+from datetime import UTC, datetime
+
+from app.config import Settings
+from app.errors import WaitrError
+from app.kg.pathlets import resolve_dataset
+from app.planner.movement import build_reach_table
+from app.planning.inputs import GraphMoved, PlanningInputs
+from app.planning.problem import plan_window
+
+log = logging.getLogger("waitr.planning")
+
+# How often the thread looks for a new graph version or a new current frame.
+POLL_S = 1.0
+STARTING, WARMING, READY, FAILED = "starting", "warming", "ready", "failed"
+
+
+class InputWarmer:
+    """Prepares PlanningInputs for the newest graph version in the background.
+
+    status() says what it has done: `ready` once the inputs of the version it last saw are
+    cached (or there is nothing to prepare), `warming` while it reads them, `failed` when that
+    read failed (plans then read their own, as without it).
+    """
+
+    def __init__(self, inputs: PlanningInputs, settings: Settings, poll_s: float = POLL_S):
+        self.inputs = inputs
+        self.settings = settings
+        self.poll_s = poll_s
+        self._state = STARTING
+        self._version: int | None = None  # the version of the last completed preparation
+        self._seconds: float | None = None
+        self._done_key: tuple | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="input-warmer", daemon=True)
+
+    def start(self) -> None:
+        """Start preparing in the background."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop, waiting (for a while) for a preparation in progress."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30)
+
+    def status(self) -> dict:
+        """The state, the graph version last prepared and how long that took."""
+        with self._lock:
+            return {"state": self._state, "kg_version": self._version, "seconds": self._seconds}
+
+    @property
+    def prepared_once(self) -> bool:
+        """Whether a first preparation has ended (ready or failed): the service is warm."""
+        with self._lock:
+            return self._version is not None or self._state in (READY, FAILED)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.prepare()
+            self._stop.wait(self.poll_s)
+
+    def prepare(self, now: datetime | None = None) -> None:
+        """Prepare the inputs of the current version and window, unless already done."""
+        try:
+            version = self.inputs.store.version()
+            key = self._key(version, now)
+        except WaitrError as exc:
+            self._set(FAILED, None, None, f"cannot read the graph: {exc.message}")
+            return
+        if key is None:
+            # Nothing to plan over (no data set, or one step only): nothing to prepare.
+            self._set(READY, version, 0.0)
+            return
+        if key == self._done_key:
+            return
+        self._set(WARMING, self._version, self._seconds)
+        began = time.perf_counter()
+        try:
+            self._prepare(key, now)
+        except GraphMoved:
+            return  # a newer version committed meanwhile: the next round prepares that one
+        except Exception as exc:  # noqa: BLE001 - a failed preparation must not end the thread
+            log.exception("preparing the planner inputs of version %s failed", version)
+            self._set(FAILED, self._version, None, str(exc))
+            self._done_key = key
+            return
+        self._done_key = key
+        self._set(READY, version, round(time.perf_counter() - began, 3))
+        log.info("planner inputs of graph version %s ready in %.2f s", version, self._seconds)
+
+    def _key(self, version: int, now: datetime | None) -> tuple | None:
+        """(version, data set, window frames) a plan made now with the defaults would use."""
+        try:
+            context = self.inputs.context(version, resolve_dataset(self.inputs.store, None))
+            window = plan_window(context.frames, None, None, self.settings.horizon, now or _now())
+        except WaitrError:
+            return None
+        return version, context.dataset, tuple(f.index for f in window)
+
+    def _prepare(self, key: tuple, now: datetime | None) -> None:
+        """Read the whole data set's pathlet over the window and build its reach tables."""
+        version, dataset, _ = key
+        s = self.settings
+        context = self.inputs.context(version, dataset)
+        if context.extent is None:
+            return
+        window = plan_window(context.frames, None, None, s.horizon, now or _now())
+        before = context.frames[window[0].index - 1] if window[0].index > 0 else None
+        found = self.inputs.pathlet(
+            context, window, before, [context.extent], s.observation_radius_km, version
+        )
+        n = len(found.nodes)
+        for speed in s.warm_speeds_mps:
+            for frame in found.frames[:-1]:
+                if self._stop.is_set():
+                    return
+                key = (frame.index, float(speed))
+                if key not in found.reach_cache:
+                    found.reach_cache[key] = build_reach_table(frame, n, speed)
+
+    def _set(self, state: str, version, seconds, problem: str | None = None) -> None:
+        with self._lock:
+            self._state, self._version, self._seconds = state, version, seconds
+        if problem:
+            log.warning("planner inputs not prepared: %s", problem)
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
