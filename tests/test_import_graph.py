@@ -83,6 +83,7 @@ LEAVES = {
     "app.geo",
     "app.land",
     "app.water",
+    "app.memory",
     "app.lru",
     "app.logs",
     "app.metrics",

@@ -1,8 +1,5 @@
 """/v1/comparison: the paper's protocol (WAITR vs greedy) on a stored data set, and its optimum."""
 
-import ctypes
-import ctypes.util
-import gc
 import logging
 import queue
 import threading
@@ -21,6 +18,7 @@ from app.evaluation import report_dict, run_protocol, store_scenario
 from app.kg.pathlets import list_frames, resolve_dataset
 from app.kg.store import AnyStore
 from app.lru import LRUCache
+from app.memory import release_freed_memory
 from app.planner.evaluate import TARGETS, PlannerSpec, Scenario, check_specs, check_target
 
 log = logging.getLogger("waitr")
@@ -40,21 +38,6 @@ STOP_TIMEOUT_S = 30.0
 PENDING = {"status": "pending"}
 
 router = APIRouter(prefix="/v1", tags=["comparison"], responses=ERRORS)
-
-
-def release_freed_memory() -> None:
-    """Hand the heap's free pages back to the system (glibc), where the C library allows it.
-
-    A solve builds the optimum's model (hundreds of MB on the demo) and frees it, but glibc
-    keeps the freed pages in its arenas: without this, each replica would hold a solve's peak
-    for good.
-    """
-    gc.collect()
-    name = ctypes.util.find_library("c")
-    if name:
-        trim = getattr(ctypes.CDLL(name), "malloc_trim", None)
-        if trim is not None:
-            trim(0)
 
 
 class Optima:

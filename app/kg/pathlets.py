@@ -5,7 +5,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
-import networkx as nx
 import numpy as np
 
 from app.errors import NoDataError, NotFoundError
@@ -261,33 +260,49 @@ def merge_pathlets(pathlets: list[Pathlet]) -> Pathlet:
     return merged
 
 
-def to_planner_input(pathlet: Pathlet, frames: list[FrameInfo]) -> tuple[list[Node], list[Frame]]:
-    """Planner nodes (waypoints first, then by IRI) and one directed graph per frame."""
+def to_planner_input(
+    pathlet: Pathlet, frames: list[FrameInfo], *, as_rows: bool = False
+) -> tuple[list[Node], list[Frame]]:
+    """Planner nodes (waypoints first, then by IRI) and one directed graph per frame.
+
+    as_rows: each frame's edges as Frame.edge_rows instead of a DiGraph (the same edges, a
+    fraction of the memory).
+    """
     order = sorted(pathlet.nodes, key=lambda n: (pathlet.nodes[n][2] != "waypoint", n))
     index = {n: i for i, n in enumerate(order)}
     nodes = [Node(n, *pathlet.nodes[n][:2], kind=pathlet.nodes[n][2]) for n in order]
     planner_frames = []
     for f in frames:
-        graph = nx.DiGraph()
-        graph.add_nodes_from(range(len(nodes)))
+        rows = []
         for a, b, dist, exposure, along in pathlet.edges.get(f.graph, []):
             if a in index and b in index:
-                attrs = {"distance_km": dist, "hazard_exposure": exposure}
-                graph.add_edge(index[a], index[b], current_along_mps=along, **attrs)
-                graph.add_edge(index[b], index[a], current_along_mps=-along, **attrs)
+                rows.append((index[a], index[b], dist, exposure, along))
+                rows.append((index[b], index[a], dist, exposure, -along))
         hazard = np.zeros(len(nodes))
         for n, severity in pathlet.hazards.get(f.graph, {}).items():
             if n in index:
                 hazard[index[n]] = severity
         events = np.array(pathlet.events.get(f.graph, []), dtype=float).reshape(-1, 2)
-        planner_frames.append(
-            Frame(
-                index=f.index,
-                time=iso(f.start),
-                duration_s=f.duration_s,
-                graph=graph,
-                node_hazard=hazard,
-                events=events,
-            )
+        frame = Frame(
+            index=f.index,
+            time=iso(f.start),
+            duration_s=f.duration_s,
+            graph=None,
+            node_hazard=hazard,
+            events=events,
+            edge_rows=_last_of_each_pair(np.array(rows, dtype=float).reshape(-1, 5)),
         )
+        if not as_rows:
+            frame.graph, frame.edge_rows = frame.movement_graph(), None
+        planner_frames.append(frame)
     return nodes, planner_frames
+
+
+def _last_of_each_pair(rows: np.ndarray) -> np.ndarray:
+    """The rows with one per (a, b), the last given, as a DiGraph keeps an edge added twice."""
+    if rows.shape[0] == 0:
+        return rows
+    pairs = rows[:, :2]
+    # np.unique keeps the first of each: look from the end.
+    _, first_from_end = np.unique(pairs[::-1], axis=0, return_index=True)
+    return rows[::-1][np.sort(first_from_end)][::-1]

@@ -23,15 +23,30 @@ class Frame:
     graph is directed, keyed by node index; each edge a -> b carries distance_km,
     hazard_exposure (severity x km) and current_along_mps (mean current along a -> b; the
     edge b -> a carries its negative). Travel time for speed v is distance / (v + current),
-    and an edge with v + current <= 0 cannot be traversed.
+    and an edge with v + current <= 0 cannot be traversed. edge_rows may stand in for graph:
+    the same directed edges as an (E, 5) array of (a, b, distance_km, hazard_exposure,
+    current_along_mps), each (a, b) once. The service keeps its prepared frames so (2.3 MB a
+    demo frame, against about 10 MB as a DiGraph); movement_graph() gives either as a DiGraph.
     """
 
     index: int
     time: str  # ISO 8601 UTC of the frame's stamp
     duration_s: float  # time until the next frame: how long an agent has to move on
-    graph: nx.DiGraph
+    graph: nx.DiGraph | None
     node_hazard: np.ndarray  # hazard severity in [0, 1] at each node, shape (n_nodes,)
     events: np.ndarray  # true events of the frame as (lat, lon) rows, shape (n_events, 2)
+    edge_rows: np.ndarray | None = None
+
+    def movement_graph(self) -> nx.DiGraph:
+        """The frame's movement graph as a DiGraph (built from edge_rows when it has no graph)."""
+        if self.graph is not None:
+            return self.graph
+        graph = nx.DiGraph()
+        graph.add_nodes_from(range(len(self.node_hazard)))
+        for a, b, dist, exposure, along in self.edge_rows.tolist():
+            attrs = {"distance_km": dist, "hazard_exposure": exposure, "current_along_mps": along}
+            graph.add_edge(int(a), int(b), **attrs)
+        return graph
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,8 @@ class ReachTable:
 
 def edge_arrays(frame: Frame, n_nodes: int, speed_mps: float) -> tuple[np.ndarray, ...]:
     """Traversable edges of a frame for a speed: (src, dst, time_s, distance_km, exposure)."""
+    if frame.edge_rows is not None:
+        return _traversable(frame, np.asarray(frame.edge_rows, dtype=float), n_nodes, speed_mps)
     try:
         rows = [
             (
@@ -71,7 +73,12 @@ def edge_arrays(frame: Frame, n_nodes: int, speed_mps: float) -> tuple[np.ndarra
         raise InvalidRequestError(
             f"frame {frame.index}: edges need numeric nodes and values"
         ) from exc
-    src, dst, dist, expo, current = data.T
+    return _traversable(frame, data, n_nodes, speed_mps)
+
+
+def _traversable(frame: Frame, data: np.ndarray, n_nodes: int, speed_mps: float):
+    """edge_arrays of (E, 5) edge rows, checked."""
+    src, dst, dist, expo, current = data.reshape(-1, 5).T
     if np.any(src != np.floor(src)) or np.any(dst != np.floor(dst)):
         raise InvalidRequestError(f"frame {frame.index}: graph nodes must be node indices")
     if np.any((src < 0) | (src >= n_nodes) | (dst < 0) | (dst >= n_nodes)):

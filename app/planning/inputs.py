@@ -158,7 +158,7 @@ class PlanningInputs:
             fetched = ([before] if before else []) + window
             pathlets = [fetch_pathlet(self.store, dataset, fetched, box, radius) for box in boxes]
             merged = merge_pathlets(pathlets)
-            nodes, planner_frames = to_planner_input(merged, window)
+            nodes, planner_frames = to_planner_input(merged, window, as_rows=True)
             previous = (
                 np.array(merged.events.get(before.graph, []), dtype=float).reshape(-1, 2)
                 if before

@@ -10,6 +10,7 @@ from datetime import UTC, datetime
 from app.config import Settings
 from app.errors import WaitrError
 from app.kg.pathlets import resolve_dataset
+from app.memory import release_freed_memory
 from app.planner.movement import build_reach_table
 from app.planning.inputs import GraphMoved, PlanningInputs
 from app.planning.problem import plan_window
@@ -93,6 +94,7 @@ class InputWarmer:
             self._done_key = key
             return
         self._done_key = key
+        release_freed_memory()  # the read's transient results, so that idle means small
         self._set(READY, version, round(time.perf_counter() - began, 3))
         log.info("planner inputs of graph version %s ready in %.2f s", version, self._seconds)
 

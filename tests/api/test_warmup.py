@@ -107,9 +107,7 @@ def test_an_empty_store_is_ready_with_nothing_to_prepare(tmp_path):
     assert (inputs.cache.hits, inputs.cache.misses) == (0, 0)
 
 
-def test_readyz_reports_the_prepared_inputs_and_the_first_plan_finds_them(
-    ingested_copy, tmp_path
-):
+def test_readyz_reports_the_prepared_inputs_and_the_first_plan_finds_them(ingested_copy, tmp_path):
     settings = make_settings(tmp_path, store_url=ingested_copy, warm_inputs=True)
     from app.main import create_app
 

@@ -16,6 +16,9 @@ from app.kg.pathlets import (
     to_planner_input,
 )
 from app.kg.store import EmbeddedStore
+from app.planner import run_planner
+from app.planner.models import Agent, Problem
+from app.planner.movement import edge_arrays
 from tests.conftest import REAL_SERIES
 
 WHOLE = (-90.0, -180.0, 90.0, 180.0)
@@ -51,6 +54,36 @@ def test_the_whole_region_gives_back_every_node_edge_and_event(ingested):
         a, b, data = next(iter(frame.graph.edges(data=True)))
         assert frame.graph[b][a]["current_along_mps"] == pytest.approx(-data["current_along_mps"])
         assert np.count_nonzero(frame.node_hazard) == np.count_nonzero(products.node_hazard[s] > 0)
+
+
+def test_frames_as_edge_rows_move_agents_exactly_as_their_digraphs(ingested):
+    # The service keeps its prepared frames as rows: the planner must see the same moves.
+    store, _ = ingested
+    window = list_frames(store, "series")[3:7]
+    pathlet = fetch_pathlet(store, "series", window, WHOLE, 55.6)
+    nodes, as_graphs = to_planner_input(pathlet, window)
+    same_nodes, as_rows = to_planner_input(pathlet, window, as_rows=True)
+    assert same_nodes == nodes
+    for graph_frame, row_frame in zip(as_graphs, as_rows, strict=True):
+        assert row_frame.graph is None and row_frame.edge_rows.shape == (
+            graph_frame.graph.number_of_edges(),
+            5,
+        )
+        for speed in (0.5, 1.0, 2.0):
+            for got, want in zip(
+                edge_arrays(row_frame, len(nodes), speed),
+                edge_arrays(graph_frame, len(nodes), speed),
+                strict=True,
+            ):
+                assert np.array_equal(got, want)
+        rebuilt = row_frame.movement_graph()
+        assert sorted(rebuilt.edges(data=True)) == sorted(graph_frame.graph.edges(data=True))
+    agents = [Agent("a", 0, 1.0, 55.6), Agent("b", 5, 1.5, 55.6)]
+    plans = [
+        run_planner(Problem(nodes=nodes, frames=frames, agents=agents), "waitr")
+        for frames in (as_graphs, as_rows)
+    ]
+    assert [a.nodes for a in plans[0].agents] == [a.nodes for a in plans[1].agents]
 
 
 def test_a_box_keeps_only_what_lies_inside(ingested):
