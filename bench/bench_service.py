@@ -4,7 +4,8 @@ For this tree and a peer (a commit of this repository, checked out in a temporar
 run from there with the same interpreter and libraries), one JSON line each of:
 - import_app_main_s: `import app.main` in a fresh interpreter (the median of three);
 - ready_s: `waitr serve` on a store that already holds the demo, from start to /readyz;
-- rss_idle_mb: the main process's RSS once ready, and sparql_workers_rss_mb, the SPARQL worker
+- rss_idle_mb: the main process's RSS once ready (with rss_idle_anon_mb and rss_idle_file_mb,
+  its anonymous and file-backed parts), and sparql_workers_rss_mb, the SPARQL worker
   processes' (its children), apart;
 - first_plan_s and first_comparison_s: the first POST /v1/plans (3 agents, horizon 6) and the
   first GET /v1/comparison after start;
@@ -38,10 +39,10 @@ from tests.harness import WaitrServe  # noqa: E402
 IMPORT = "import time; t = time.perf_counter(); import app.main; print(time.perf_counter() - t)"
 
 
-def rss_mb(pid: int) -> float:
-    """A process's resident set, MB."""
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """A process's resident set (or its RssAnon or RssFile part), MB."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(f"{field}:"):
             return int(line.split()[1]) / 1024
     return 0.0
 
@@ -96,6 +97,10 @@ def measure(tree: Path, root: Path, plans: int) -> dict:
         pid = server.process.pid
         time.sleep(2)  # idle: whatever start-up work runs in the background has settled
         figures["rss_idle_mb"] = round(rss_mb(pid), 1)
+        # Anonymous memory is what the replica holds; file pages (libraries, the store's
+        # mapped files) the kernel can drop and share.
+        figures["rss_idle_anon_mb"] = round(rss_mb(pid, "RssAnon"), 1)
+        figures["rss_idle_file_mb"] = round(rss_mb(pid, "RssFile"), 1)
         figures["sparql_workers_rss_mb"] = [round(rss_mb(c), 1) for c in children(pid)]
         agents = top_agents(server.url)
         with httpx.Client(base_url=server.url, timeout=300) as http:

@@ -1,5 +1,6 @@
 """The README's configuration table names every setting once, with its true default."""
 
+import json
 import re
 
 from app.config import Settings
@@ -36,6 +37,8 @@ def _shown(cell: str, default: object) -> bool:
         return plain == "(none)"
     if isinstance(default, bool):
         return plain == str(default).lower()
+    if isinstance(default, list):
+        return plain == json.dumps(default)
     if isinstance(default, str):
         return plain == (default or "(empty)")
     return float(plain.split()[0].replace(",", "")) == float(default)
