@@ -110,7 +110,8 @@ def store_scenario(
 ) -> Scenario:
     """The whole region of a data set already in a store, over the given frames, as a Scenario."""
     pathlet = fetch_pathlet(store, dataset, frames, WORLD_BOX, radius_km)
-    nodes, planner_frames = to_planner_input(pathlet, frames)
+    # Rows, not DiGraphs: the planners' moves are the same, in a fraction of the memory.
+    nodes, planner_frames = to_planner_input(pathlet, frames, as_rows=True)
     ranked = _waypoint_nodes(nodes, top_waypoints(store, dataset, waypoints))
     if len(ranked) < agents:
         raise InvalidRequestError(

@@ -4,6 +4,7 @@ import asyncio
 import logging
 import re
 from contextlib import asynccontextmanager
+from functools import partial
 from pathlib import Path
 
 from fastapi import Depends, FastAPI
@@ -92,7 +93,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ingest.start()
         app.state.sweeper = ExpirySweeper(app.state.planning, settings.reservation_sweep_s)
         app.state.sweeper.start()
-        app.state.warmer = InputWarmer(app.state.planning.inputs, settings)
+        region = partial(comparison.prepare_region, app.state.comparisons, store, settings)
+        app.state.warmer = InputWarmer(app.state.planning.inputs, settings, also=[region])
         if settings.warm_inputs:
             app.state.warmer.start()
         shown = shown_url(settings.store_url), shown_url(settings.database_url)

@@ -5,6 +5,10 @@ import pytest
 
 from app import land
 
+# The world mask serves `waitr synth` and the evaluation's plots, not plans: its checks unpack
+# the package's 930 MB mask, so they run in `make test`, not in the fast tier.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def globe():

@@ -192,6 +192,15 @@ def _region(
     return region
 
 
+def prepare_region(
+    cache: "Comparisons", store: AnyStore, settings: Settings, dataset: str, version: int
+) -> None:
+    """Read a data set's whole region ahead (app.planning.warmup calls it for each new graph
+    version), so that its first comparison finds it cached."""
+    with cache.lock:
+        _region(cache, store, dataset, version, settings)
+
+
 def _scenario(
     cache: Comparisons, store: AnyStore, dataset: str, version: int, agents: int, settings
 ) -> Scenario:

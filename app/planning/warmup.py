@@ -1,10 +1,12 @@
 """Planner inputs prepared before anyone asks: a thread that, for each graph version (and each
 new current frame), reads the default data set's whole pathlet over the default window and
-builds its reach tables, so that the first plan finds them cached."""
+builds its reach tables, so that the first plan finds them cached (and runs the service's
+further preparations, such as the comparison's whole region)."""
 
 import logging
 import threading
 import time
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 
 from app.config import Settings
@@ -30,9 +32,17 @@ class InputWarmer:
     read failed (plans then read their own, as without it).
     """
 
-    def __init__(self, inputs: PlanningInputs, settings: Settings, poll_s: float = POLL_S):
+    def __init__(
+        self,
+        inputs: PlanningInputs,
+        settings: Settings,
+        *,
+        also: Sequence[Callable[[str, int], None]] = (),
+        poll_s: float = POLL_S,
+    ) -> None:
         self.inputs = inputs
         self.settings = settings
+        self.also = also  # more to prepare for (data set, version): the comparison's region
         self.poll_s = poll_s
         self._state = STARTING
         self._version: int | None = None  # the version of the last completed preparation
@@ -127,6 +137,9 @@ class InputWarmer:
                 key = (frame.index, float(speed))
                 if key not in found.reach_cache:
                     found.reach_cache[key] = build_reach_table(frame, n, speed)
+        for prepare in self.also:
+            if not self._stop.is_set():
+                prepare(dataset, version)
 
     def _set(self, state: str, version, seconds, problem: str | None = None) -> None:
         with self._lock:

@@ -126,3 +126,7 @@ def test_readyz_reports_the_prepared_inputs_and_the_first_plan_finds_them(ingest
         assert str(plan.json()["kg_version"]) == body["kg_version"]
         cache = server.app.state.planning.inputs.cache
         assert (cache.hits, cache.misses) == (1, 1)  # the warmer's read, then the plan's hit
+        # The comparison's whole region was read ahead too.
+        regions = server.app.state.comparisons.regions
+        key = (int(body["kg_version"]), "small", settings.observation_radius_km, settings.waypoints)
+        assert regions.get(key) is not None
