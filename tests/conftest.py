@@ -45,6 +45,11 @@ def small_synth(tmp_path_factory) -> Path:
     return built_once(tmp_path_factory, "small-synth", build) / "small.nc"
 
 
+# The prepared planner inputs off in every app and `waitr` child of the tests (hundreds of
+# servers, each spending seconds of CPU on inputs no test of it asks for): the tests of them
+# (tests/api/test_warmup.py) turn it on, and the Docker test's container keeps the default.
+os.environ.setdefault("WAITR_WARM_INPUTS", "false")
+
 # Where `waitr` run by the tests records its ingest jobs unless a test names a database:
 # never the developer's own ./var/waitr.db.
 CLI_DATABASE = Path(tempfile.mkdtemp(prefix="waitr-cli-jobs-")) / "jobs.db"
@@ -114,10 +119,6 @@ def make_settings(tmp_path: Path, **overrides) -> Settings:
         "store_url": f"oxigraph:{tmp_path / 'kg'}",
         "database_url": f"sqlite:///{tmp_path / 'waitr.db'}",
         "demo_dir": str(tmp_path / "demo"),
-        # Off in the apps of tests (hundreds of servers, each seconds of CPU on inputs no test
-        # asks for); tests/api/test_warmup.py turns it on, and `waitr serve` children keep
-        # the service's default.
-        "warm_inputs": False,
     }
     values.update(overrides)
     return Settings(**values)

@@ -108,7 +108,7 @@ def quickest_routes(frame: Frame, source: int) -> dict[int, list[int]]:
         return d["distance_km"] * 1000.0 / ground if ground > 0 else None
 
     _, routes = nx.single_source_dijkstra(
-        frame.graph, source, cutoff=frame.duration_s, weight=seconds
+        frame.movement_graph(), source, cutoff=frame.duration_s, weight=seconds
     )
     return routes
 
