@@ -134,9 +134,9 @@ class InputWarmer:
             for frame in found.frames[:-1]:
                 if self._stop.is_set():
                     return
-                key = (frame.index, float(speed))
-                if key not in found.reach_cache:
-                    found.reach_cache[key] = build_reach_table(frame, n, speed)
+                table = (frame.index, float(speed))  # as movement.reach_table keys it
+                if table not in found.reach_cache:
+                    found.reach_cache[table] = build_reach_table(frame, n, speed)
         for prepare in self.also:
             if not self._stop.is_set():
                 prepare(dataset, version)
