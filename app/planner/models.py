@@ -25,8 +25,9 @@ class Frame:
     edge b -> a carries its negative). Travel time for speed v is distance / (v + current),
     and an edge with v + current <= 0 cannot be traversed. edge_rows may stand in for graph:
     the same directed edges as an (E, 5) array of (a, b, distance_km, hazard_exposure,
-    current_along_mps), each (a, b) once. The service keeps its prepared frames so (2.3 MB a
-    demo frame, against about 10 MB as a DiGraph); movement_graph() gives either as a DiGraph.
+    current_along_mps), each (a, b) once. The service keeps its prepared frames so (1.2 MB for
+    a demo frame's 28,946 edges, against about 9 MB as a DiGraph by tracemalloc);
+    movement_graph() gives either as a DiGraph.
     """
 
     index: int

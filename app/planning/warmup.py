@@ -82,20 +82,22 @@ class InputWarmer:
         """Prepare the inputs of the current version and window, unless already done."""
         try:
             version = self.inputs.store.version()
-            key = self._key(version, now)
+            target = self._target(version, now or _now())
         except WaitrError as exc:
             self._set(FAILED, None, None, f"cannot read the graph: {exc.message}")
             return
-        if key is None:
+        if target is None:
             # Nothing to plan over (no data set, or one step only): nothing to prepare.
             self._set(READY, version, 0.0)
             return
+        context, window = target
+        key = (version, context.dataset, tuple(f.index for f in window))
         if key == self._done_key:
             return
         self._set(WARMING, self._version, self._seconds)
         began = time.perf_counter()
         try:
-            self._prepare(key, now)
+            self._prepare(version, context, window)
         except GraphMoved:
             return  # a newer version committed meanwhile: the next round prepares that one
         except Exception as exc:  # noqa: BLE001 - a failed preparation must not end the thread
@@ -108,23 +110,20 @@ class InputWarmer:
         self._set(READY, version, round(time.perf_counter() - began, 3))
         log.info("planner inputs of graph version %s ready in %.2f s", version, self._seconds)
 
-    def _key(self, version: int, now: datetime | None) -> tuple | None:
-        """(version, data set, window frames) a plan made now with the defaults would use."""
+    def _target(self, version: int, now: datetime):
+        """The default data set's context and the window a plan made now with the defaults
+        would use, or None when there is nothing to plan over."""
         try:
             context = self.inputs.context(version, resolve_dataset(self.inputs.store, None))
-            window = plan_window(context.frames, None, None, self.settings.horizon, now or _now())
+            return context, plan_window(context.frames, None, None, self.settings.horizon, now)
         except WaitrError:
             return None
-        return version, context.dataset, tuple(f.index for f in window)
 
-    def _prepare(self, key: tuple, now: datetime | None) -> None:
+    def _prepare(self, version: int, context, window) -> None:
         """Read the whole data set's pathlet over the window and build its reach tables."""
-        version, dataset, _ = key
         s = self.settings
-        context = self.inputs.context(version, dataset)
         if context.extent is None:
             return
-        window = plan_window(context.frames, None, None, s.horizon, now or _now())
         before = context.frames[window[0].index - 1] if window[0].index > 0 else None
         found = self.inputs.pathlet(
             context, window, before, [context.extent], s.observation_radius_km, version
@@ -139,7 +138,7 @@ class InputWarmer:
                     found.reach_cache[table] = build_reach_table(frame, n, speed)
         for prepare in self.also:
             if not self._stop.is_set():
-                prepare(dataset, version)
+                prepare(context.dataset, version)
 
     def _set(self, state: str, version, seconds, problem: str | None = None) -> None:
         with self._lock:
