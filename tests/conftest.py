@@ -1,5 +1,6 @@
 """Shared fixtures: the real HYCOM extracts, small synthetic files, stores and live servers."""
 
+import functools
 import os
 import pty
 import subprocess
@@ -8,6 +9,7 @@ import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 
+import httpx._transports.default
 import pytest
 
 from app.config import Settings
@@ -44,6 +46,13 @@ def small_synth(tmp_path_factory) -> Path:
 
     return built_once(tmp_path_factory, "small-synth", build) / "small.nc"
 
+
+# httpx's module-level calls (httpx.get and the like) build a client, and with it an SSL
+# context that loads every CA certificate, for each request: about 25 ms of CPU with OpenSSL 3,
+# over thousands of requests, all plain HTTP on loopback. One context per setting serves them.
+httpx._transports.default.create_ssl_context = functools.cache(
+    httpx._transports.default.create_ssl_context
+)
 
 # The prepared planner inputs off in every app and `waitr` child of the tests (hundreds of
 # servers, each spending seconds of CPU on inputs no test of it asks for): the tests of them
@@ -168,7 +177,7 @@ def pytest_addoption(parser):
     parser.addoption(
         "--fast",
         action="store_true",
-        help="the fast tier: no slow or Docker tests, and the store x database matrix on "
+        help="the fast tier: no slow, Docker or process tests, and the store x database matrix on "
         "the embedded store and SQLite only",
     )
     parser.addoption(
@@ -200,10 +209,15 @@ def _longest_files_first(items) -> None:
     items.sort(key=lambda item: rank[file_of(item)])
 
 
-def _backends(item) -> set[str]:
-    """The second stores and databases a test is parametrised on."""
+def _backends(item, *, joint: bool) -> set[str]:
+    """The second stores and databases a test is parametrised on; with joint, also those a
+    single parameter names together, as ("remote", "postgresql")."""
     params = getattr(getattr(item, "callspec", None), "params", {})
-    return {value for value in params.values() if isinstance(value, str)} & SECOND_BACKENDS
+    names: set[str] = set()
+    for value in params.values():
+        parts = value if joint and isinstance(value, tuple) else (value,)
+        names.update(part for part in parts if isinstance(part, str))
+    return names & SECOND_BACKENDS
 
 
 def pytest_collection_modifyitems(config, items):
@@ -213,13 +227,14 @@ def pytest_collection_modifyitems(config, items):
     fast, full = config.getoption("--fast"), config.getoption("--full-matrix")
     kept, dropped = [], []
     for item in items:
-        slow = item.get_closest_marker("slow") or item.get_closest_marker("docker")
+        slow = any(item.get_closest_marker(name) for name in ("slow", "docker", "process"))
         if fast:
-            leave_out = bool(slow or _backends(item))
+            leave_out = bool(slow or _backends(item, joint=True))
         else:
             # Each store is tested with SQLite, and each database with the embedded store:
             # the two are independent, and the fourth corner repeats the other three.
-            leave_out = not full and _backends(item) == SECOND_BACKENDS
+            # A test that names the pair in one parameter chose that corner on purpose.
+            leave_out = not full and _backends(item, joint=False) == SECOND_BACKENDS
         (dropped if leave_out else kept).append(item)
     if dropped:
         config.hook.pytest_deselected(items=dropped)

@@ -11,6 +11,8 @@ from app.kg.store import EmbeddedStore
 from tests.conftest import REAL_FILES, REAL_SERIES, REAL_SMALL, run_waitr
 from tests.harness import free_port
 
+pytestmark = pytest.mark.process
+
 
 def waitr(*args, store, db=None):
     """Run `waitr ARGS` in a subprocess against the given store folder (and database)."""

@@ -1,6 +1,10 @@
 """`waitr ingest` records each run as an ingest job, as the service does for its own."""
 
+import pytest
+
 from tests.conftest import recorded_jobs, run_waitr
+
+pytestmark = pytest.mark.process
 
 
 def test_a_cli_ingest_is_recorded_with_its_counts(tmp_path, small_synth):

@@ -10,6 +10,8 @@ import pytest
 from tests.conftest import cli_env, run_waitr
 from tests.harness import WaitrServe, free_port
 
+pytestmark = pytest.mark.process
+
 
 def env_for(tmp_path) -> dict[str, str]:
     return {

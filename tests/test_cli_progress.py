@@ -4,7 +4,11 @@ import json
 import os
 import re
 
+import pytest
+
 from tests.conftest import REAL_SMALL, read_terminal, run_waitr, waitr_on_a_terminal
+
+pytestmark = pytest.mark.process
 
 BAR = re.compile(r"\[([#-]{30})\] +(\d+)% (\w+)")
 

@@ -228,6 +228,7 @@ def test_migrations_match_models(engine):
     assert diff == []
 
 
+@pytest.mark.process
 def test_replicas_upgrading_together_all_succeed(empty_db_url):
     # Processes, as replicas are: Alembic's context is process-global, not thread-safe.
     code = "import sys; from app.db import upgrade; upgrade(sys.argv[1])"
@@ -262,6 +263,7 @@ def _alembic(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str
     )
 
 
+@pytest.mark.process
 def test_alembic_command_line_takes_x_url_then_settings(tmp_path):
     x_db = tmp_path / "x" / "cli.db"
     done = _alembic("-x", f"url=sqlite:///{x_db}", "upgrade", "head", env={})

@@ -6,6 +6,8 @@ import pytest
 
 from tests.conftest import REAL_SERIES, run_waitr
 
+pytestmark = pytest.mark.process
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PLANNER_KEYS = {
     "ecr",

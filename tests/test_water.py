@@ -92,6 +92,7 @@ def test_a_one_cell_grid_covers_its_centre_only():
     assert one.where(5.01, 6.0) == OUTSIDE
 
 
+@pytest.mark.process
 def test_the_service_loads_no_world_map():
     # Agents are placed on the data set's own water: neither the world mask nor its runs
     # come into the service's process.

@@ -38,6 +38,8 @@ from tests.conftest import REPO, run_waitr
 from tests.db_helpers import sqlite_url
 from tests.harness import WaitrServe
 
+pytestmark = pytest.mark.process
+
 # Every named graph and its size: what an interrupted write must leave as it was.
 GRAPH_SIZES = "SELECT ?g (COUNT(*) AS ?n) WHERE { GRAPH ?g { ?s ?p ?o } } GROUP BY ?g"
 

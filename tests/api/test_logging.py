@@ -13,6 +13,8 @@ from tests.api.test_auth import bearer, make_key
 from tests.conftest import cli_env
 from tests.harness import WaitrServe
 
+pytestmark = pytest.mark.process
+
 
 @pytest.fixture
 def server(tmp_path):

@@ -220,6 +220,7 @@ def test_an_ingest_job_counts_its_duration_and_quads(tmp_path, small_synth):
     assert quads > 0 and delta(before, after, "waitr_ingest_quads_total") == quads
 
 
+@pytest.mark.process
 def test_metrics_need_the_analyst_role_when_the_service_has_keys(tmp_path):
     database = f"sqlite:///{tmp_path / 'keys.db'}"
     analyst = make_key(database, "analyst")
@@ -236,6 +237,7 @@ def test_metrics_need_the_analyst_role_when_the_service_has_keys(tmp_path):
         assert 'route="/metrics",status="200"' in done.stdout
 
 
+@pytest.mark.process
 def test_the_readme_command_shows_plan_counts(server):
     body = {"agents": agents(top_waypoints(server.url)[5:6], prefix="readme"), "reserve": False}
     assert httpx.post(server.url + "/v1/plans", json=body, timeout=120).status_code == 201

@@ -169,6 +169,7 @@ asyncio.run(main())
 """
 
 
+@pytest.mark.process
 def test_a_worker_dies_with_the_service_even_mid_query(tmp_path):
     service = subprocess.Popen(
         [sys.executable, "-c", SERVICE, INSERT, str(tmp_path / "analyst"), ENDLESS],

@@ -22,6 +22,8 @@ from app.kg.results import is_graph_result, serialize
 from app.kg.store import EmbeddedStore
 from tests.harness import OxigraphServer, free_port
 
+pytestmark = pytest.mark.process
+
 G1 = "https://w3id.org/waitr/graph/test/one"
 G2 = "https://w3id.org/waitr/graph/test/two"
 XSD = "http://www.w3.org/2001/XMLSchema#"

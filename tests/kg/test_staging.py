@@ -139,6 +139,7 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
+@pytest.mark.process
 def test_a_run_killed_before_its_commit_is_undone_when_the_store_next_opens(tmp_path):
     path = str(tmp_path / "kg")
     store = EmbeddedStore(path)
