@@ -1,6 +1,7 @@
 """A `waitr ingest` killed with SIGKILL at any stage leaves the store openable and as it was."""
 
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -15,7 +16,7 @@ from tests.conftest import (
     run_waitr,
     waitr_on_a_terminal,
 )
-from tests.harness import WaitrServe
+from tests.harness import WaitrServe, built_once
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +25,28 @@ def big_source(tmp_path_factory):
     from app.ingest.synth import write_synthetic
 
     return write_synthetic(tmp_path_factory.mktemp("gulf") / "gulf.nc", seed=5, frames=2)
+
+
+@pytest.fixture(scope="module")
+def small_ingested(tmp_path_factory, small_synth):
+    """A store holding the small synthetic data set, and the database recording its ingest job
+    (built once; each test takes a copy)."""
+
+    def build(folder):
+        env = {
+            "WAITR_STORE_URL": f"oxigraph:{folder / 'kg'}",
+            "WAITR_DATABASE_URL": f"sqlite:///{folder / 'jobs.db'}",
+        }
+        done = run_waitr("ingest", small_synth, "--dataset", "small", env=env)
+        assert done.returncode == 0, done.stderr
+
+    return built_once(tmp_path_factory, "killed-ingest-small", build)
+
+
+def copy_small(small_ingested, store, database_file) -> None:
+    """The store and database of small_ingested, copied to store and database_file."""
+    shutil.copytree(small_ingested / "kg", store)
+    shutil.copyfile(small_ingested / "jobs.db", database_file)
 
 
 def all_quads(path) -> set[tuple[str, str, str, str]]:
@@ -55,7 +78,9 @@ def ingest_killed_at(stage: str, source, env: dict[str, str]) -> int:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("stage", ["open", "compute", "graph", "write"])
-def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_source, stage):
+def test_a_killed_ingest_leaves_the_store_as_it_was(
+    tmp_path, small_synth, small_ingested, big_source, stage
+):
     store = tmp_path / "kg"
     database = f"sqlite:///{tmp_path / 'jobs.db'}"
     env = {
@@ -63,8 +88,7 @@ def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_s
         "WAITR_DATABASE_URL": database,
         "WAITR_INGEST_STALE_AFTER_S": "1",
     }
-    done = run_waitr("ingest", small_synth, "--dataset", "small", env=env)
-    assert done.returncode == 0, done.stderr
+    copy_small(small_ingested, store, tmp_path / "jobs.db")
     before = all_quads(store)
     status = ingest_killed_at(stage, big_source, env)
     assert status == -signal.SIGKILL, f"the ingest ended (status {status}) before the kill"
@@ -86,7 +110,7 @@ def test_a_killed_ingest_leaves_the_store_as_it_was(tmp_path, small_synth, big_s
 
 @pytest.mark.slow
 def test_a_service_killed_mid_ingest_keeps_its_store_and_fails_the_job(
-    tmp_path, small_synth, big_source
+    tmp_path, small_ingested, big_source
 ):
     store = tmp_path / "kg"
     env = {
@@ -95,7 +119,7 @@ def test_a_service_killed_mid_ingest_keeps_its_store_and_fails_the_job(
         "WAITR_INGEST_UPLOAD_DIR": str(tmp_path / "uploads"),
         "WAITR_INGEST_STALE_AFTER_S": "1",
     }
-    assert run_waitr("ingest", small_synth, "--dataset", "small", env=env).returncode == 0
+    copy_small(small_ingested, store, tmp_path / "waitr.db")
     before = all_quads(store)
     service = WaitrServe({**os.environ, **env}, tmp_path / "serve.log", timeout_s=60)
     try:
