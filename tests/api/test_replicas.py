@@ -244,14 +244,15 @@ class Burst:
     deleted: set[str] = field(default_factory=set)  # plans released by their client
 
 
-def burst(urls, positions, *, requests_each=None, until=None, churn=False) -> Burst:
+def burst(urls, positions, *, requests_each=None, until=None, churn=False, into=None) -> Burst:
     """CLIENTS threads posting plans round-robin over urls, each from its own httpx client.
 
     requests_each: how many each client posts; until: a threading.Event that stops them
     instead (then connection errors are counted, not raised). churn: each client deletes
-    every plan it got straight away, so that the waypoints never run out.
+    every plan it got straight away, so that the waypoints never run out. into: the Burst
+    to fill as answers come (for a caller that watches it), a new one if None.
     """
-    result = Burst()
+    result = into if into is not None else Burst()
     lock = threading.Lock()
     failures: list[BaseException] = []
     # Every client starts together, so the first plans race for the same nodes.
@@ -367,15 +368,19 @@ def test_a_replica_killed_mid_burst_leaves_whole_plans(graph, database, tmp_path
         with ThreadPoolExecutor(1) as pool:
             # Clients delete what they get, so that plans are being held and released when
             # the kill lands, and the waypoints never run out.
-            clients = pool.submit(burst, urls, contended, until=done, churn=True)
+            got = Burst()
+            clients = pool.submit(burst, urls, contended, until=done, churn=True, into=got)
             try:
                 time.sleep(1.5)
                 os.kill(running[1].process.pid, signal.SIGKILL)
-                # The clients go on until told to stop: the kill lands mid-burst.
-                time.sleep(1.5)
+                # The clients go on until one has found the replica dead (on a loaded machine
+                # each may wait seconds on the survivor first): the kill lands mid-burst.
+                deadline = time.monotonic() + 60
+                while got.unreachable == 0 and time.monotonic() < deadline:
+                    time.sleep(0.1)
             finally:
                 done.set()
-            got = clients.result()
+            clients.result()
         assert running[1].process.wait(timeout=10) == -signal.SIGKILL
         # The clients kept sending to the dead replica: refused connections, not failures.
         assert got.unreachable > 0
