@@ -72,9 +72,11 @@ class _ProgressBar:
 
 def cmd_ingest(args, settings: Settings) -> int:
     """Ingest a HYCOM source into the store (with a progress bar when stderr is a terminal)."""
-    from app.ingest.jobs import default_dataset_name, failure_reason, run_ingest
+    from app.errors import failure_reason
+    from app.ingest.jobs import run_ingest
     from app.ingest.products import ingest_options
     from app.ingest.recorded import RecordedRun
+    from app.ingest.request import default_dataset_name
     from app.kg.ontology import ensure_tbox
 
     # The ontology goes in only after a successful ingest: bad input changes nothing.

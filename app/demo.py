@@ -1,14 +1,18 @@
 """The demo scenario of `waitr serve --demo`: a synthetic Gulf, ingested once."""
 
+from __future__ import annotations
+
 import logging
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.config import Settings
-from app.ingest.jobs import IngestReport, run_ingest
-from app.ingest.products import ingest_options
 from app.kg.pathlets import list_datasets
 from app.kg.store import AnyStore
+
+if TYPE_CHECKING:
+    from app.ingest.jobs import IngestReport
 
 log = logging.getLogger("waitr.demo")
 
@@ -21,7 +25,10 @@ def ensure_demo_data(store: AnyStore, settings: Settings) -> IngestReport | None
     """On an empty store, synthesise a week of Gulf data from today and ingest it."""
     if list_datasets(store):
         return None
-    # Imported here: only an empty store needs the synthesiser (and its land mask).
+    # Imported here: only an empty store needs the synthesiser (and its land mask), the
+    # readers and the ingest.
+    from app.ingest.jobs import run_ingest
+    from app.ingest.products import ingest_options
     from app.ingest.synth import write_synthetic
 
     today = datetime.now(UTC).strftime("%Y-%m-%dT00:00:00")

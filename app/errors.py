@@ -100,3 +100,14 @@ class TooLargeError(WaitrError):
     """A request body, upload or query text over its configured limit."""
 
     code = "payload_too_large"
+
+
+def failure_reason(exc: BaseException) -> str:
+    """The one-line reason a job failed, as its users read it (never a traceback)."""
+    if isinstance(exc, WaitrError):
+        text = exc.message
+    elif isinstance(exc, OSError) and exc.strerror:
+        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    else:
+        text = f"unexpected {type(exc).__name__}: {exc}"
+    return " ".join(text.split())[:1000]

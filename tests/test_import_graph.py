@@ -2,6 +2,8 @@
 (where a loop hides until it is called)."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import networkx as nx
@@ -142,3 +144,15 @@ def test_each_part_imports_only_what_it_may():
         )
     )
     assert bad == []
+
+
+def test_the_service_starts_without_the_readers_solvers_or_networkx():
+    """`import app.main` leaves the netCDF readers, the MILP solver and networkx unloaded: they
+    cost a second of start-up and 70 MB in every replica, and load when an ingest, an optimum
+    or a DiGraph is asked for."""
+    heavy = ("xarray", "netCDF4", "pandas", "scipy.optimize", "networkx")
+    probe = f"import sys, app.main; print(*[m for m in {heavy!r} if m in sys.modules])"
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, cwd=APP.parent, check=True
+    )
+    assert done.stdout.split() == []

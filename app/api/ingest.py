@@ -24,8 +24,7 @@ from app.config import Settings
 from app.db import IngestJob
 from app.errors import InvalidRequestError, ProtocolError, WaitrError
 from app.ingest.job_store import get_job, list_jobs
-from app.ingest.jobs import default_dataset_name
-from app.ingest.sources import make_subset
+from app.ingest.request import default_dataset_name, make_subset
 from app.ingest.worker import IngestWorker
 from app.kg.terms import NAME_PATTERN, check_name
 

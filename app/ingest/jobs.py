@@ -2,8 +2,6 @@
 
 import dataclasses
 import hashlib
-import os
-import socket
 import time
 import uuid
 from collections.abc import Callable
@@ -13,10 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.errors import InvalidSourceError, WaitrError
-from app.ingest.hycom import HycomData, default_event_variable, resample
+from app.errors import InvalidSourceError
+from app.ingest.fields import HycomData, default_event_variable
+from app.ingest.hycom import resample
 from app.ingest.products import IngestOptions, build_products, step_durations
 from app.ingest.rdf import DatasetWrite, DatasetWriter, IngestRunInfo, SourceFile, ingest_run_lines
+from app.ingest.request import default_dataset_name
 from app.ingest.sources import netcdf_files, open_source
 from app.ingest.state import DatasetState, plan_continuation, read_state
 from app.kg.graph import frame_iri
@@ -61,76 +61,6 @@ def source_files(source: str) -> list[SourceFile]:
                 digest.update(block)
         files.append(SourceFile(str(p), p.stat().st_size, digest.hexdigest()))
     return files
-
-
-def failure_reason(exc: BaseException) -> str:
-    """The one-line reason a job failed, as its users read it (never a traceback)."""
-    if isinstance(exc, WaitrError):
-        text = exc.message
-    elif isinstance(exc, OSError) and exc.strerror:
-        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
-    else:
-        text = f"unexpected {type(exc).__name__}: {exc}"
-    return " ".join(text.split())[:1000]
-
-
-def this_worker() -> str | None:
-    """This process as the worker of its jobs: host, boot, pid namespace, pid and start time.
-
-    None where /proc cannot tell (not Linux). The start time tells this process from a later
-    one given the same pid (a restarted container's pid 1 is pid 1 again); the boot and the
-    pid namespace say where a pid names the same process.
-    """
-    try:
-        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
-        namespace = os.readlink("/proc/self/ns/pid")
-        _, started = _process_stat(os.getpid())
-    except (OSError, ValueError, IndexError):
-        return None
-    return " ".join([socket.gethostname(), boot, namespace, str(os.getpid()), started])
-
-
-def worker_is_dead(worker: str) -> bool:
-    """Whether a job's worker is a process that has ended, as far as this process can tell.
-
-    Only a worker of this host, boot and pid namespace can be looked up; any other counts as
-    alive, and its jobs are left to their heartbeat.
-    """
-    me = this_worker()
-    parts = worker.split(" ")
-    if me is None or len(parts) != 5 or parts[:3] != me.split(" ")[:3]:
-        return False
-    pid, started = parts[3], parts[4]
-    if not pid.isdigit() or int(pid) <= 0:
-        return False
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return True
-    except OSError:
-        pass  # PermissionError: it exists, as another user's process
-    try:
-        state, now_started = _process_stat(int(pid))
-    except (OSError, ValueError, IndexError):
-        return False  # hidden from this user (hidepid): cannot tell
-    # A zombie is dead, only not reaped yet; another start time is another process.
-    return state in ("Z", "X") or now_started != started
-
-
-def _process_stat(pid: int) -> tuple[str, str]:
-    """A process's state and start time (clock ticks since boot), from /proc/PID/stat."""
-    text = Path(f"/proc/{pid}/stat").read_text()
-    # The command name, in parentheses, may hold spaces and parentheses itself.
-    fields = text.rsplit(")", 1)[1].split()
-    return fields[0], fields[19]
-
-
-def default_dataset_name(source: str) -> str:
-    """A data-set name from a file name: its stem with unsafe characters replaced."""
-    stem = Path(source).name.split(".")[0] or "dataset"
-    # ASCII only: the name goes into IRIs, and check_name takes nothing else.
-    cleaned = "".join(ch if ch.isascii() and (ch.isalnum() or ch in "_.-") else "-" for ch in stem)
-    return cleaned.strip("-_.")[:64] or "dataset"
 
 
 def run_ingest(

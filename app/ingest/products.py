@@ -8,7 +8,7 @@ from app.config import Settings
 from app.geo import EARTH_RADIUS_KM
 from app.ingest.clustering import Clustering, WaypointPick, select_waypoints
 from app.ingest.events import EventSet, Hazard, compute_events, find_hazards, hazard_severity
-from app.ingest.hycom import HycomData, default_event_variable, event_steps
+from app.ingest.fields import HycomData, default_event_variable, event_steps
 from app.ingest.network import (
     NetworkNodes,
     Segments,

@@ -10,7 +10,7 @@ from datetime import datetime
 import numpy as np
 
 from app.ingest.clustering import WaypointPick
-from app.ingest.hycom import event_steps
+from app.ingest.fields import event_steps
 from app.ingest.products import IngestProducts
 from app.ingest.state import (
     DatasetState,

@@ -12,7 +12,7 @@ from app.ingest.job_store import (
     mark_interrupted_jobs_failed,
     update_job,
 )
-from app.ingest.jobs import this_worker, worker_is_dead
+from app.ingest.worker_identity import this_worker, worker_is_dead
 
 log = logging.getLogger(__name__)
 

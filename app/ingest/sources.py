@@ -13,7 +13,6 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import BinaryIO, NoReturn
 
@@ -34,6 +33,7 @@ from app.ingest.hycom import (
     open_netcdf,
     read_dataset,
 )
+from app.ingest.request import Subset, make_subset
 
 GiB = 1024**3
 FOLDER_SUFFIXES = (".nc", ".nc4", ".netcdf")
@@ -47,26 +47,6 @@ _DEGREE_SLACK = 1e-4
 _PACKING_KEYS = ("dtype", "scale_factor", "add_offset", "_FillValue", "missing_value")
 _CHUNK_BYTES = 1024 * 1024
 MAX_DDS_BYTES = 1 << 20  # a DDS is a few kilobytes; read no more than this of an answer
-
-
-@dataclass(frozen=True)
-class Subset:
-    """The optional box and time span to keep: (min, max) degrees and inclusive datetime64[s]."""
-
-    lat_range: tuple[float, float] | None = None
-    lon_range: tuple[float, float] | None = None
-    start: np.datetime64 | None = None
-    end: np.datetime64 | None = None
-
-    @property
-    def given(self) -> bool:
-        """True when any range is set."""
-        return any(v is not None for v in (self.lat_range, self.lon_range, self.start, self.end))
-
-    @property
-    def has_time(self) -> bool:
-        """True when start or end is set."""
-        return self.start is not None or self.end is not None
 
 
 @dataclass(frozen=True)
@@ -126,60 +106,6 @@ def open_source(
     if is_dir or (not exists and _GLOB_CHARS & set(source)):
         return _open_files(source, reading)
     return _open_file(path, source, reading)
-
-
-def make_subset(
-    *,
-    lat_range: tuple[float, float] | None = None,
-    lon_range: tuple[float, float] | None = None,
-    start: str | None = None,
-    end: str | None = None,
-) -> Subset:
-    """Check the optional ranges and return them as a Subset (InvalidRequestError when bad)."""
-    start_at = _parse_time("start", start)
-    end_at = _parse_time("end", end)
-    if start_at is not None and end_at is not None and start_at > end_at:
-        raise InvalidRequestError(f"start {start} is after end {end}; give start <= end")
-    return Subset(
-        lat_range=_parse_range("lat_range", lat_range, -90.0, 90.0),
-        lon_range=_parse_range("lon_range", lon_range, -180.0, 180.0),
-        start=start_at,
-        end=end_at,
-    )
-
-
-def _parse_range(
-    name: str, value: tuple[float, float] | None, lo: float, hi: float
-) -> tuple[float, float] | None:
-    """A (min, max) pair of finite degrees within lo..hi, or None."""
-    if value is None:
-        return None
-    try:
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise InvalidRequestError(
-            f"{name} must be a (min, max) pair of degrees, got {value!r}"
-        ) from None
-    if not (np.isfinite(low) and np.isfinite(high) and lo <= low <= high <= hi):
-        raise InvalidRequestError(
-            f"{name} ({low:g}, {high:g}) must hold min <= max, both within {lo:g}..{hi:g} degrees"
-        )
-    return low, high
-
-
-def _parse_time(name: str, value: str | None) -> np.datetime64 | None:
-    """An ISO-8601 time (naive means UTC) as datetime64[s], or None."""
-    if value is None:
-        return None
-    try:
-        moment = datetime.fromisoformat(str(value))
-    except ValueError:
-        raise InvalidRequestError(
-            f"{name} {value!r} is not an ISO-8601 time; write e.g. 2020-11-01T12:00Z"
-        ) from None
-    if moment.tzinfo is not None:
-        moment = moment.astimezone(UTC).replace(tzinfo=None)
-    return np.datetime64(moment, "s")
 
 
 # --- local files -------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ import numpy as np
 
 from app.errors import InvalidSourceError
 from app.ingest.clustering import WaypointPick
-from app.ingest.hycom import HycomData, event_steps
+from app.ingest.fields import HycomData, event_steps
 from app.ingest.products import Continuation, IngestOptions, IngestProducts
 from app.kg.namespace import BASE_IRI, WAITR, graph_iri, iri
 from app.kg.terms import stamp as frame_stamp

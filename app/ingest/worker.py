@@ -5,8 +5,9 @@ one at a time in the order they were created (every ingest writes the store), an
 thread that writes their progress (at most every PROGRESS_INTERVAL_S), keeps their heartbeat
 (updated_at) fresh and fails the jobs of processes that died. A job whose heartbeat is older
 than the ingest_stale_after_s setting has lost its process: any replica marks it failed, at
-start-up and periodically. A job also names its worker process (app.ingest.jobs.this_worker),
-so one whose worker ran on this host and has ended is failed at once, heartbeat or not: a
+start-up and periodically. A job also names its worker process
+(app.ingest.worker_identity.this_worker), so one whose worker ran on this host and has ended
+is failed at once, heartbeat or not: a
 service restarted after a crash reports its predecessor's jobs failed as it starts. Jobs are
 not resumed after a restart; they are reported as failed and can simply be posted again. The
 HTTP routes that feed it are in app.api.ingest; the job rows are kept by app.ingest.job_store.
@@ -25,7 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import IngestJob
-from app.errors import NotFoundError, WaitrError
+from app.errors import NotFoundError, WaitrError, failure_reason
 from app.ingest.job_store import (
     claim_job,
     create_job,
@@ -35,8 +36,7 @@ from app.ingest.job_store import (
     touch_jobs,
     update_job,
 )
-from app.ingest.jobs import failure_reason, run_ingest, this_worker, worker_is_dead
-from app.ingest.products import ingest_options
+from app.ingest.worker_identity import this_worker, worker_is_dead
 from app.kg.store import AnyStore
 from app.metrics import NO_METRICS, Recorder
 
@@ -197,6 +197,11 @@ class IngestWorker:
             self._forget(task)
             return
         log.info("ingest job %s: %s as data set %s", task.job_id, task.source, task.dataset)
+        # The readers and the computations (xarray, netCDF4, scipy.ndimage: about a second of
+        # CPU and 100 MB) load with the first job, not with every replica that never runs one.
+        from app.ingest.jobs import run_ingest
+        from app.ingest.products import ingest_options
+
         started = time.perf_counter()
         try:
             report = run_ingest(

@@ -1,9 +1,14 @@
 """Plain data the planners take and return: no I/O, no store, no HTTP."""
 
-from dataclasses import dataclass, field
+from __future__ import annotations
 
-import networkx as nx
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,10 @@ class Frame:
         """The frame's movement graph as a DiGraph (built from edge_rows when it has no graph)."""
         if self.graph is not None:
             return self.graph
+        # The service plans from edge_rows: networkx (0.2 s to import) loads where a graph is
+        # asked for.
+        import networkx as nx
+
         graph = nx.DiGraph()
         graph.add_nodes_from(range(len(self.node_hazard)))
         for a, b, dist, exposure, along in self.edge_rows.tolist():

@@ -25,12 +25,14 @@
 # simplex that HiGHS's branch and bound uses); integral x prove the optimum at once, and only
 # otherwise does the branch and bound run, on the same model.
 
+from __future__ import annotations
+
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import Bounds, LinearConstraint, OptimizeResult, linprog, milp
 
 from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner.checks import blocked_masks, last_step, recovery_masks, validate_problem
@@ -39,6 +41,9 @@ from app.planner.models import Agent, PlanResult, Problem
 from app.planner.movement import ReachTable, entry, require_recovery, speed_tables
 from app.planner.objective import sequential_plans
 from app.planner.waitr import plan_waitr
+
+if TYPE_CHECKING:
+    from scipy.optimize import LinearConstraint, OptimizeResult
 
 # HiGHS stops at this relative gap. Coverage counts are integers, so there the bound is rounded
 # down and any gap below 1 / objective closes to exactly 0.
@@ -159,6 +164,8 @@ class _Model:
 
     def constraint(self) -> LinearConstraint:
         """All rows as one sparse constraint."""
+        from scipy.optimize import LinearConstraint  # see _relaxation
+
         row, col, val = (np.concatenate(p) for p in zip(*self.triplets, strict=True))
         matrix = sp.csr_matrix((val, (row, col)), shape=(self.n_rows, self.n_vars))
         return LinearConstraint(matrix, np.concatenate(self.lower), np.concatenate(self.upper))
@@ -317,6 +324,10 @@ def _number(name: str, value: object) -> float:
 
 def _relaxation(c: LinearConstraint, gain: np.ndarray, limit_s: float) -> OptimizeResult:
     """The LP relaxation by HiGHS's interior point method; crossover makes it a vertex."""
+    # scipy.optimize (HiGHS) takes a tenth of a second to import and is needed only when an
+    # optimum is asked for, so the service loads it then, not at start.
+    from scipy.optimize import linprog
+
     # Every row is an equation or has only an upper side (see _Model's callers).
     a = sp.csr_matrix(c.A)
     equal = c.lb == c.ub
@@ -416,6 +427,8 @@ def plan_oracle(
                 if value_of(candidate) >= bound - _MIP_REL_GAP * max(1.0, abs(bound)):
                     paths, status, proof, message = candidate, "optimal", "lp", lp.message
     if paths is None and left() >= _MIN_SOLVER_S:
+        from scipy.optimize import Bounds, milp  # see _relaxation
+
         res = milp(
             -gain,
             integrality=np.concatenate(model.integer),

@@ -31,7 +31,7 @@ from app.ingest.job_store import (
     get_job,
     update_job,
 )
-from app.ingest.jobs import this_worker, worker_is_dead
+from app.ingest.worker_identity import this_worker, worker_is_dead
 from app.kg.namespace import WAITR, graph_iri, iri
 from tests.api.test_replicas import BARE_PLANS, ORPHAN_HOLDS, OVERLAPS, replica_env, scalar
 from tests.conftest import REPO, run_waitr
@@ -184,7 +184,7 @@ def test_a_service_killed_mid_ingest_keeps_its_graph_and_fails_the_job(service, 
     assert job(service.url, job_id)["status"] == "failed"
 
 
-WHO_AM_I = "from app.ingest.jobs import this_worker; print(this_worker(), flush=True)"
+WHO_AM_I = "from app.ingest.worker_identity import this_worker; print(this_worker(), flush=True)"
 
 
 def worker_of(process: subprocess.Popen) -> str:

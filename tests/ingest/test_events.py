@@ -14,7 +14,7 @@ from app.ingest.events import (
     footprint_wkt,
     hazard_severity,
 )
-from app.ingest.hycom import Steps
+from app.ingest.fields import Steps
 from tests.ingest.helpers import event_set
 
 LAT = 20.0 + 0.04 * np.arange(60)
@@ -167,7 +167,8 @@ def test_wpr_weighs_hazard_risk_against_events():
 
 
 def test_resampling_keeps_the_steps_nearest_each_period():
-    from app.ingest.hycom import HycomData, resample
+    from app.ingest.fields import HycomData
+    from app.ingest.hycom import resample
 
     hours = np.array([0, 5, 10, 15, 20, 25, 30, 35, 40, 45, 50])
     times = np.datetime64("2020-11-01T12:00:00") + hours.astype("timedelta64[h]")

@@ -8,12 +8,8 @@ import pytest
 import xarray as xr
 
 from app.errors import InvalidRequestError, InvalidSourceError
-from app.ingest.hycom import (
-    available_event_variables,
-    default_event_variable,
-    event_field,
-    open_hycom,
-)
+from app.ingest.fields import available_event_variables, default_event_variable, event_field
+from app.ingest.hycom import open_hycom
 
 REAL = {  # file: (steps, lat, lon, first time, last time)
     "gulf_of_mexico_2020-11-17_fixed_cur_small.nc": (1, 51, 51, "2020-11-17T11", "2020-11-17T11"),

@@ -12,7 +12,8 @@ import pytest
 import xarray as xr
 
 from app.errors import InvalidSourceError
-from app.ingest.hycom import QUALITY_KEYS, open_hycom, read_dataset, resample
+from app.ingest.fields import QUALITY_KEYS
+from app.ingest.hycom import open_hycom, read_dataset, resample
 from app.ingest.synth import write_synthetic
 
 SERIES = "gulf_of_mexico_2020-11-01-10_5h.nc4"

@@ -7,9 +7,9 @@ import time
 import networkx as nx
 import numpy as np
 import pytest
+import scipy.optimize
 from scipy.optimize import OptimizeResult
 
-import app.planner.oracle as oracle_module
 from app.errors import InvalidRequestError, NoFeasiblePlanError
 from app.planner import PLANNERS, run_planner
 from app.planner.checks import last_step
@@ -380,7 +380,8 @@ def test_matches_brute_force(
 ):
     # relaxation False: the LP shortcut "times out", so branch and bound proves the optimum.
     if not relaxation:
-        monkeypatch.setattr(oracle_module, "linprog", _timed_out)
+        # The oracle imports its solvers when it runs: patched where it finds them.
+        monkeypatch.setattr(scipy.optimize, "linprog", _timed_out)
     problem = _random_problem(seed, n, n_agents, horizon, claims=claims)
     best = _brute_force(problem, hazard_weight)
     try:
@@ -468,14 +469,14 @@ def test_a_tiny_time_limit_still_returns_a_legal_plan_quickly():
 
 def _fake_solvers(monkeypatch, milp_result):
     # The relaxation "times out", and milp answers what the test needs.
-    monkeypatch.setattr(oracle_module, "linprog", _timed_out)
-    monkeypatch.setattr(oracle_module, "milp", milp_result)
+    monkeypatch.setattr(scipy.optimize, "linprog", _timed_out)
+    monkeypatch.setattr(scipy.optimize, "milp", milp_result)
 
 
 def test_time_limit_returns_the_incumbent_with_its_gap(monkeypatch):
     # milp stops at its time limit with the optimal plan as incumbent and a bound 3 above it.
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
-    real_milp = oracle_module.milp
+    real_milp = scipy.optimize.milp
 
     def stopped(*args, **kwargs):
         res = real_milp(*args, **kwargs)
@@ -513,7 +514,7 @@ def test_time_limit_keeps_waitr_when_the_incumbent_is_worse(monkeypatch):
     # milp stops with the worst plan as incumbent (it minimises coverage: 0 events), bound 8.
     # WAITR's plan (8 events) is better and is returned, with its gap to the bound (none).
     problem = line_problem(7, [2, 4], [[], [], [35.0] * 5 + [0.0] * 2 + [60.0] * 3], radius_km=6.0)
-    real_milp = oracle_module.milp
+    real_milp = scipy.optimize.milp
 
     def worst(c, **kwargs):
         res = real_milp(-np.asarray(c), **kwargs)
