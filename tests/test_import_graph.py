@@ -78,7 +78,8 @@ def test_nothing_below_the_http_layer_imports_it():
 
 
 # What each part of app/ may import of the others (its __init__ docstring says why). The
-# leaves (errors, config, geo, land, water, lru, logs, metrics) import nothing of app.
+# leaves (errors, config, geo, land, water, memory, lru, periodic, logs, metrics) import
+# nothing of app.
 LEAVES = {
     "app.errors",
     "app.config",
@@ -87,6 +88,7 @@ LEAVES = {
     "app.water",
     "app.memory",
     "app.lru",
+    "app.periodic",
     "app.logs",
     "app.metrics",
 }

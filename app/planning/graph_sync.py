@@ -22,6 +22,7 @@ from app.holds import repository as rsv
 from app.kg.graph import plan_lines
 from app.kg.namespace import graph_iri
 from app.kg.store import AnyStore
+from app.periodic import Periodic
 
 log = logging.getLogger("waitr.planning")
 
@@ -95,29 +96,25 @@ class ExpirySweeper:
 
     def __init__(self, planning: "Sweepable", interval_s: float) -> None:
         self.planning = planning
-        self.interval_s = interval_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="expiry-sweeper", daemon=True)
+        self._loop = Periodic("expiry-sweeper", interval_s, self.sweep, at_once=False)
 
     def start(self) -> None:
         """Start sweeping in the background."""
-        self._thread.start()
+        self._loop.start()
 
     def stop(self) -> None:
-        """Stop, waiting for a sweep in progress."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=30)
+        """Stop, waiting (for a while) for a round in progress."""
+        self._loop.stop()
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            try:
-                expired = self.planning.expire_reservations()
-                if expired:
-                    log.info("marked %d held reservation(s) expired", expired)
-                healed = self.planning.sync_plan_graphs()
-                if healed:
-                    log.info("wrote %d plan graph(s) that were behind", healed)
-            except Exception:
-                # A database or store hiccup must not end the sweeping; the next round retries.
-                log.exception("reservation expiry sweep failed")
+    def sweep(self) -> None:
+        """Expire what is past its time and write the plan graphs that are behind."""
+        try:
+            expired = self.planning.expire_reservations()
+            if expired:
+                log.info("marked %d held reservation(s) expired", expired)
+            healed = self.planning.sync_plan_graphs()
+            if healed:
+                log.info("wrote %d plan graph(s) that were behind", healed)
+        except Exception:
+            # A database or store hiccup must not end the sweeping; the next round retries.
+            log.exception("reservation expiry sweep failed")

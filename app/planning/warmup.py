@@ -13,6 +13,7 @@ from app.config import Settings
 from app.errors import WaitrError
 from app.kg.pathlets import resolve_dataset
 from app.memory import release_freed_memory
+from app.periodic import Periodic
 from app.planner.movement import build_reach_table
 from app.planning.inputs import GraphMoved, PlanningInputs
 from app.planning.problem import plan_window
@@ -43,24 +44,20 @@ class InputWarmer:
         self.inputs = inputs
         self.settings = settings
         self.also = also  # more to prepare for (data set, version): the comparison's region
-        self.poll_s = poll_s
         self._state = STARTING
         self._version: int | None = None  # the version of the last completed preparation
         self._seconds: float | None = None
         self._done_key: tuple | None = None
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="input-warmer", daemon=True)
+        self._loop = Periodic("input-warmer", poll_s, self.prepare, at_once=True)
 
     def start(self) -> None:
         """Start preparing in the background."""
-        self._thread.start()
+        self._loop.start()
 
     def stop(self) -> None:
-        """Stop, waiting (for a while) for a preparation in progress."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=30)
+        """Stop, waiting (for a while) for a round in progress."""
+        self._loop.stop()
 
     def status(self) -> dict:
         """The state, the graph version last prepared and how long that took."""
@@ -72,11 +69,6 @@ class InputWarmer:
         """Whether a first preparation has ended (ready or failed): the service is warm."""
         with self._lock:
             return self._version is not None or self._state in (READY, FAILED)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.prepare()
-            self._stop.wait(self.poll_s)
 
     def prepare(self, now: datetime | None = None) -> None:
         """Prepare the inputs of the current version and window, unless already done."""
@@ -131,13 +123,13 @@ class InputWarmer:
         n = len(found.nodes)
         for speed in s.warm_speeds_mps:
             for frame in found.frames[:-1]:
-                if self._stop.is_set():
+                if self._loop.stopping:
                     return
                 table = (frame.index, float(speed))  # as movement.reach_table keys it
                 if table not in found.reach_cache:
                     found.reach_cache[table] = build_reach_table(frame, n, speed)
         for prepare in self.also:
-            if not self._stop.is_set():
+            if not self._loop.stopping:
                 prepare(context.dataset, version)
 
     def _set(self, state: str, version, seconds, problem: str | None = None) -> None:
