@@ -3,6 +3,7 @@ in-memory cache (planning contexts and pathlets, comparison reports, OGC feature
 
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 
 
 class LRUCache:
@@ -24,6 +25,12 @@ class LRUCache:
                 return self._items[key]
             self.misses += 1
             return None
+
+    def forget(self, stale: Callable[[object], bool]) -> None:
+        """Drop every entry whose key stale() says is no longer wanted."""
+        with self._lock:
+            for key in [k for k in self._items if stale(k)]:
+                del self._items[key]
 
     def put(self, key, value) -> None:
         """Remember value for key, forgetting the least recently used beyond size."""

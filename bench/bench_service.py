@@ -12,7 +12,12 @@ run from there with the same interpreter and libraries), one JSON line each of:
 - rss_after_first_plan_mb, rss_after_comparison_mb, rss_after_optimum_mb and
   rss_after_plans_mb: the main process after the first plan, after the first comparison, once
   that comparison's optimum (solved in the background, optimum_s) is there, and after N more
-  plans, each released again.
+  plans, each released again;
+- commit_to_new_version_plan_s: while an ingest job (the demo's file again) runs and a client
+  keeps planning, how long from the job's commit until a plan is made on the new graph
+  version (and success_to_..., from the job's success), with the plans made between on the
+  old version, the slowest plan while the job ran and the new version's preparation time;
+  rss_after_ingest_mb, the main process once that preparation has ended.
 The demo is ingested once for each tree by its own service (the formats may differ), then the
 service is started again on it: a replica normally starts on a store that is already there.
 A last line gives our figures' ratios to the peer's.
@@ -25,6 +30,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -129,7 +135,66 @@ def measure(tree: Path, root: Path, plans: int) -> dict:
                 http.delete(f"/v1/plans/{r.json()['id']}")
         figures["rss_after_plans_mb"] = round(rss_mb(pid), 1)
         figures["plans_after_start"] = plans
+        figures.update(after_an_ingest(server.url, root / "demo" / "gulf-demo.nc", agents))
+        time.sleep(2)  # the new version's preparation has ended: what it holds now
+        figures["rss_after_ingest_mb"] = round(rss_mb(pid), 1)
     return figures
+
+
+def after_an_ingest(url: str, source: Path, agents: list[dict]) -> dict:
+    """Ingest the demo's file again (a new graph version) while a client keeps planning (and
+    releasing each plan): from the commit (the first /readyz naming a newer graph version) to
+    the first plan made on the new version, the plans made between on the old one, the
+    slowest plan while the job ran, and the new version's preparation time."""
+    plans: list[tuple[float, str, float]] = []  # (answered at, its kg_version, its seconds)
+    done = threading.Event()
+
+    def keep_planning() -> None:
+        with httpx.Client(base_url=url, timeout=300) as client:
+            while not done.is_set():
+                began = time.perf_counter()
+                r = client.post("/v1/plans", json={"agents": agents, "horizon": 6})
+                answered = time.perf_counter()
+                assert r.status_code == 201, r.text
+                client.delete(f"/v1/plans/{r.json()['id']}")
+                plans.append((answered, str(r.json()["kg_version"]), answered - began))
+
+    with httpx.Client(base_url=url, timeout=300) as http:
+        old = http.get("/readyz").json()["kg_version"]
+        planner = threading.Thread(target=keep_planning)
+        planner.start()
+        job = http.post(
+            "/v1/ingest", json={"source": str(source), "dataset": "gulf-demo", "replace": True}
+        )
+        assert job.status_code == 202, job.text
+        committed = None
+        while True:
+            state = http.get(f"/v1/ingest/{job.json()['id']}").json()
+            if committed is None and http.get("/readyz").json()["kg_version"] != old:
+                committed = time.perf_counter()
+            if state["status"] in ("succeeded", "failed"):
+                break
+            time.sleep(0.05)
+        assert state["status"] == "succeeded", state
+        succeeded = time.perf_counter()
+        new = http.get("/readyz").json()["kg_version"]
+        while not any(version == new for _, version, _ in plans):
+            time.sleep(0.05)
+        done.set()
+        planner.join()
+        while str((inputs := http.get("/readyz").json()["planner_inputs"])["kg_version"]) != new:
+            time.sleep(0.1)
+    first_new = min(at for at, version, _ in plans if version == new)
+    return {
+        "commit_to_new_version_plan_s": round(first_new - committed, 2),
+        "success_to_new_version_plan_s": round(max(0.0, first_new - succeeded), 2),
+        "plans_on_the_old_version_after_commit": sum(
+            committed < at < first_new and version == old for at, version, _ in plans
+        ),
+        "plans_during_ingest": sum(at <= succeeded for at, _, _ in plans),
+        "slowest_plan_during_ingest_s": round(max(s for at, _, s in plans if at <= succeeded), 3),
+        "prepare_s": inputs["seconds"],
+    }
 
 
 def main() -> None:

@@ -196,9 +196,10 @@ def prepare_region(
     cache: "Comparisons", store: AnyStore, settings: Settings, dataset: str, version: int
 ) -> None:
     """Read a data set's whole region ahead (app.planning.warmup calls it for each new graph
-    version), so that its first comparison finds it cached."""
+    version), so that its first comparison finds it cached; older versions' regions go."""
     with cache.lock:
         _region(cache, store, dataset, version, settings)
+    cache.regions.forget(lambda key: key[0] < version)
 
 
 def _scenario(

@@ -42,6 +42,10 @@ class GraphMoved(Exception):
     """An ingest committed while a pathlet was read: what was read may be half gone."""
 
 
+class NotPrepared(Exception):
+    """A plan pinned to the prepared version needs inputs the cache does not hold."""
+
+
 @dataclass(frozen=True)
 class DatasetContext:
     """What every plan on a data set reads first: its frames, state and extent."""
@@ -75,12 +79,31 @@ class PlanningInputs:
         # Data set, frames and state by graph version: each request would read them again.
         self.contexts = LRUCache(size=16)
         self._filling = threading.Lock()
+        # The newest version the warm-up has finished with (None without it): while a newer
+        # one is being prepared, plans that its cached inputs cover stay on it.
+        self.prepared_version: int | None = None
 
-    def context(self, version: int, name: str | None) -> DatasetContext:
-        """The data set a request names (or the default one), as the graph version has it."""
+    def pinned_version(self, current: int) -> int | None:
+        """The prepared version if the store's current one is newer (still being prepared)."""
+        prepared = self.prepared_version
+        return prepared if prepared is not None and prepared < current else None
+
+    def mark_prepared(self, version: int) -> None:
+        """Plans may use version now; what older versions cached is no longer needed."""
+        self.prepared_version = version
+        self.contexts.forget(lambda key: key[0] < version)
+        self.cache.forget(lambda key: key[0][0] < version)
+
+    def context(
+        self, version: int, name: str | None, *, cached_only: bool = False
+    ) -> DatasetContext:
+        """The data set a request names (or the default one), as the graph version has it
+        (cached_only: from the cache, else NotPrepared)."""
         key = (version, name)
         context = self.contexts.get(key)
         s = self.settings
+        if context is None and cached_only:
+            raise NotPrepared()
         if context is None:
             dataset = resolve_dataset(self.store, name)
             context = DatasetContext(
@@ -104,8 +127,11 @@ class PlanningInputs:
         before: FrameInfo | None,
         request: PlanRequest,
         version: int,
+        *,
+        cached_only: bool = False,
     ) -> PlannerInput:
-        """Nodes and frame graphs of the agents' pathlets, cached by graph version."""
+        """Nodes and frame graphs of the agents' pathlets, cached by graph version
+        (cached_only: from the cache, else NotPrepared)."""
         extent = context.extent
         travel_s = sum(f.duration_s for f in window[:-1])
         # Room to snap a start position onto a node, and to see events around the edge.
@@ -128,7 +154,7 @@ class PlanningInputs:
         radius = max(
             a.observation_radius_km or self.settings.observation_radius_km for a in request.agents
         )
-        return self.pathlet(context, window, before, boxes, radius, version)
+        return self.pathlet(context, window, before, boxes, radius, version, cached_only)
 
     def pathlet(
         self,
@@ -138,14 +164,18 @@ class PlanningInputs:
         boxes: list[tuple],
         radius: float,
         version: int,
+        cached_only: bool = False,
     ) -> PlannerInput:
-        """The planner input over boxes and the window: from the cache, or read and cached."""
+        """The planner input over boxes and the window: from the cache, or read and cached
+        (cached_only: from the cache, else NotPrepared)."""
         dataset, extent = context.dataset, context.extent
         prefix = (version, dataset, radius)
         frames = tuple(f.index for f in window)
         cached = self.cache.covering(prefix, frames, boxes)
         if cached is not None:
             return first_frames(cached, len(window))
+        if cached_only:
+            raise NotPrepared()
         with self._filling:
             # Concurrent requests that missed together fetch once: the others wait here.
             cached = self.cache.covering(prefix, frames, boxes, count=False)

@@ -31,7 +31,7 @@ from app.kg.store import AnyStore
 from app.metrics import NO_METRICS, Recorder
 from app.planner import run_planner
 from app.planning.graph_sync import PlanGraphs
-from app.planning.inputs import GraphMoved, PlanningInputs
+from app.planning.inputs import GraphMoved, NotPrepared, PlanningInputs
 from app.planning.models import PlanOut, PlanRequest, ReservationOut
 from app.planning.problem import assemble_problem, plan_window
 from app.planning.views import (
@@ -229,13 +229,27 @@ class PlanningService:
             ) from None
 
     def _plan_on_graph(self, ask: _Ask, unit: HoldsUnit) -> tuple[PlanOut, list[FrameInfo]]:
-        """_make_plan on the graph as it is now (GraphMoved if an ingest commits meanwhile)."""
-        request, now, replaces = ask.request, ask.now, ask.replaces
-        s = self.settings
+        """_make_plan on the graph as it is now (GraphMoved if an ingest commits meanwhile),
+        or on the version before it while the warm-up prepares it, if that covers the plan."""
         # The version first: what is read after it is at least as new, so a plan recorded
         # with it can only look staler than it is, never fresher.
-        version = self.store.version()
-        context = self.inputs.context(version, request.dataset)
+        current = self.store.version()
+        pinned = self.inputs.pinned_version(current)
+        if pinned is not None:
+            try:
+                return self._plan_on_version(ask, unit, pinned, cached_only=True)
+            except NotPrepared:
+                pass  # the prepared inputs do not cover it: read the current version's
+        return self._plan_on_version(ask, unit, current, cached_only=False)
+
+    def _plan_on_version(
+        self, ask: _Ask, unit: HoldsUnit, version: int, *, cached_only: bool
+    ) -> tuple[PlanOut, list[FrameInfo]]:
+        """The plan on one graph version's inputs (cached_only: the cache's, else
+        NotPrepared); every input comes from that version, never two."""
+        request, now, replaces = ask.request, ask.now, ask.replaces
+        s = self.settings
+        context = self.inputs.context(version, request.dataset, cached_only=cached_only)
         dataset, frames = context.dataset, context.frames
         if len(frames) < 2:
             raise NoDataError(
@@ -248,7 +262,9 @@ class PlanningService:
         # Read with the graph the plan is made on: an ingest that lands while it plans must
         # make it stale, not be recorded as what it saw.
         state = context.state
-        found = self.inputs.planner_input(context, window, before, request, version)
+        found = self.inputs.planner_input(
+            context, window, before, request, version, cached_only=cached_only
+        )
         if not found.nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
         holds, other_radius = unit.others(

@@ -11,7 +11,6 @@ from datetime import UTC, datetime
 
 from app.config import Settings
 from app.errors import WaitrError
-from app.kg.pathlets import resolve_dataset
 from app.memory import release_freed_memory
 from app.periodic import Periodic
 from app.planner.movement import build_reach_table
@@ -80,6 +79,7 @@ class InputWarmer:
             return
         if target is None:
             # Nothing to plan over (no data set, or one step only): nothing to prepare.
+            self.inputs.mark_prepared(version)
             self._set(READY, version, 0.0)
             return
         context, window = target
@@ -94,6 +94,7 @@ class InputWarmer:
             return  # a newer version committed meanwhile: the next round prepares that one
         except Exception as exc:  # noqa: BLE001 - a failed preparation must not end the thread
             log.exception("preparing the planner inputs of version %s failed", version)
+            self.inputs.mark_prepared(version)  # plans read their own inputs of it
             self._set(FAILED, self._version, None, str(exc))
             self._done_key = key
             return
@@ -106,7 +107,8 @@ class InputWarmer:
         """The default data set's context and the window a plan made now with the defaults
         would use, or None when there is nothing to plan over."""
         try:
-            context = self.inputs.context(version, resolve_dataset(self.inputs.store, None))
+            # Keyed as a plan that names no data set asks for it, so that such plans find it.
+            context = self.inputs.context(version, None)
             return context, plan_window(context.frames, None, None, self.settings.horizon, now)
         except WaitrError:
             return None
@@ -115,6 +117,7 @@ class InputWarmer:
         """Read the whole data set's pathlet over the window and build its reach tables."""
         s = self.settings
         if context.extent is None:
+            self.inputs.mark_prepared(version)  # no node to plan over: nothing to prepare
             return
         before = context.frames[window[0].index - 1] if window[0].index > 0 else None
         found = self.inputs.pathlet(
@@ -128,6 +131,8 @@ class InputWarmer:
                 table = (frame.index, float(speed))  # as movement.reach_table keys it
                 if table not in found.reach_cache:
                     found.reach_cache[table] = build_reach_table(frame, n, speed)
+        # Plans may move to this version now; the further preparations are not theirs.
+        self.inputs.mark_prepared(version)
         for prepare in self.also:
             if not self._loop.stopping:
                 prepare(context.dataset, version)

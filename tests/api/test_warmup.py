@@ -5,10 +5,13 @@ and /readyz waits for the first preparation."""
 import httpx
 import pytest
 
+from app.api.comparison import Comparisons, prepare_region
+from app.db import make_engine, session_factory, upgrade
 from app.kg.store import EmbeddedStore
 from app.planning.inputs import PlanningInputs
 from app.planning.models import PlanRequest
 from app.planning.problem import plan_window
+from app.planning.service import PlanningService
 from app.planning.warmup import READY, STARTING, InputWarmer
 from tests.conftest import make_settings
 from tests.harness import LiveServer
@@ -26,7 +29,21 @@ def warm(ingested_copy, tmp_path):
     store.close()
 
 
-def request_at(store, horizon=None, speed=1.0) -> PlanRequest:
+@pytest.fixture
+def warm_service(ingested_copy, tmp_path):
+    """A PlanningService over a copy of the small data set (SQLite), and an InputWarmer of its
+    inputs that the test runs round by round."""
+    store = EmbeddedStore(ingested_copy.removeprefix("oxigraph:"))
+    settings = make_settings(tmp_path, warm_inputs=True)
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    service = PlanningService(store=store, sessions=session_factory(engine), settings=settings)
+    yield service, InputWarmer(service.inputs, settings)
+    engine.dispose()
+    store.close()
+
+
+def request_at(store, horizon=None, speed=1.0, radius=None) -> PlanRequest:
     """A one-agent request at the data set's top waypoint."""
     (top,) = store.select(
         "PREFIX w: <https://w3id.org/waitr/ont#> SELECT ?lat ?lon WHERE { "
@@ -34,6 +51,8 @@ def request_at(store, horizon=None, speed=1.0) -> PlanRequest:
     )
     position = {"lat": float(top["lat"]), "lon": float(top["lon"])}
     agent = {"id": "a", "position": position, "speed_mps": speed}
+    if radius is not None:
+        agent["observation_radius_km"] = radius
     return PlanRequest.model_validate({"agents": [agent], "horizon": horizon})
 
 
@@ -95,6 +114,51 @@ def test_a_new_version_is_prepared_again_and_plans_never_get_the_old_ones(warm):
     assert warmer.status()["kg_version"] == new and inputs.cache.misses == 2
     again, _ = inputs_for(inputs, request_at(store))
     assert again.nodes is after.nodes and again.frames is not before.frames
+
+
+def test_plans_stay_on_the_prepared_version_while_a_newer_one_is_prepared(warm_service):
+    service, warmer = warm_service
+    store, inputs = service.store, service.inputs
+    warmer.prepare()
+    old = store.version()
+    first = service.create_plan(request_at(store))
+    assert first.kg_version == str(old) and inputs.cache.misses == 1
+    service.delete_plan(first.id)
+
+    store.update("INSERT DATA { GRAPH <urn:test:other> { <urn:a> <urn:b> <urn:c> } }")
+    new = store.version()
+    # Until the warmer's next round, a plan its inputs cover stays on them, and says so.
+    pinned = service.create_plan(request_at(store))
+    assert pinned.kg_version == str(old) and inputs.cache.misses == 1
+    assert [s.waypoint for s in pinned.agents[0].steps] == [
+        s.waypoint for s in first.agents[0].steps
+    ]
+    service.delete_plan(pinned.id)
+    # One they do not cover (another observation radius) misses them, then reads the new
+    # version whole.
+    other = service.create_plan(request_at(store, radius=7.5))
+    assert other.kg_version == str(new) and inputs.cache.misses == 3
+    service.delete_plan(other.id)
+
+    warmer.prepare()
+    assert inputs.prepared_version == new
+    # The old version's inputs are dropped: at most two versions are held, and only meanwhile.
+    assert {key[0] for key in inputs.contexts._items} == {new}
+    assert {key[0][0] for key in inputs.cache._items} == {new}
+    after = service.create_plan(request_at(store))
+    assert after.kg_version == str(new)
+
+
+def test_a_new_versions_comparison_region_replaces_the_old_ones(warm):
+    store, inputs, _ = warm
+    comparisons = Comparisons()
+    try:
+        prepare_region(comparisons, store, inputs.settings, "small", store.version())
+        store.update("INSERT DATA { GRAPH <urn:test:other> { <urn:a> <urn:b> <urn:c> } }")
+        prepare_region(comparisons, store, inputs.settings, "small", store.version())
+        assert [key[0] for key in comparisons.regions._items] == [store.version()]
+    finally:
+        comparisons.stop()
 
 
 def test_an_empty_store_is_ready_with_nothing_to_prepare(tmp_path):
