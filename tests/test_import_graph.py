@@ -105,6 +105,7 @@ MAY_IMPORT = {
         "app.geo",
         "app.kg",
         "app.land",
+        "app.memory",
         "app.metrics",
         "app.water",
     },

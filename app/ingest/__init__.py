@@ -8,7 +8,7 @@ state (rdf.py, state.py), ingest runs (jobs.py), and ingest jobs: their rows in 
 (worker_identity.py), the service's worker thread (worker.py) and the job of a `waitr ingest`
 run (recorded.py). The service imports no reader until a job runs (tests/test_import_graph.py).
 It may import app.kg, app.db, app.errors, app.config, app.geo, app.land (the synthesiser's
-world map), app.water and app.metrics; never app.api, app.holds,
+world map), app.water, app.memory and app.metrics; never app.api, app.holds,
 app.planning, app.demo or app.main: the routes of app.api.ingest call down into it, and the
 holds are not the ingest's.
 """

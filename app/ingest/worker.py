@@ -38,6 +38,7 @@ from app.ingest.job_store import (
 )
 from app.ingest.worker_identity import this_worker, worker_is_dead
 from app.kg.store import AnyStore
+from app.memory import release_freed_memory
 from app.metrics import NO_METRICS, Recorder
 
 log = logging.getLogger("waitr.ingest")
@@ -179,6 +180,9 @@ class IngestWorker:
                     self._fail(task.job_id, STOPPED)
                 else:
                     self._run(task)
+                    # A job's arrays and graph text are freed by now; hand the pages back,
+                    # or the replica keeps the ingest's peak (about 1 GB on the demo).
+                    release_freed_memory()
             except Exception:
                 # A database outage must not end the worker: later jobs still deserve a try.
                 # This one's heartbeat stops, so a later sweep reports it as interrupted.
