@@ -7,10 +7,10 @@ thread that writes their progress (at most every PROGRESS_INTERVAL_S), keeps the
 than the ingest_stale_after_s setting has lost its process: any replica marks it failed, at
 start-up and periodically. A job also names its worker process
 (app.ingest.worker_identity.this_worker), so one whose worker ran on this host and has ended
-is failed at once, heartbeat or not: a
-service restarted after a crash reports its predecessor's jobs failed as it starts. Jobs are
-not resumed after a restart; they are reported as failed and can simply be posted again. The
-HTTP routes that feed it are in app.api.ingest; the job rows are kept by app.ingest.job_store.
+is failed at once, heartbeat or not: a service restarted after a crash reports its
+predecessor's jobs failed as it starts. Jobs are not resumed after a restart; they are
+reported as failed and can simply be posted again. The HTTP routes that feed it are in
+app.api.ingest; the job rows are kept by app.ingest.job_store.
 """
 
 import logging

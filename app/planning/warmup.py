@@ -1,7 +1,8 @@
 """Planner inputs prepared before anyone asks: a thread that, for each graph version (and each
 new current frame), reads the default data set's whole pathlet over the default window and
 builds its reach tables, so that the first plan finds them cached (and runs the service's
-further preparations, such as the comparison's whole region)."""
+further preparations, such as the comparison's whole region). Until a new version is
+prepared, plans that the previous one's inputs cover stay on it (PlanningInputs.mark_prepared)."""
 
 import logging
 import threading
