@@ -1,7 +1,10 @@
 """A daemon thread that runs one task at an interval until it is stopped."""
 
+import logging
 import threading
 from collections.abc import Callable
+
+log = logging.getLogger("waitr")
 
 
 class Periodic:
@@ -33,6 +36,13 @@ class Periodic:
 
     def _run(self) -> None:
         if self.at_once:
-            self.task()
+            self._run_once()
         while not self._stop.wait(self.interval_s):
+            self._run_once()
+
+    def _run_once(self) -> None:
+        try:
             self.task()
+        except Exception:
+            # One failed round must not end the thread: the next one tries again.
+            log.exception("a round of %s failed", self._thread.name)

@@ -178,10 +178,13 @@ def after_an_ingest(url: str, source: Path, agents: list[dict]) -> dict:
         assert state["status"] == "succeeded", state
         succeeded = time.perf_counter()
         new = http.get("/readyz").json()["kg_version"]
-        while not any(version == new for _, version, _ in plans):
+        while planner.is_alive() and not any(version == new for _, version, _ in plans):
             time.sleep(0.05)
         done.set()
         planner.join()
+        assert any(version == new for _, version, _ in plans), "the planning client failed"
+        if committed is None:
+            committed = succeeded  # the commit was not seen before the job's end
         while str((inputs := http.get("/readyz").json()["planner_inputs"])["kg_version"]) != new:
             time.sleep(0.1)
     first_new = min(at for at, version, _ in plans if version == new)

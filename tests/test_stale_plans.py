@@ -1,5 +1,7 @@
 """Plans made before an ingest that changed their frames are reported stale, and re-plan."""
 
+from datetime import datetime
+
 import pytest
 import xarray as xr
 
@@ -9,6 +11,7 @@ from app.ingest.jobs import run_ingest
 from app.kg.store import EmbeddedStore
 from app.planning.models import PlanRequest
 from app.planning.service import PlanningService
+from app.planning.warmup import InputWarmer
 from tests.conftest import REAL_SERIES, make_settings
 from tests.kg.test_continuation import write_steps
 
@@ -109,3 +112,42 @@ def test_a_plan_whose_pathlet_was_read_while_an_ingest_committed_reads_it_again(
     # Read again on the graph the ingest left, and made on it.
     assert int(plan.kg_version) == service.store.version() > before
     assert not plan.stale
+
+
+def frame_start(service: PlanningService, index: int) -> str:
+    """The start time of the head's frame index."""
+    frames = service.store.select(
+        "PREFIX w: <https://w3id.org/waitr/ont#> SELECT ?t WHERE { ?f a w:TimeFrame ; "
+        f"w:frameIndex {index} ; w:startTime ?t }}"
+    )
+    return str(frames[0]["t"])
+
+
+def test_while_a_continuation_is_prepared_plans_take_its_longer_window(service, files):
+    # The warm-up prepared frames 8..11, the head's last: the default horizon is cut there.
+    start = frame_start(service, 8)
+    warmer = InputWarmer(service.inputs, service.settings)
+    warmer.prepare(now=datetime.fromisoformat(start))
+    old = service.store.version()
+    request = PlanRequest.model_validate({"agents": service.default_agents(2), "start": start})
+    before = service.create_plan(request)
+    assert before.kg_version == str(old) and before.horizon == 3
+    service.delete_plan(before.id)
+
+    run_ingest(service.store, files["tail"], dataset="gulf")
+    # The prepared version still covers the request, but the new one has more frames for it:
+    # the plan is made on those, not cut where the old data ended.
+    after = service.create_plan(request)
+    assert after.kg_version == str(service.store.version()) != str(old)
+    assert after.horizon == service.settings.horizon
+
+
+def test_a_replan_is_made_on_the_graph_as_it_is_now(service, files):
+    warmer = InputWarmer(service.inputs, service.settings)
+    warmer.prepare()
+    plan = plan_over_head(service)
+    run_ingest(service.store, files["changed"], dataset="gulf")
+    assert service.inputs.pinned_version(service.store.version()) == int(plan.kg_version)
+    new = service.replan(plan.id)
+    assert new.kg_version == str(service.store.version()) != plan.kg_version
+    assert not new.stale

@@ -180,8 +180,9 @@ class IngestWorker:
                     self._fail(task.job_id, STOPPED)
                 else:
                     self._run(task)
-                    # A job's arrays and graph text are freed by now; hand the pages back,
-                    # or the replica keeps the ingest's peak (about 1 GB on the demo).
+                    # A job's arrays and graph text are freed by now: hand back what the C
+                    # library can (on the demo the replica still holds about 1.1 GB after
+                    # a job, with or without it; see the README's Prepared inputs).
                     release_freed_memory()
             except Exception:
                 # A database outage must not end the worker: later jobs still deserve a try.
@@ -201,13 +202,14 @@ class IngestWorker:
             self._forget(task)
             return
         log.info("ingest job %s: %s as data set %s", task.job_id, task.source, task.dataset)
-        # The readers and the computations (xarray, netCDF4, scipy.ndimage: about a second of
-        # CPU and 100 MB) load with the first job, not with every replica that never runs one.
-        from app.ingest.jobs import run_ingest
-        from app.ingest.products import ingest_options
-
         started = time.perf_counter()
         try:
+            # The readers and the computations (xarray, netCDF4, scipy.ndimage: about a second
+            # of CPU and 100 MB) load with the first job, not with every replica that never
+            # runs one; inside the try, so that a failed import fails the job.
+            from app.ingest.jobs import run_ingest
+            from app.ingest.products import ingest_options
+
             report = run_ingest(
                 self.store,
                 task.source,

@@ -3,6 +3,7 @@ and the agents' pathlets, each cached by graph version."""
 
 import dataclasses
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,8 @@ from app.water import WaterMask
 PATHLET_SLACK = 1.2
 # Pathlets covering more than this share of the data set's extent are widened to all of it.
 WIDEN_SHARE = 0.5
+# How long plans may stay on the prepared version once a newer one is in the store.
+PIN_AT_MOST_S = 30.0
 
 
 class GraphMoved(Exception):
@@ -82,15 +85,24 @@ class PlanningInputs:
         # The newest version the warm-up has finished with (None without it): while a newer
         # one is being prepared, plans that its cached inputs cover stay on it.
         self.prepared_version: int | None = None
+        self._behind_since: float | None = None  # when a newer version was first seen
 
     def pinned_version(self, current: int) -> int | None:
-        """The prepared version if the store's current one is newer (still being prepared)."""
+        """The prepared version if the store's current one is newer (still being prepared),
+        for at most PIN_AT_MOST_S after the newer one was first seen."""
         prepared = self.prepared_version
-        return prepared if prepared is not None and prepared < current else None
+        if prepared is None or prepared >= current:
+            return None
+        if self._behind_since is None:
+            self._behind_since = time.monotonic()
+        # A warm-up that never finishes (ingests landing faster than it prepares, or its
+        # thread gone) must not keep plans on old data for good.
+        return prepared if time.monotonic() - self._behind_since < PIN_AT_MOST_S else None
 
     def mark_prepared(self, version: int) -> None:
         """Plans may use version now; what older versions cached is no longer needed."""
         self.prepared_version = version
+        self._behind_since = None
         self.contexts.forget(lambda key: key[0] < version)
         self.cache.forget(lambda key: key[0][0] < version)
 
@@ -117,7 +129,12 @@ class PlanningInputs:
                 ).reshape(-1, 2),
                 water=read_water(self.store, dataset),
             )
-            self.contexts.put(key, context)
+            # Cached only if no write committed while it was read: then it is all of version.
+            if self.store.version() == version:
+                self.contexts.put(key, context)
+                if name is None:
+                    # The default data set, as a request that names it finds it too.
+                    self.contexts.put((version, dataset), context)
         return context
 
     def planner_input(

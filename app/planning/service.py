@@ -234,21 +234,26 @@ class PlanningService:
         # The version first: what is read after it is at least as new, so a plan recorded
         # with it can only look staler than it is, never fresher.
         current = self.store.version()
-        pinned = self.inputs.pinned_version(current)
+        # A re-plan is asked for over the graph as it is now, never over the one before.
+        pinned = None if ask.replaces else self.inputs.pinned_version(current)
         if pinned is not None:
             try:
-                return self._plan_on_version(ask, unit, pinned, cached_only=True)
-            except NotPrepared:
-                pass  # the prepared inputs do not cover it: read the current version's
-        return self._plan_on_version(ask, unit, current, cached_only=False)
+                return self._plan_on_version(ask, unit, pinned, current=current)
+            except (NotPrepared, WaitrError):
+                # Not covered, or refused on the older data (which the new data may answer):
+                # the current version decides.
+                pass
+        return self._plan_on_version(ask, unit, current)
 
     def _plan_on_version(
-        self, ask: _Ask, unit: HoldsUnit, version: int, *, cached_only: bool
+        self, ask: _Ask, unit: HoldsUnit, version: int, *, current: int | None = None
     ) -> tuple[PlanOut, list[FrameInfo]]:
-        """The plan on one graph version's inputs (cached_only: the cache's, else
-        NotPrepared); every input comes from that version, never two."""
+        """The plan on one graph version's inputs; every input comes from that version, never
+        two. With current (a newer version), from the cache only and over the same frames as
+        current has for the plan's window, else NotPrepared."""
         request, now, replaces = ask.request, ask.now, ask.replaces
         s = self.settings
+        cached_only = current is not None
         context = self.inputs.context(version, request.dataset, cached_only=cached_only)
         dataset, frames = context.dataset, context.frames
         if len(frames) < 2:
@@ -257,6 +262,11 @@ class PlanningService:
                 "until data that continues it is ingested"
             )
         window = plan_window(frames, request.start, request.horizon, s.horizon, now)
+        if current is not None:
+            newer = self.inputs.context(current, request.dataset).frames
+            newer_window = plan_window(newer, request.start, request.horizon, s.horizon, now)
+            if _spans(newer_window) != _spans(window):
+                raise NotPrepared()  # other frames now (a continuation): plan on them
         # The frame before the window, whose events give the TED predictor its trend.
         before = frames[window[0].index - 1] if window[0].index > 0 else None
         # Read with the graph the plan is made on: an ingest that lands while it plans must
@@ -537,3 +547,8 @@ def _expiry(request: PlanRequest, frame: FrameInfo, now: datetime, lease_s: int)
     if request.reservation_ttl_s:
         return now + timedelta(seconds=request.reservation_ttl_s)
     return max(frame.end, now + timedelta(seconds=lease_s))
+
+
+def _spans(window: list[FrameInfo]) -> list[tuple]:
+    """A window's frames as index, start and end (not their graphs, which an ingest renames)."""
+    return [(f.index, f.start, f.end) for f in window]

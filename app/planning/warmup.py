@@ -108,7 +108,7 @@ class InputWarmer:
         """The default data set's context and the window a plan made now with the defaults
         would use, or None when there is nothing to plan over."""
         try:
-            # Keyed as a plan that names no data set asks for it, so that such plans find it.
+            # As a plan that names no data set finds it (cached under its name too).
             context = self.inputs.context(version, None)
             return context, plan_window(context.frames, None, None, self.settings.horizon, now)
         except WaitrError:
@@ -132,6 +132,8 @@ class InputWarmer:
                 table = (frame.index, float(speed))  # as movement.reach_table keys it
                 if table not in found.reach_cache:
                     found.reach_cache[table] = build_reach_table(frame, n, speed)
+        if self.inputs.store.version() != version:
+            raise GraphMoved()  # what was read may mix two versions: the next round reads it
         # Plans may move to this version now; the further preparations are not theirs.
         self.inputs.mark_prepared(version)
         for prepare in self.also:

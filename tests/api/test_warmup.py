@@ -8,6 +8,7 @@ import pytest
 from app.api.comparison import Comparisons, prepare_region
 from app.db import make_engine, session_factory, upgrade
 from app.kg.store import EmbeddedStore
+from app.planning import inputs as planning_inputs
 from app.planning.inputs import PlanningInputs
 from app.planning.models import PlanRequest
 from app.planning.problem import plan_window
@@ -147,6 +148,16 @@ def test_plans_stay_on_the_prepared_version_while_a_newer_one_is_prepared(warm_s
     assert {key[0][0] for key in inputs.cache._items} == {new}
     after = service.create_plan(request_at(store))
     assert after.kg_version == str(new)
+
+
+def test_plans_leave_the_prepared_version_if_the_next_takes_too_long(warm, monkeypatch):
+    store, inputs, warmer = warm
+    warmer.prepare()
+    old = store.version()
+    store.update("INSERT DATA { GRAPH <urn:test:other> { <urn:a> <urn:b> <urn:c> } }")
+    assert inputs.pinned_version(store.version()) == old
+    monkeypatch.setattr(planning_inputs, "PIN_AT_MOST_S", 0.0)
+    assert inputs.pinned_version(store.version()) is None
 
 
 def test_a_new_versions_comparison_region_replaces_the_old_ones(warm):
