@@ -185,7 +185,10 @@ def after_an_ingest(url: str, source: Path, agents: list[dict]) -> dict:
         assert any(version == new for _, version, _ in plans), "the planning client failed"
         if committed is None:
             committed = succeeded  # the commit was not seen before the job's end
-        while str((inputs := http.get("/readyz").json()["planner_inputs"])["kg_version"]) != new:
+        # With WAITR_WARM_INPUTS=false the warm-up never starts: nothing to wait for.
+        while (inputs := http.get("/readyz").json()["planner_inputs"])["state"] != "starting":
+            if str(inputs["kg_version"]) == new:
+                break
             time.sleep(0.1)
     first_new = min(at for at, version, _ in plans if version == new)
     return {

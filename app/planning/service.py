@@ -31,7 +31,13 @@ from app.kg.store import AnyStore
 from app.metrics import NO_METRICS, Recorder
 from app.planner import run_planner
 from app.planning.graph_sync import PlanGraphs
-from app.planning.inputs import GraphMoved, NotPrepared, PlanningInputs
+from app.planning.inputs import (
+    DatasetContext,
+    GraphMoved,
+    NotPrepared,
+    PlannerInput,
+    PlanningInputs,
+)
 from app.planning.models import PlanOut, PlanRequest, ReservationOut
 from app.planning.problem import assemble_problem, plan_window
 from app.planning.views import (
@@ -58,6 +64,17 @@ class _Ask:
     owner: str = ""
     key: str | None = None
     digest: str | None = None
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """What a plan read of one graph version: the data set's context, the window of frames
+    and the agents' pathlet."""
+
+    version: int
+    context: DatasetContext
+    window: list[FrameInfo]
+    found: PlannerInput
 
 
 class PlanningService:
@@ -236,23 +253,21 @@ class PlanningService:
         current = self.store.version()
         # A re-plan is asked for over the graph as it is now, never over the one before.
         pinned = None if ask.replaces else self.inputs.pinned_version(current)
+        read = None
         if pinned is not None:
             try:
-                return self._plan_on_version(ask, unit, pinned, current=current)
+                read = self._read_inputs(ask, pinned, current=current)
             except (NotPrepared, WaitrError):
                 # Not covered, or refused on the older data (which the new data may answer):
-                # the current version decides.
+                # the current version decides. No hold has been read or locked yet.
                 pass
-        return self._plan_on_version(ask, unit, current)
+        return self._plan_on_inputs(ask, unit, read or self._read_inputs(ask, current))
 
-    def _plan_on_version(
-        self, ask: _Ask, unit: HoldsUnit, version: int, *, current: int | None = None
-    ) -> tuple[PlanOut, list[FrameInfo]]:
-        """The plan on one graph version's inputs; every input comes from that version, never
+    def _read_inputs(self, ask: _Ask, version: int, *, current: int | None = None) -> _Inputs:
+        """What a plan reads of one graph version; every input comes from that version, never
         two. With current (a newer version), from the cache only and over the same frames as
         current has for the plan's window, else NotPrepared."""
-        request, now, replaces = ask.request, ask.now, ask.replaces
-        s = self.settings
+        request, s = ask.request, self.settings
         cached_only = current is not None
         context = self.inputs.context(version, request.dataset, cached_only=cached_only)
         dataset, frames = context.dataset, context.frames
@@ -261,22 +276,28 @@ class PlanningService:
                 f"data set {dataset} has a single time step: there is nothing to plan over "
                 "until data that continues it is ingested"
             )
-        window = plan_window(frames, request.start, request.horizon, s.horizon, now)
+        window = plan_window(frames, request.start, request.horizon, s.horizon, ask.now)
         if current is not None:
             newer = self.inputs.context(current, request.dataset).frames
-            newer_window = plan_window(newer, request.start, request.horizon, s.horizon, now)
+            newer_window = plan_window(newer, request.start, request.horizon, s.horizon, ask.now)
             if _spans(newer_window) != _spans(window):
                 raise NotPrepared()  # other frames now (a continuation): plan on them
         # The frame before the window, whose events give the TED predictor its trend.
         before = frames[window[0].index - 1] if window[0].index > 0 else None
-        # Read with the graph the plan is made on: an ingest that lands while it plans must
-        # make it stale, not be recorded as what it saw.
-        state = context.state
         found = self.inputs.planner_input(
             context, window, before, request, version, cached_only=cached_only
         )
         if not found.nodes:
             raise InvalidRequestError("no ocean node of the data set lies near the agents")
+        return _Inputs(version, context, window, found)
+
+    def _plan_on_inputs(
+        self, ask: _Ask, unit: HoldsUnit, read: _Inputs
+    ) -> tuple[PlanOut, list[FrameInfo]]:
+        """The plan over what was read and the others' holds, as unit reads them."""
+        request, now, replaces = ask.request, ask.now, ask.replaces
+        s = self.settings
+        context, window, found = read.context, read.window, read.found
         holds, other_radius = unit.others(
             start=window[0].start, end=window[-1].end, now=now, replaces=replaces
         )
@@ -295,10 +316,14 @@ class PlanningService:
         )
         options = {"time_limit_s": s.oracle_time_limit_s} if request.planner == "oracle" else {}
         result = run_planner(problem, request.planner, **options)
-        plan = plan_out(request, dataset, window, version, problem, result, found.significant, now)
+        plan = plan_out(
+            request, context.dataset, window, read.version, problem, result, found.significant, now
+        )
+        # Node events as the version the plan was made on has them: an ingest that lands while
+        # it plans must make it stale, not be recorded as what it saw.
         for agent in plan.agents:
             for step in agent.steps:
-                step.node_events = node_events(state, step.time, step.waypoint)
+                step.node_events = node_events(context.state, step.time, step.waypoint)
         plan.replaces = replaces
         return plan, window
 
